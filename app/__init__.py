@@ -1,0 +1,1 @@
+"""probeless-ar application layer: CLI, GL rendering, windows, files."""

@@ -1,0 +1,368 @@
+"""Typed configuration: nested frozen dataclasses loaded from TOML.
+
+Resolution: command line > user file > `config/default.toml`; method presets from
+`config/methods/*.toml` into one registry (`METHODS`). An unknown key, a wrong type or an impossible
+value is a `ConfigError` naming the key and the file. Every field states its unit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parent.parent
+CONFIG_DIR = ROOT / "config"
+
+
+class ConfigError(ValueError):
+    """Invalid configuration; the message names the key and the file."""
+
+
+@dataclass(frozen=True)
+class MethodConfig:
+    """A radiance-transfer method preset (DESIGN.md section 3)."""
+
+    #: preset name (RM, REG4, ...).
+    name: str = "ART4"
+    #: regular image-space sample spacing n, pixels (1 = every pixel).
+    spacing: int = 4
+    #: add dense samples where virtual content changes the light (step 1 of the paper).
+    adaptive: bool = True
+    #: interleave k: frame f traces subset f mod k of the directions; k > 1 enables image caches.
+    interleave: int = 4
+    #: number of visibility directions N (spherical Fibonacci, world space).
+    rays: int = 81
+    #: maximum visibility-ray length, metres.
+    max_ray_length: float = 0.10
+    #: use the world-space visibility-state cache (section 3.3).
+    world_cache: bool = True
+    #: dilation of the dense real-pixel region hit by rays from virtual objects, pixels.
+    dense_dilate: int = 2
+
+    def validate(self, src: str) -> None:
+        _require(self.spacing >= 1, src, "spacing", f"must be >= 1, got {self.spacing}")
+        _require(self.rays >= 1, src, "rays", f"must be >= 1, got {self.rays}")
+        _require(
+            1 <= self.interleave <= self.rays,
+            src,
+            "interleave",
+            f"must be in 1..rays ({self.rays}), got {self.interleave}",
+        )
+        _require(
+            self.max_ray_length > 0,
+            src,
+            "max_ray_length",
+            f"must be > 0 metres, got {self.max_ray_length}",
+        )
+        _require(self.dense_dilate >= 0, src, "dense_dilate", "must be >= 0")
+
+
+@dataclass(frozen=True)
+class ReconstructionConfig:
+    """Tracking and TSDF fusion (Open3D tensor API)."""
+
+    #: Open3D device string: "CPU:0" or "CUDA:0" (error when absent, no silent fallback).
+    device: str = "CPU:0"
+    #: voxel edge length, metres (2 m / 268 = 7.5 mm, the paper's working volume).
+    voxel_size: float = 0.0075
+    #: voxels per block edge.
+    block_resolution: int = 16
+    #: hash-map capacity, blocks (bounds memory).
+    block_count: int = 40000
+    #: truncation distance, in voxels.
+    trunc_voxels: float = 4.0
+    #: depth beyond this is ignored for fusion and tracking, metres.
+    depth_max: float = 3.0
+    #: depth below this is ignored, metres.
+    depth_min: float = 0.1
+    #: TSDF weight cap (lets changes show within a few frames), observations.
+    weight_cap: float = 20.0
+    #: image scale for tracking and raycasting (1 = full, 0.5 = half resolution).
+    tracking_scale: float = 0.5
+    #: refresh the visibility mesh every M frames.
+    mesh_every: int = 10
+    #: odometry method: "point_to_plane", "hybrid" or "intensity".
+    odometry: str = "point_to_plane"
+
+    def validate(self, src: str) -> None:
+        _require(self.voxel_size > 0, src, "voxel_size", "must be > 0 metres")
+        _require(self.block_resolution >= 2, src, "block_resolution", "must be >= 2")
+        _require(self.block_count >= 1, src, "block_count", "must be >= 1")
+        _require(self.trunc_voxels > 0, src, "trunc_voxels", "must be > 0")
+        _require(0 <= self.depth_min < self.depth_max, src, "depth_max", "need 0 <= depth_min < depth_max")
+        _require(self.weight_cap >= 1, src, "weight_cap", "must be >= 1")
+        _require(0 < self.tracking_scale <= 1, src, "tracking_scale", "must be in (0, 1]")
+        _require(self.mesh_every >= 1, src, "mesh_every", "must be >= 1")
+        _require(
+            self.odometry in ("point_to_plane", "hybrid", "intensity"),
+            src,
+            "odometry",
+            f"must be point_to_plane, hybrid or intensity, got {self.odometry!r}",
+        )
+        _require(
+            self.device.split(":")[0] in ("CPU", "CUDA"),
+            src,
+            "device",
+            f"must be CPU:0 or CUDA:N, got {self.device!r}",
+        )
+
+
+@dataclass(frozen=True)
+class VisibilityConfig:
+    """Visibility ray testing."""
+
+    #: "embree" (Open3D RaycastingScene, fast) or "tsdf" (numpy marcher, reference).
+    backend: str = "embree"
+    #: ray origin offset along the normal, voxels (avoids self-intersection).
+    normal_offset_voxels: float = 1.5
+    #: world cache: a point is "unoccluded" when at most this fraction of its rays is blocked.
+    unoccluded_fraction: float = 0.05
+    #: image cache reprojection depth test threshold, metres.
+    cache_depth_threshold: float = 0.02
+
+    def validate(self, src: str) -> None:
+        _require(self.backend in ("embree", "tsdf"), src, "backend", "must be embree or tsdf")
+        _require(self.normal_offset_voxels >= 0, src, "normal_offset_voxels", "must be >= 0")
+        _require(0 <= self.unoccluded_fraction <= 1, src, "unoccluded_fraction", "must be in [0, 1]")
+        _require(self.cache_depth_threshold > 0, src, "cache_depth_threshold", "must be > 0 metres")
+
+
+@dataclass(frozen=True)
+class LightConfig:
+    """SH light estimation."""
+
+    #: maximum SH bands estimated (1..4); fewer are used when the normals cannot constrain them.
+    bands: int = 4
+    #: mean albedo of the real surfaces that fixes the global scale (DESIGN.md section 2).
+    mean_albedo: float = 0.5
+    #: ridge weight per band l = 0..3 (relative to the data term's trace).
+    ridge: tuple[float, float, float, float] = (1e-4, 1e-3, 1e-2, 1e-1)
+    #: Huber threshold, relative residual.
+    huber_delta: float = 0.1
+    #: IRLS iterations.
+    irls_iterations: int = 3
+    #: exponential forgetting factor per frame (1 = never forget).
+    forgetting: float = 0.9
+    #: linear-RGB values above this (any channel) are saturated and excluded.
+    saturation: float = 0.95
+    #: linear-RGB luminance below this is near-black and excluded.
+    black_level: float = 0.004
+    #: n·view cosine below this is grazing and excluded.
+    min_view_cosine: float = 0.2
+    #: number of albedo clusters (1 = single albedo).
+    albedo_clusters: int = 8
+    #: minimum samples before an estimate is trusted (else neutral fallback, flagged).
+    min_samples: int = 64
+
+    def validate(self, src: str) -> None:
+        _require(1 <= self.bands <= 4, src, "bands", f"must be in 1..4, got {self.bands}")
+        _require(self.mean_albedo > 0, src, "mean_albedo", "must be > 0")
+        _require(len(self.ridge) == 4 and all(r >= 0 for r in self.ridge), src, "ridge", "4 values >= 0")
+        _require(self.huber_delta > 0, src, "huber_delta", "must be > 0")
+        _require(self.irls_iterations >= 0, src, "irls_iterations", "must be >= 0")
+        _require(0 < self.forgetting <= 1, src, "forgetting", "must be in (0, 1]")
+        _require(0 < self.saturation <= 1, src, "saturation", "must be in (0, 1]")
+        _require(0 <= self.black_level < self.saturation, src, "black_level", "must be in [0, saturation)")
+        _require(0 <= self.min_view_cosine < 1, src, "min_view_cosine", "must be in [0, 1)")
+        _require(self.albedo_clusters >= 1, src, "albedo_clusters", "must be >= 1")
+        _require(self.min_samples >= 1, src, "min_samples", "must be >= 1")
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    """Deferred differential renderer."""
+
+    #: MSAA samples for virtual edges (0 or 1 = off).
+    msaa: int = 4
+    #: exposure multiplier applied before sRGB encoding (1 = none).
+    exposure: float = 1.0
+    #: joint-bilateral upsampling depth sigma, metres.
+    upsample_depth_sigma: float = 0.02
+    #: joint-bilateral upsampling normal sigma (1 - cos).
+    upsample_normal_sigma: float = 0.2
+    #: Blinn-Phong specular strength multiplier for virtual materials.
+    specular_scale: float = 1.0
+
+    def validate(self, src: str) -> None:
+        _require(self.msaa in (0, 1, 2, 4, 8, 16), src, "msaa", "must be 0, 1, 2, 4, 8 or 16")
+        _require(self.exposure > 0, src, "exposure", "must be > 0")
+        _require(self.upsample_depth_sigma > 0, src, "upsample_depth_sigma", "must be > 0 metres")
+        _require(self.upsample_normal_sigma > 0, src, "upsample_normal_sigma", "must be > 0")
+        _require(self.specular_scale >= 0, src, "specular_scale", "must be >= 0")
+
+
+@dataclass(frozen=True)
+class Config:
+    """Whole-system configuration."""
+
+    #: name of the method preset in `METHODS`.
+    method: str = "ART4"
+    reconstruction: ReconstructionConfig = field(default_factory=ReconstructionConfig)
+    visibility: VisibilityConfig = field(default_factory=VisibilityConfig)
+    light: LightConfig = field(default_factory=LightConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+
+    def validate(self, src: str) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if hasattr(v, "validate"):
+                v.validate(f"{src} [{f.name}]")
+
+    @property
+    def method_config(self) -> MethodConfig:
+        return get_method(self.method)
+
+
+def _require(ok: bool, src: str, key: str, why: str) -> None:
+    if not ok:
+        raise ConfigError(f"{src}: key '{key}' {why}")
+
+
+def _type_ok(tp: Any, v: Any) -> tuple[bool, Any]:
+    """Check a TOML value against a field type; returns (ok, converted)."""
+    origin = typing.get_origin(tp)
+    if tp is bool:
+        return isinstance(v, bool), v
+    if tp is int:
+        return isinstance(v, int) and not isinstance(v, bool), v
+    if tp is float:
+        return isinstance(v, (int, float)) and not isinstance(v, bool), float(v) if isinstance(v, (int, float)) else v
+    if tp is str:
+        return isinstance(v, str), v
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(v, (list, tuple)) or len(v) != len(args):
+            return False, v
+        out = []
+        for a, x in zip(args, v):
+            ok, c = _type_ok(a, x)
+            if not ok:
+                return False, v
+            out.append(c)
+        return True, tuple(out)
+    if origin in (typing.Union, types.UnionType):
+        for a in typing.get_args(tp):
+            if a is type(None) and v is None:
+                return True, v
+            ok, c = _type_ok(a, v)
+            if ok:
+                return True, c
+        return False, v
+    return True, v
+
+
+def _build(cls, data: dict, base, src: str, prefix: str = ""):
+    """Overlay `data` (a TOML table) on the dataclass instance `base`."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{src}: key '{prefix.rstrip('.')}' must be a table")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    kw = {}
+    for k, v in data.items():
+        key = prefix + k
+        if k not in names:
+            raise ConfigError(f"{src}: unknown key '{key}' (known: {', '.join(sorted(names))})")
+        tp = hints[k]
+        if dataclasses.is_dataclass(tp):
+            kw[k] = _build(tp, v, getattr(base, k), src, key + ".")
+            continue
+        ok, conv = _type_ok(tp, v)
+        if not ok:
+            tname = getattr(tp, "__name__", str(tp))
+            raise ConfigError(f"{src}: key '{key}' must be {tname}, got {type(v).__name__} {v!r}")
+        kw[k] = conv
+    return dataclasses.replace(base, **kw)
+
+
+def _read_toml(path: Path) -> dict:
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: config file not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML ({e})") from None
+
+
+def load_method(path: str | Path) -> MethodConfig:
+    """Load one method preset TOML (keys of MethodConfig; `name` defaults to the file stem)."""
+    path = Path(path)
+    data = _read_toml(path)
+    data.setdefault("name", path.stem)
+    m = _build(MethodConfig, data, MethodConfig(), str(path))
+    m.validate(str(path))
+    return m
+
+
+def _load_registry() -> dict[str, MethodConfig]:
+    reg = {}
+    for p in sorted((CONFIG_DIR / "methods").glob("*.toml")):
+        m = load_method(p)
+        reg[m.name] = m
+    return reg
+
+
+METHODS: dict[str, MethodConfig] = _load_registry()
+PRESET_ORDER = ("RM", "REG4", "REG8", "ART1", "ART4", "ART8")
+
+
+def get_method(name: str | MethodConfig) -> MethodConfig:
+    """The preset named `name` (case-insensitive), or `name` itself when already a MethodConfig."""
+    if isinstance(name, MethodConfig):
+        return name
+    for k, m in METHODS.items():
+        if k.lower() == str(name).lower():
+            return m
+    raise ConfigError(f"unknown method preset {name!r}; known: {', '.join(METHODS)}")
+
+
+def register_method(m: MethodConfig) -> None:
+    m.validate(f"method {m.name}")
+    METHODS[m.name] = m
+
+
+def parse_overrides(items: list[str], src: str = "command line") -> dict:
+    """`["light.bands=3", "method=RM"]` -> nested dict of TOML-typed values."""
+    out: dict = {}
+    for it in items:
+        if "=" not in it:
+            raise ConfigError(f"{src}: override {it!r} must be key=value")
+        k, v = it.split("=", 1)
+        try:
+            val = tomllib.loads(f"v = {v}")["v"]
+        except tomllib.TOMLDecodeError:
+            val = v  # bare string
+        d = out
+        parts = k.strip().split(".")
+        for p in parts[:-1]:
+            d = d.setdefault(p, {})
+        d[parts[-1]] = val
+    return out
+
+
+def load_config(
+    user_file: str | Path | None = None,
+    overrides: dict | None = None,
+    defaults_file: str | Path | None = None,
+) -> Config:
+    """Defaults file, then the user file, then command-line overrides (a nested dict)."""
+    defaults_file = Path(defaults_file) if defaults_file else CONFIG_DIR / "default.toml"
+    cfg = Config()
+    layers = [(str(defaults_file), _read_toml(defaults_file))]
+    if user_file:
+        layers.append((str(user_file), _read_toml(Path(user_file))))
+    if overrides:
+        layers.append(("command line", overrides))
+    for src, data in layers:
+        cfg = _build(Config, data, cfg, src)
+        cfg.validate(src)
+    try:
+        get_method(cfg.method)
+    except ConfigError as e:
+        raise ConfigError(f"{layers[-1][0]}: key 'method' {e}") from None
+    return cfg
