@@ -803,9 +803,198 @@ def open_recording(path: str | Path, intrinsics=None, depth_scale: float | None 
     return read_redwood(Path(path), intrinsics, depth_scale)
 
 
+def _read_tum_list(path: Path) -> tuple[np.ndarray, list[str], list[int]]:
+    """TUM rgb.txt / depth.txt -> (timestamps (n,), file names, line numbers)."""
+    ts, names, nums = [], [], []
+    for n, s in _read_lines(path):
+        parts = s.split()
+        try:
+            if len(parts) < 2:
+                raise ValueError
+            t = float(parts[0])
+            if not np.isfinite(t):
+                raise ValueError
+        except ValueError:
+            raise FrameError(f"{path}:{n}: expected 'timestamp filename', got {s!r}") from None
+        ts.append(t)
+        names.append(parts[1])
+        nums.append(n)
+    return np.array(ts, dtype=np.float64), names, nums
+
+
+def pair_by_timestamp(t_a: np.ndarray, t_b: np.ndarray, max_dt: float = TUM_PAIR_MAX_DT) -> list[tuple[int, int]]:
+    """One-to-one nearest-timestamp pairs (i, j) with |t_a[i] - t_b[j]| <= max_dt, chosen greedily
+    by increasing time difference (as TUM's associate.py), returned in order of i."""
+    if len(t_a) == 0 or len(t_b) == 0:
+        return []
+    order_b = np.argsort(t_b, kind="stable")
+    sb = t_b[order_b]
+    # candidates: the two neighbours in b of each a, and the two neighbours in a of each b
+    j = np.searchsorted(sb, t_a)
+    cand = []
+    for off in (-1, 0):
+        jj = np.clip(j + off, 0, len(sb) - 1)
+        cand.append(np.stack([np.arange(len(t_a)), order_b[jj]], axis=1))
+    c = np.unique(np.concatenate(cand), axis=0)
+    dt = np.abs(t_a[c[:, 0]] - t_b[c[:, 1]])
+    keep = dt <= max_dt
+    c, dt = c[keep], dt[keep]
+    used_a, used_b, pairs = set(), set(), []
+    for k in np.argsort(dt, kind="stable"):
+        a, b = int(c[k, 0]), int(c[k, 1])
+        if a not in used_a and b not in used_b:
+            used_a.add(a)
+            used_b.add(b)
+            pairs.append((a, b))
+    return sorted(pairs)
+
+
 def read_tum(path: Path, intrinsics=None, depth_scale: float | None = None) -> FileRecording:
-    raise FrameError(f"{path}: TUM reader not implemented yet")
+    """Read a TUM RGB-D folder. Pairs from associations.txt when present (either column order:
+    the pair whose file is listed in depth.txt or lies under depth/ is the depth), else
+    nearest-timestamp pairing within TUM_PAIR_MAX_DT. The frame timestamp is the colour image's.
+    Depth scale 5000 unless overridden. groundtruth.txt poses are interpolated to the frame times."""
+    path = Path(path)
+    K, ksrc = _resolve_intrinsics(
+        intrinsics, [path / "intrinsics.json", path / "camera_intrinsic.json"], path
+    )
+    depth_scale = 5000.0 if depth_scale is None else float(depth_scale)
+    rgb_p, dep_p, assoc_p = path / "rgb.txt", path / "depth.txt", path / "associations.txt"
+    rgb = _read_tum_list(rgb_p) if rgb_p.is_file() else None
+    dep = _read_tum_list(dep_p) if dep_p.is_file() else None
+    triples: list[tuple[float, str, str, int]] = []  # (timestamp, colour, depth, line)
+    if assoc_p.is_file():
+        depth_names = set(dep[1]) if dep else set()
+        rgb_names = set(rgb[1]) if rgb else set()
+        lines = _read_lines(assoc_p)
+        for n, s in lines:
+            parts = s.split()
+            try:
+                if len(parts) < 4:
+                    raise ValueError
+                ta, tb = float(parts[0]), float(parts[2])
+            except ValueError:
+                raise FrameError(
+                    f"{assoc_p}:{n}: expected 'timestamp file timestamp file', got {s!r}"
+                ) from None
+            fa, fb = parts[1], parts[3]
+            a_is_depth = fa in depth_names or fb in rgb_names or (
+                not (fb in depth_names or fa in rgb_names) and fa.split("/")[0].lower().startswith("depth")
+            )
+            if a_is_depth:
+                triples.append((tb, fb, fa, n))
+            else:
+                triples.append((ta, fa, fb, n))
+        n_rgb = len(rgb[0]) if rgb else None
+        n_dep = len(dep[0]) if dep else None
+        if n_rgb is not None and n_dep is not None:
+            paired_rgb = {c for _, c, _, _ in triples}
+            paired_dep = {d for _, _, d, _ in triples}
+            self_note = (
+                f"associations.txt: {len(triples)} pairs; {len(set(rgb[1]) - paired_rgb)} colour and "
+                f"{len(set(dep[1]) - paired_dep)} depth images unpaired"
+            )
+        else:
+            self_note = f"associations.txt: {len(triples)} pairs"
+        ts_lines = [n for *_, n in triples]
+        ts_file = assoc_p
+    else:
+        if rgb is None or dep is None:
+            raise FrameError(f"{path}: TUM layout needs rgb.txt and depth.txt (or associations.txt)")
+        pairs = pair_by_timestamp(rgb[0], dep[0])
+        triples = [(rgb[0][a], rgb[1][a], dep[1][b], rgb[2][a]) for a, b in pairs]
+        self_note = (
+            f"paired by nearest timestamp within {TUM_PAIR_MAX_DT * 1000:g} ms: {len(pairs)} pairs; "
+            f"{len(rgb[0]) - len(pairs)} colour and {len(dep[0]) - len(pairs)} depth images unpaired"
+        )
+        ts_lines = [n for *_, n in triples]
+        ts_file = rgb_p
+    if not triples:
+        raise FrameError(f"{path}: TUM layout without any colour/depth pair")
+    t = np.array([x[0] for x in triples], dtype=np.float64)
+    _warn_not_increasing(ts_file, ts_lines, t)
+    entries = [_Entry(k, x[0], path / x[1], path / x[2]) for k, x in enumerate(triples)]
+    gt_p = path / "groundtruth.txt"
+    if gt_p.is_file():
+        gt_t, gt_T = read_tum_trajectory(gt_p)
+        for e, T in zip(entries, poses_at(gt_t, gt_T, t)):
+            e.pose = T
+    rec = FileRecording(path, "tum", entries, K, depth_scale, ksrc)
+    rec.notes.append(self_note)
+    if rec.has_poses:
+        n_pose = sum(e.pose is not None for e in rec._entries)
+        rec.notes.append(f"groundtruth.txt: poses for {n_pose} of {len(rec)} frames")
+    return rec
+
+
+def read_open3d_log(path: Path) -> dict[int, np.ndarray]:
+    """Open3D .log trajectory -> {frame id: (4, 4) float64 world_from_camera}. Each record is a
+    line 'id id id+1' (the first number is the frame) then four matrix rows."""
+    rows = [(n, s) for n, s in _read_lines_all(path)]
+    out: dict[int, np.ndarray] = {}
+    if len(rows) % 5:
+        raise FrameError(f"{path}: {len(rows)} non-blank lines; a .log has 5 per record (header + 4x4)")
+    for r in range(0, len(rows), 5):
+        n, head = rows[r]
+        try:
+            fid = int(head.split()[0])
+            M = np.array([[float(v) for v in rows[r + k][1].split()] for k in range(1, 5)])
+        except (ValueError, IndexError):
+            raise FrameError(f"{path}:{n}: malformed record (expected 'id id id+1' and 4 rows of 4)") from None
+        if M.shape != (4, 4) or not np.all(np.isfinite(M)):
+            raise FrameError(f"{path}:{n}: record {fid}: matrix is not a finite 4x4")
+        out[fid] = M
+    return out
+
+
+def _read_lines_all(path: Path) -> list[tuple[int, str]]:
+    """Like _read_lines but keeps an unterminated last line (files not written by us)."""
+    text = path.read_text(errors="replace")
+    return [(n + 1, s.strip()) for n, s in enumerate(text.split("\n")) if s.strip() and not s.lstrip().startswith("#")]
 
 
 def read_redwood(path: Path, intrinsics=None, depth_scale: float | None = None) -> FileRecording:
-    raise FrameError(f"{path}: Redwood reader not implemented yet")
+    """Read an Open3D/Redwood folder: color/ + depth/ paired by rgbd.match ('depth color' per line;
+    either order is recognised by folder name) or else by sorted file name; camera_intrinsic.json;
+    poses from trajectory.log (world_from_camera, keyed by frame id = pair number). Timestamps are
+    not recorded in this layout: frame i gets i / DEFAULT_FPS seconds (noted in `.notes`)."""
+    path = Path(path)
+    K, ksrc = _resolve_intrinsics(intrinsics, [path / "camera_intrinsic.json", path / "intrinsics.json"], path)
+    depth_scale = 1000.0 if depth_scale is None else float(depth_scale)
+    match_p = path / "rgbd.match"
+    pairs: list[tuple[Path, Path]] = []
+    if match_p.is_file():
+        for n, s in _read_lines_all(match_p):
+            parts = s.split()
+            if len(parts) < 2:
+                raise FrameError(f"{match_p}:{n}: expected 'depth_file color_file', got {s!r}")
+            a, b = parts[0], parts[1]
+            if a.split("/")[0].lower().startswith(("color", "rgb", "image")):
+                a, b = b, a
+            pairs.append((path / b, path / a))
+        how = "rgbd.match"
+    else:
+        cs = sorted(p for p in (path / "color").iterdir() if p.suffix.lower() in COLOR_EXTS)
+        ds = sorted(p for p in (path / "depth").iterdir() if p.suffix.lower() in DEPTH_EXTS)
+        if len(cs) != len(ds):
+            raise FrameError(
+                f"{path}: no rgbd.match and {len(cs)} colour vs {len(ds)} depth images; cannot pair them"
+            )
+        pairs = list(zip(cs, ds))
+        how = "sorted file names (no rgbd.match)"
+    if not pairs:
+        raise FrameError(f"{path}: Open3D/Redwood layout without any image (looked in color/ and depth/)")
+    entries = [_Entry(k, k / DEFAULT_FPS, c, d) for k, (c, d) in enumerate(pairs)]
+    traj_p = path / "trajectory.log"
+    if traj_p.is_file():
+        poses = read_open3d_log(traj_p)
+        for e in entries:
+            e.pose = poses.get(e.index)
+    rec = FileRecording(path, "redwood", entries, K, depth_scale, ksrc)
+    rec.notes.append(f"paired by {how}")
+    rec.notes.append(f"no timestamps in this layout: frame i is at i/{DEFAULT_FPS:g} s")
+    if traj_p.is_file():
+        rec.notes.append(
+            f"trajectory.log: poses for {sum(e.pose is not None for e in rec._entries)} of {len(rec)} frames"
+        )
+    return rec
