@@ -118,3 +118,55 @@ def box(size=(1.0, 1.0, 1.0), center=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.nd
         b = 4 * i
         tris += [[b, b + 1, b + 2], [b, b + 2, b + 3]]
     return verts.astype(np.float32), np.array(tris, dtype=np.int32)
+
+
+def raycast_virtual_buffers(scene: VirtualScene, intr, world_from_camera: np.ndarray,
+                            real_depth: np.ndarray | None = None):
+    """Virtual depth / normal / mask buffers by primary rays (Open3D RaycastingScene), the GL-free
+    counterpart of the renderer's G-buffer readback.
+
+    Returns (depth (H, W) float32 metres along z, 0 = none; normals (H, W, 3) float32 world;
+    mask (H, W) bool virtual visible in front of `real_depth`; material_id (H, W) int32, 1-based,
+    0 = real).
+    """
+    import open3d as o3d
+
+    h, w = intr.height, intr.width
+    depth = np.zeros((h, w), np.float32)
+    normals = np.zeros((h, w, 3), np.float32)
+    mat_id = np.zeros((h, w), np.int32)
+    objs = [o for o in scene.objects if o.visible] if scene is not None else []
+    if not objs:
+        return depth, normals, np.zeros((h, w), bool), mat_id
+    rs = o3d.t.geometry.RaycastingScene()
+    gid_to_mat = {}
+    for i, o in enumerate(scene.objects):
+        if not o.visible:
+            continue
+        gid = rs.add_triangles(o3d.core.Tensor(o.world_vertices()), o3d.core.Tensor(o.triangles.astype(np.uint32)))
+        gid_to_mat[gid] = i + 1
+    u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    d_cam = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u)], -1)
+    R = world_from_camera[:3, :3].astype(np.float32)
+    d_world = d_cam @ R.T
+    o = np.broadcast_to(world_from_camera[:3, 3].astype(np.float32), d_world.shape)
+    rays = np.concatenate([o, d_world], -1).reshape(-1, 6)
+    ans = rs.cast_rays(o3d.core.Tensor(np.ascontiguousarray(rays)))
+    t = ans["t_hit"].numpy().reshape(h, w)  # along d_cam whose z = 1: t is the z depth
+    hit = np.isfinite(t)
+    n = ans["primitive_normals"].numpy().reshape(h, w, 3)
+    gids = ans["geometry_ids"].numpy().reshape(h, w)
+    depth[hit] = t[hit]
+    # face normals towards the camera
+    flip = np.einsum("hwc,hwc->hw", n, d_world) > 0
+    n = np.where(flip[..., None], -n, n)
+    normals[hit] = n[hit]
+    lut = np.zeros(max(gid_to_mat) + 2, np.int32)
+    for g, m in gid_to_mat.items():
+        lut[g] = m
+    mat_id[hit] = lut[np.clip(gids[hit], 0, len(lut) - 1)]
+    mask = hit.copy()
+    if real_depth is not None:
+        rd = np.asarray(real_depth, np.float32)
+        mask &= (rd <= 0) | (depth < rd)
+    return depth, normals, mask, np.where(mask, mat_id, 0)
