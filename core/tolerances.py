@@ -17,6 +17,13 @@ class Tolerances:
     depth_min_valid: float = 0.05
     #: relative tolerance for "matrix is a rigid transform" checks (float32 poses from files).
     rigid_rtol: float = 1e-4
+    #: evaluation: an AR pixel "differs" from the camera pixel when any channel differs by more
+    #: than this, 8-bit levels (ratio rendering in float32 + sRGB rounding moves unaffected pixels
+    #: by up to 1 level).
+    eval_differs_levels: int = 1
+    #: evaluation: relative floor of SH norms in relative-change ratios (a dark light would
+    #: otherwise turn noise into huge relative changes).
+    eval_sh_norm_floor: float = 1e-6
 
 
 TOL = Tolerances()

@@ -1,0 +1,361 @@
+"""Image and light metrics for the evaluation (the paper's section 5), pure numpy.
+
+Data forms: AR / camera images are (H, W, 3) uint8 sRGB, masks (H, W) bool, SH light (16, 3)
+linear RGB (DESIGN.md section 2), sequences of them stack a leading frame axis F. Image differences
+are in 8-bit levels (0..255) of the sRGB-encoded images, as the paper compares the displayed AR
+images. Every function is vectorised over pixels; loops run over frames at most.
+
+- `sad`, `msad`: sum of absolute differences per frame; median over frames (the paper's MSAD).
+- `quality`: 100 % x (1 - mean absolute difference / 255) over a mask (100 % = identical).
+- `region_mask`: the region affected by virtual content (dilated virtual pixels plus pixels where
+  either AR image differs from the camera image).
+- `flip_map`, `flip_stats`: NVIDIA FLIP (LDR) mean error and fraction of pixels above a threshold.
+- `dot_stats`: dominant-direction dot product against ground truth, mean and std.
+- `equirect_directions`, `envmap`, `envmap_error`: DESIGN.md section 2's environment-map error.
+- `sh_relative_change`, `image_change`: frame-to-frame flicker of the light and of the AR image.
+- `light_switches`, `frames_to_follow`: how many frames the estimate needs after a switch.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from core import sh as shm
+from core.frames import check_shape
+from core.tolerances import TOL
+
+#: FLIP visibility threshold. FLIP errors lie in [0, 1]; 0.1 is well above what 8-bit rounding and
+#: +-2 levels of noise produce (tests/test_metrics.py checks: no pixel above it), while a visible
+#: shadow edge or shading change of ~10 levels in mid grey gives errors of 0.1..0.3. The fraction
+#: above it stands in for the paper's "probability of detection > 75 %" columns of HDR-VDP-2.
+FLIP_THRESHOLD = 0.1
+#: default environment-map size for the error (equirectangular, width = 2 x height), pixels.
+ENVMAP_SIZE = (64, 32)
+
+
+def _img(name: str, a: np.ndarray) -> np.ndarray:
+    a = np.asarray(a)
+    check_shape(name, a, (None, None, 3))
+    if a.dtype != np.uint8:
+        raise ValueError(f"{name} must be uint8 sRGB, got {a.dtype}")
+    return a
+
+
+def _same(a: np.ndarray, b: np.ndarray, what: str = "images") -> None:
+    if a.shape != b.shape:
+        raise ValueError(f"{what} differ in shape: {a.shape} vs {b.shape}")
+
+
+# --------------------------------------------------------------------------------------------
+# image differences
+
+
+def abs_diff(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a, b : (H, W, 3) uint8 -> (H, W, 3) int16 absolute differences, 8-bit levels."""
+    a, b = _img("a", a), _img("b", b)
+    _same(a, b)
+    return np.abs(a.astype(np.int16) - b.astype(np.int16))
+
+
+def sad(a: np.ndarray, b: np.ndarray) -> int:
+    """Sum of absolute differences over all pixels and channels, 8-bit levels (int)."""
+    return int(abs_diff(a, b).sum(dtype=np.int64))
+
+
+def msad(per_frame_sad: np.ndarray) -> float:
+    """Median over frames of per-frame SAD values (F,) -> float (the paper's MSAD)."""
+    v = np.asarray(per_frame_sad, dtype=np.float64)
+    if v.ndim != 1 or len(v) == 0:
+        raise ValueError(f"msad needs a non-empty (F,) array, got shape {v.shape}")
+    return float(np.median(v))
+
+
+def quality(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None) -> float:
+    """Normalised quality 100 % x (1 - mean |a - b| / 255) over `mask` (H, W) bool (None = all).
+
+    Returns 100.0 for identical images and for an empty mask (nothing affected, nothing wrong).
+    """
+    d = abs_diff(a, b)
+    if mask is None:
+        return float(100.0 * (1.0 - d.mean(dtype=np.float64) / 255.0))
+    mask = np.asarray(mask, dtype=bool)
+    check_shape("mask", mask, d.shape[:2])
+    n = int(mask.sum())
+    if n == 0:
+        return 100.0
+    return float(100.0 * (1.0 - d[mask].mean(dtype=np.float64) / 255.0))
+
+
+def dilate(mask: np.ndarray, radius: int) -> np.ndarray:
+    """(H, W) bool mask dilated by a (2r+1) square, r pixels -> (H, W) bool."""
+    import cv2
+
+    mask = np.asarray(mask, dtype=bool)
+    if radius < 0:
+        raise ValueError(f"dilation radius must be >= 0, got {radius}")
+    if radius == 0:
+        return mask.copy()
+    k = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
+    return cv2.dilate(mask.astype(np.uint8), k).astype(bool)
+
+
+def differs(ar: np.ndarray, camera: np.ndarray, levels: int | None = None) -> np.ndarray:
+    """(H, W) bool: pixels where any channel of `ar` differs from `camera` by more than `levels`
+    8-bit levels (default TOL.eval_differs_levels)."""
+    levels = TOL.eval_differs_levels if levels is None else levels
+    return abs_diff(ar, camera).max(axis=2) > levels
+
+
+def region_mask(
+    virtual_mask: np.ndarray,
+    camera: np.ndarray,
+    ars: tuple[np.ndarray, ...] | list[np.ndarray],
+    radius: int | None = None,
+) -> np.ndarray:
+    """Region affected by virtual content: virtual pixels dilated by `radius` (default ~1/80 of the
+    width, at least 2 px) OR pixels where any of the AR images `ars` differs from the camera image.
+
+    virtual_mask : (H, W) bool; camera : (H, W, 3) uint8; ars : AR images (H, W, 3) uint8.
+    """
+    camera = _img("camera", camera)
+    vm = np.asarray(virtual_mask, dtype=bool)
+    check_shape("virtual_mask", vm, camera.shape[:2])
+    r = max(2, round(camera.shape[1] / 80)) if radius is None else radius
+    m = dilate(vm, r)
+    for a in ars:
+        m |= differs(a, camera)
+    return m
+
+
+# --------------------------------------------------------------------------------------------
+# perceptual: NVIDIA FLIP
+
+
+def flip_map(reference: np.ndarray, test: np.ndarray) -> np.ndarray:
+    """LDR FLIP error map (H, W) float32 in [0, 1] of uint8 sRGB images (default 67 px/degree)."""
+    import flip_evaluator
+
+    reference, test = _img("reference", reference), _img("test", test)
+    _same(reference, test)
+    ref = reference.astype(np.float32) / 255.0
+    tst = test.astype(np.float32) / 255.0
+    err, _mean, _params = flip_evaluator.evaluate(ref, tst, "LDR", applyMagma=False)
+    return np.asarray(err, dtype=np.float32).reshape(reference.shape[:2])
+
+
+def flip_stats(
+    reference: np.ndarray,
+    test: np.ndarray,
+    mask: np.ndarray | None = None,
+    threshold: float = FLIP_THRESHOLD,
+) -> tuple[float, float]:
+    """(mean FLIP error, fraction of pixels with error > threshold) over `mask` (None = all).
+    An empty mask gives (0, 0)."""
+    e = flip_map(reference, test)
+    if mask is not None:
+        mask = np.asarray(mask, dtype=bool)
+        check_shape("mask", mask, e.shape)
+        e = e[mask]
+    if e.size == 0:
+        return 0.0, 0.0
+    return float(e.mean(dtype=np.float64)), float((e > threshold).mean())
+
+
+# --------------------------------------------------------------------------------------------
+# light
+
+
+def dominant_directions(sh_seq: np.ndarray) -> np.ndarray:
+    """(F, 16, 3) SH lights -> (F, 3) unit dominant directions (zero where band 1 is zero)."""
+    sh_seq = np.asarray(sh_seq, dtype=np.float64)
+    check_shape("sh_seq", sh_seq, (None, 16, 3))
+    lb = sh_seq @ shm.LUMINANCE  # (F, 16)
+    v = lb[:, [3, 1, 2]]
+    n = np.linalg.norm(v, axis=1, keepdims=True)
+    return np.where(n > TOL.unit_norm_min, v / np.maximum(n, TOL.unit_norm_min), 0.0)
+
+
+def dot_stats(est_dirs: np.ndarray, true_dirs: np.ndarray) -> tuple[float, float]:
+    """Dominant-direction agreement: (mean, std) over frames of est · true, both (F, 3) unit
+    (the paper's Table 1). Frames where either is zero count as 0 (no direction = no agreement)."""
+    e = np.asarray(est_dirs, dtype=np.float64)
+    t = np.asarray(true_dirs, dtype=np.float64)
+    check_shape("est_dirs", e, (None, 3))
+    _same(e, t, "direction arrays")
+    if len(e) == 0:
+        raise ValueError("dot_stats needs at least one frame")
+    d = np.einsum("fi,fi->f", e, t)
+    return float(d.mean()), float(d.std())
+
+
+def equirect_directions(width: int, height: int, up: np.ndarray | None = None) -> np.ndarray:
+    """Unit directions (height, width, 3) float64 at equirectangular pixel centres: row 0 looks
+    towards `up` (default world -y, DESIGN.md section 2), column u at azimuth 2π (u + 0.5) / width
+    around it."""
+    if width < 1 or height < 1:
+        raise ValueError(f"envmap size must be positive, got {width}x{height}")
+    up = np.array([0.0, -1.0, 0.0]) if up is None else np.asarray(up, dtype=np.float64)
+    un = np.linalg.norm(up)
+    if un < TOL.unit_norm_min:
+        raise ValueError("up must be a non-zero vector")
+    up = up / un
+    # orthonormal frame (a, b, up)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(up[0]) < 0.9 else np.array([0.0, 0.0, 1.0])
+    a = np.cross(up, helper)
+    a /= np.linalg.norm(a)
+    b = np.cross(up, a)
+    theta = np.pi * (np.arange(height) + 0.5) / height  # polar angle from up
+    phi = 2 * np.pi * (np.arange(width) + 0.5) / width
+    st, ct = np.sin(theta)[:, None, None], np.cos(theta)[:, None, None]
+    cp, sp = np.cos(phi)[None, :, None], np.sin(phi)[None, :, None]
+    return st * (cp * a + sp * b) + ct * up
+
+
+def envmap(
+    sh: np.ndarray,
+    width: int = ENVMAP_SIZE[0],
+    height: int = ENVMAP_SIZE[1],
+    up=None,
+    dtype=np.float32,
+):
+    """Equirectangular radiance map (height, width, 3) `dtype` (float32 default) of SH light
+    (16, 3), negative radiance (ringing of the truncated expansion) clipped to 0 as a display
+    would."""
+    sh = np.asarray(sh, dtype=np.float64)
+    check_shape("sh", sh, (16, 3))
+    d = equirect_directions(width, height, up)
+    return np.maximum(shm.evaluate(sh, d), 0.0).astype(dtype)
+
+
+def envmap_error(
+    est_sh: np.ndarray,
+    true_sh: np.ndarray,
+    width: int = ENVMAP_SIZE[0],
+    height: int = ENVMAP_SIZE[1],
+    up: np.ndarray | None = None,
+) -> float:
+    """DESIGN.md section 2: both environment maps normalised to unit mean (over pixels and
+    channels), then the mean absolute pixel difference. Scale-free (the global albedo x light
+    scale is unobservable). A map with zero mean (no light) is left at zero, so an estimate of no
+    light against any true light scores 1.0."""
+    e = envmap(est_sh, width, height, up, np.float64)
+    t = envmap(true_sh, width, height, up, np.float64)
+    me, mt = e.mean(), t.mean()
+    e = e / me if me > TOL.eval_sh_norm_floor else np.zeros_like(e)
+    t = t / mt if mt > TOL.eval_sh_norm_floor else np.zeros_like(t)
+    return float(np.abs(e - t).mean())
+
+
+def envmap_errors(est_seq: np.ndarray, true_seq: np.ndarray, **kw) -> np.ndarray:
+    """(F, 16, 3) estimated and true lights -> (F,) environment-map errors."""
+    est_seq, true_seq = np.asarray(est_seq), np.asarray(true_seq)
+    check_shape("est_seq", est_seq, (None, 16, 3))
+    _same(est_seq, true_seq, "SH sequences")
+    return np.array([envmap_error(e, t, **kw) for e, t in zip(est_seq, true_seq, strict=True)])
+
+
+# --------------------------------------------------------------------------------------------
+# temporal stability
+
+
+def sh_relative_change(sh_seq: np.ndarray) -> np.ndarray:
+    """(F, 16, 3) lights -> (F-1,) relative change ||l_f - l_{f-1}|| / ||l_{f-1}|| (Frobenius)."""
+    s = np.asarray(sh_seq, dtype=np.float64)
+    check_shape("sh_seq", s, (None, 16, 3))
+    if len(s) < 2:
+        return np.zeros(0)
+    num = np.linalg.norm((s[1:] - s[:-1]).reshape(len(s) - 1, -1), axis=1)
+    den = np.linalg.norm(s[:-1].reshape(len(s) - 1, -1), axis=1)
+    return num / np.maximum(den, TOL.eval_sh_norm_floor)
+
+
+def image_change(prev: np.ndarray, cur: np.ndarray, mask: np.ndarray | None = None) -> float:
+    """Frame-to-frame change of the AR image: mean absolute difference in 8-bit levels over
+    `mask` (None = all pixels)."""
+    d = abs_diff(prev, cur)
+    if mask is not None:
+        mask = np.asarray(mask, dtype=bool)
+        check_shape("mask", mask, d.shape[:2])
+        if not mask.any():
+            return 0.0
+        d = d[mask]
+    return float(d.mean(dtype=np.float64))
+
+
+def sh_intensity(sh_seq: np.ndarray) -> np.ndarray:
+    """(F, 16, 3) -> (F,) luminance of the DC coefficient (proportional to the mean radiance)."""
+    s = np.asarray(sh_seq, dtype=np.float64)
+    check_shape("sh_seq", s, (None, 16, 3))
+    return s[:, 0, :] @ shm.LUMINANCE
+
+
+def light_switches(true_sh: np.ndarray, rel: float = 0.2) -> np.ndarray:
+    """Frame indices f where the true light jumps: relative SH change from f-1 to f above `rel`.
+    (F, 16, 3) -> (S,) int64."""
+    return np.nonzero(sh_relative_change(true_sh) > rel)[0].astype(np.int64) + 1
+
+
+def frames_to_follow(
+    est_sh: np.ndarray,
+    true_sh: np.ndarray,
+    switches: np.ndarray | None = None,
+    dot_tol: float = 0.9,
+    rel_tol: float = 0.2,
+    directional_min: float = 0.1,
+) -> list[int | None]:
+    """For each light switch at frame s: the number of frames after s until the estimate is back
+    within tolerance of the truth (0 = already right at frame s); None when it never gets there
+    before the next switch / the end.
+
+    "Within tolerance": intensity (DC luminance) after removing the unobservable global scale
+    (the median est/true ratio over the frames before the first switch, skipping the first 5 as
+    warm-up when there are enough) within `rel_tol` relative to max(true, 0.25 x pre-switch true),
+    and, where the true light is directional (band-1 magnitude >= `directional_min` x DC), the
+    dominant-direction dot product >= `dot_tol`.
+
+    est_sh, true_sh : (F, 16, 3); switches : (S,) frame indices (default `light_switches`).
+    """
+    est_sh = np.asarray(est_sh, dtype=np.float64)
+    true_sh = np.asarray(true_sh, dtype=np.float64)
+    check_shape("est_sh", est_sh, (None, 16, 3))
+    _same(est_sh, true_sh, "SH sequences")
+    F = len(est_sh)
+    sw = light_switches(true_sh) if switches is None else np.asarray(switches, dtype=np.int64)
+    if len(sw) == 0:
+        return []
+    if np.any((sw < 1) | (sw >= F)) or np.any(np.diff(sw) <= 0):
+        raise ValueError(f"switch frames must be increasing within 1..{F - 1}, got {sw.tolist()}")
+    ie, it = sh_intensity(est_sh), sh_intensity(true_sh)
+    pre = np.arange(min(5, sw[0] // 2), sw[0])
+    ok = it[pre] > TOL.eval_sh_norm_floor
+    if not ok.any():
+        raise ValueError("no lit frames before the first switch to calibrate the scale")
+    scale = float(np.median(ie[pre][ok] / it[pre][ok]))
+    i_ref = float(np.median(it[pre][ok]))
+    de, dt = dominant_directions(est_sh), dominant_directions(true_sh)
+    lt = true_sh @ shm.LUMINANCE
+    band1 = np.linalg.norm(lt[:, 1:4], axis=1)
+    directional = band1 >= directional_min * np.abs(lt[:, 0])
+    err_i = np.abs(ie / max(scale, TOL.eval_sh_norm_floor) - it) / np.maximum(it, 0.25 * i_ref)
+    good = (err_i <= rel_tol) & (~directional | (np.einsum("fi,fi->f", de, dt) >= dot_tol))
+    out: list[int | None] = []
+    ends = list(sw[1:]) + [F]
+    for s, e in zip(sw, ends, strict=True):
+        hit = np.nonzero(good[s:e])[0]
+        out.append(int(hit[0]) if len(hit) else None)
+    return out
+
+
+def pareto_front(times: np.ndarray, qualities: np.ndarray) -> np.ndarray:
+    """Indices of the Pareto-optimal points (lower time and higher quality are better), sorted
+    by time ascending; quality then strictly increases along the front. (P,), (P,) -> (Q,)."""
+    t = np.asarray(times, dtype=np.float64)
+    q = np.asarray(qualities, dtype=np.float64)
+    _same(t, q, "time and quality arrays")
+    order = np.lexsort((-q, t))  # by time, ties: best quality first
+    front, best = [], -np.inf
+    for i in order:
+        if q[i] > best:
+            front.append(int(i))
+            best = q[i]
+    return np.array(front, dtype=np.int64)

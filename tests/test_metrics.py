@@ -1,0 +1,278 @@
+"""Properties of core.metrics: identities, symmetry, scale invariance, known values, bad input."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from core import metrics as M
+from core import sh as shm
+from core.directions import fibonacci_sphere
+
+
+@pytest.fixture
+def img(rng) -> np.ndarray:
+    """A smooth random 120x160 sRGB image (a photo-like texture, not white noise)."""
+    a = rng.integers(0, 256, (120, 160, 3)).astype(np.uint8)
+    return cv2.GaussianBlur(a, (0, 0), 3)
+
+
+def _noisy(img, rng, levels):
+    return np.clip(img.astype(int) + rng.integers(-levels, levels + 1, img.shape), 0, 255).astype(
+        np.uint8
+    )
+
+
+# ---- image differences
+
+
+def test_sad_identity_symmetry_and_known_value(img, rng):
+    other = _noisy(img, rng, 5)
+    assert M.sad(img, img) == 0
+    assert M.sad(img, other) == M.sad(other, img)
+    b = img.copy()
+    b[0, 0, 0] = 255 - b[0, 0, 0] if b[0, 0, 0] < 128 else 0
+    assert M.sad(img, b) == abs(int(img[0, 0, 0]) - int(b[0, 0, 0]))
+
+
+def test_sad_triangle_inequality(img, rng):
+    b, c = _noisy(img, rng, 9), _noisy(img, rng, 9)
+    assert M.sad(img, c) <= M.sad(img, b) + M.sad(b, c)
+
+
+def test_msad_is_median():
+    assert M.msad(np.array([5, 1, 100])) == 5.0
+    with pytest.raises(ValueError):
+        M.msad(np.array([]))
+
+
+def test_quality_range_and_known_values(img):
+    assert M.quality(img, img) == 100.0
+    black = np.zeros_like(img)
+    white = np.full_like(img, 255)
+    assert M.quality(black, white) == pytest.approx(0.0)
+    off = np.clip(img.astype(int) + 51, 0, 255).astype(np.uint8)
+    mask = (img <= 204).all(axis=2)  # no clipping there: exactly 51 levels = 20 %
+    assert M.quality(img, off, mask) == pytest.approx(80.0)
+    assert M.quality(img, off, np.zeros(img.shape[:2], bool)) == 100.0
+
+
+def test_quality_region_is_stricter_than_whole_image(img):
+    """A local change scores lower over its region than over the whole image."""
+    b = img.copy()
+    b[40:60, 40:60] = 0
+    region = np.zeros(img.shape[:2], bool)
+    region[30:70, 30:70] = True
+    assert M.quality(img, b, region) < M.quality(img, b) < 100.0
+
+
+def test_region_mask_contains_dilated_virtual_and_changed_pixels(img):
+    vm = np.zeros(img.shape[:2], bool)
+    vm[50, 50] = True
+    ar1 = img.copy()
+    ar1[10, 10] = img[10, 10] // 2  # a shadow pixel in method 1 only
+    ar2 = img.copy()
+    ar2[100, 150] = 255 - img[100, 150]  # something else in method 2
+    m = M.region_mask(vm, img, (ar1, ar2), radius=3)
+    assert m[47:54, 47:54].all() and not m[46, 50] and not m[50, 54]
+    assert m[10, 10] and m[100, 150]
+    assert m.sum() == 49 + 2
+    # a 1-level rounding difference is not "affected"
+    ar3 = np.clip(img.astype(int) + 1, 0, 255).astype(np.uint8)
+    assert M.region_mask(np.zeros_like(vm), img, (ar3,), radius=0).sum() == 0
+
+
+def test_image_bad_input(img):
+    with pytest.raises(ValueError):
+        M.sad(img, img[:, :-1])
+    with pytest.raises(ValueError):
+        M.sad(img.astype(np.float32), img)
+    with pytest.raises(ValueError):
+        M.quality(img, img, np.ones((3, 3), bool))
+    with pytest.raises(ValueError):
+        M.dilate(np.ones((4, 4), bool), -1)
+
+
+# ---- FLIP
+
+
+def test_flip_identity_and_noise_below_threshold(img, rng):
+    mean, frac = M.flip_stats(img, img)
+    assert mean == 0.0 and frac == 0.0
+    mean, frac = M.flip_stats(img, _noisy(img, rng, 2))
+    assert frac == 0.0, "+-2 levels of noise must stay below the visibility threshold"
+    assert 0 < mean < M.FLIP_THRESHOLD
+
+
+def test_flip_sees_a_shadow_and_masks(img):
+    b = img.copy()
+    b[40:80, 40:80] = (b[40:80, 40:80] * 0.7).astype(np.uint8)
+    region = np.zeros(img.shape[:2], bool)
+    region[40:80, 40:80] = True
+    mean_r, frac_r = M.flip_stats(img, b, region)
+    mean_a, frac_a = M.flip_stats(img, b)
+    assert frac_r > 0.9 and mean_r > M.FLIP_THRESHOLD
+    assert mean_a < mean_r and frac_a < frac_r
+    assert M.flip_stats(img, b, np.zeros_like(region)) == (0.0, 0.0)
+    e = M.flip_map(img, b)
+    assert e.shape == img.shape[:2] and e.dtype == np.float32 and 0 <= e.min() and e.max() <= 1
+
+
+# ---- light
+
+
+def _random_light(rng, n=1):
+    """Plausible lights: ambient + a directional light, projected to SH."""
+    out = []
+    for _ in range(n):
+        d = rng.normal(size=3)
+        amb = np.zeros((16, 3))
+        amb[0] = 0.5 / 0.282095
+        out.append(amb + shm.directional_light(d, rng.uniform(1, 3, 3)))
+    return np.array(out)
+
+
+def test_dominant_directions_match_core_sh(rng):
+    L = _random_light(rng, 5)
+    d = M.dominant_directions(L)
+    for i in range(5):
+        np.testing.assert_allclose(d[i], shm.dominant_direction(L[i]), atol=1e-12)
+    assert np.allclose(M.dominant_directions(np.zeros((1, 16, 3))), 0)
+
+
+def test_dot_stats(rng):
+    d = rng.normal(size=(10, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    assert M.dot_stats(d, d) == pytest.approx((1.0, 0.0))
+    assert M.dot_stats(d, -d) == pytest.approx((-1.0, 0.0))
+    mean, std = M.dot_stats(d, np.roll(d, 1, axis=0))
+    assert -1 <= mean <= 1 and std > 0
+    with pytest.raises(ValueError):
+        M.dot_stats(d, d[:5])
+
+
+def test_equirect_directions_unit_and_up():
+    d = M.equirect_directions(16, 8)
+    assert d.shape == (8, 16, 3)
+    np.testing.assert_allclose(np.linalg.norm(d, axis=2), 1, atol=1e-12)
+    assert (d[0, :, 1] < -0.9).all() and (d[-1, :, 1] > 0.9).all()  # row 0 looks at world -y
+    up = np.array([0.0, 0.0, 1.0])
+    assert (M.equirect_directions(16, 8, up)[0] @ up > 0.9).all()
+    with pytest.raises(ValueError):
+        M.equirect_directions(0, 8)
+
+
+def test_envmap_matches_sh_evaluation(rng):
+    L = _random_light(rng)[0]
+    d = M.equirect_directions(32, 16)
+    np.testing.assert_allclose(
+        M.envmap(L, 32, 16), np.maximum(shm.evaluate(L, d), 0), rtol=1e-5, atol=1e-6
+    )
+
+
+def test_envmap_error_properties(rng):
+    L1, L2 = _random_light(rng, 2)
+    assert M.envmap_error(L1, L1) == 0.0
+    assert M.envmap_error(L1, 3.7 * L1) == pytest.approx(0.0, abs=1e-12)  # scale-free
+    assert M.envmap_error(L1, L2) == pytest.approx(M.envmap_error(L2, L1))
+    assert M.envmap_error(L1, L2) > 0.05
+    assert M.envmap_error(np.zeros((16, 3)), L1) == pytest.approx(1.0)
+
+    # a bigger rotation about "up" gives a bigger error
+    def R(a):
+        return np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+
+    e_small = M.envmap_error(L1, shm.rotate(L1, R(0.2)))
+    e_big = M.envmap_error(L1, shm.rotate(L1, R(1.5)))
+    assert 0 < e_small < e_big
+    errs = M.envmap_errors(np.array([L1, L2]), np.array([L1, L1]))
+    assert errs.shape == (2,) and errs[0] == 0 and errs[1] > 0
+
+
+def test_envmap_error_matches_quadrature_reference(rng):
+    """Fast path (equirect pixels) against an obviously correct reference: unit-mean maps compared
+    on Fibonacci directions with sin-theta-free equal weights differ only by the equirect's area
+    distortion, so both must rank a near and a far light the same way and agree within 50 %."""
+    L1, L2 = _random_light(rng, 2)
+    dirs = fibonacci_sphere(4000).astype(np.float64)
+
+    def ref(a, b):
+        ea, eb = np.maximum(shm.evaluate(a, dirs), 0), np.maximum(shm.evaluate(b, dirs), 0)
+        return np.abs(ea / ea.mean() - eb / eb.mean()).mean()
+
+    near = shm.rotate(
+        L1, np.array([[1, 0, 0], [0, np.cos(0.3), -np.sin(0.3)], [0, np.sin(0.3), np.cos(0.3)]])
+    )
+    assert (M.envmap_error(L1, near) < M.envmap_error(L1, L2)) == (ref(L1, near) < ref(L1, L2))
+    assert M.envmap_error(L1, L2) == pytest.approx(ref(L1, L2), rel=0.5)
+
+
+# ---- temporal
+
+
+def test_sh_relative_change(rng):
+    L = _random_light(rng)[0]
+    seq = np.array([L, L, 1.1 * L, 1.1 * L])
+    np.testing.assert_allclose(M.sh_relative_change(seq), [0.0, 0.1, 0.0], atol=1e-12)
+    assert M.sh_relative_change(seq[:1]).shape == (0,)
+    with pytest.raises(ValueError):
+        M.sh_relative_change(np.zeros((3, 9, 3)))
+
+
+def test_image_change(img):
+    assert M.image_change(img, img) == 0.0
+    b = np.clip(img.astype(int) + 3, 0, 255).astype(np.uint8)
+    mask = (img <= 252).all(axis=2)
+    assert M.image_change(img, b, mask) == pytest.approx(3.0)
+
+
+def _switch_sequence(rng, lag):
+    """30 frames: light on, off at 10, on again at 20; the estimate (scaled by 0.7, the
+    unobservable scale) follows each switch `lag` frames late."""
+    on = _random_light(rng)[0]
+    off = np.zeros((16, 3))
+    off[0] = 0.05 / 0.282095  # a dim ambient remains
+    true = np.array([on] * 10 + [off] * 10 + [on] * 10)
+    est = true.copy()
+    for s in (10, 20):
+        est[s : s + lag] = true[s - 1]
+    return 0.7 * est, true
+
+
+@pytest.mark.parametrize("lag", [0, 1, 4])
+def test_frames_to_follow_counts_the_lag(rng, lag):
+    est, true = _switch_sequence(rng, lag)
+    assert M.light_switches(true).tolist() == [10, 20]
+    assert M.frames_to_follow(est, true) == [lag, lag]
+
+
+def test_frames_to_follow_never_and_none(rng):
+    est, true = _switch_sequence(rng, 0)
+    est[10:20] = est[9]  # never switches off
+    assert M.frames_to_follow(est, true) == [None, 0]
+    assert M.frames_to_follow(true[:10], true[:10]) == []
+    with pytest.raises(ValueError):
+        M.frames_to_follow(est, true, switches=np.array([0]))
+
+
+def test_frames_to_follow_checks_direction(rng):
+    est, true = _switch_sequence(rng, 0)
+    # after switching on again the estimate has the light from the opposite side
+    flipped = est[20:].copy()
+    flipped[:, 1:4] *= -1
+    est[20:] = flipped
+    assert M.frames_to_follow(est, true)[1] is None
+
+
+# ---- Pareto front
+
+
+def test_pareto_front():
+    t = np.array([10, 20, 15, 30, 25, 5])
+    q = np.array([80, 90, 70, 99, 95, 60])
+    f = M.pareto_front(t, q)
+    assert f.tolist() == [5, 0, 1, 4, 3]
+    assert np.all(np.diff(q[f]) > 0) and np.all(np.diff(t[f]) >= 0)
+    # a dominated point never appears
+    assert 2 not in f
