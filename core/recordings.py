@@ -316,7 +316,9 @@ def _read_color_file(path: Path, index: int) -> np.ndarray:
     """-> (H, W, 3) uint8 sRGB (RGB order). 16-bit colour is reduced to 8 bit; grey is expanded."""
     img = cv2.imdecode(_read_bytes(path, "colour", index), cv2.IMREAD_UNCHANGED)
     if img is None or img.size == 0:
-        raise FrameError(f"frame {index}: cannot decode colour image {path} (corrupt or not an image)")
+        raise FrameError(
+            f"frame {index}: cannot decode colour image {path} (corrupt or not an image)"
+        )
     if img.dtype == np.uint16:
         img = (img >> 8).astype(np.uint8)
     elif img.dtype != np.uint8:
@@ -345,7 +347,9 @@ def _read_depth_file(path: Path, index: int) -> np.ndarray:
     else:
         d = cv2.imdecode(_read_bytes(path, "depth", index), cv2.IMREAD_UNCHANGED)
         if d is None or d.size == 0:
-            raise FrameError(f"frame {index}: cannot decode depth image {path} (corrupt or not an image)")
+            raise FrameError(
+                f"frame {index}: cannot decode depth image {path} (corrupt or not an image)"
+            )
     if d.ndim == 3:
         d = d[..., 0]
     if d.ndim != 2:
@@ -385,7 +389,11 @@ def _read_lines(path: Path) -> list[tuple[int, str]]:
     text = path.read_bytes().decode("utf-8", errors="replace")
     lines = text.split("\n")
     lines = lines[:-1]  # the part after the last newline is either "" or a partial line
-    return [(n + 1, s.strip()) for n, s in enumerate(lines) if s.strip() and not s.lstrip().startswith("#")]
+    return [
+        (n + 1, s.strip())
+        for n, s in enumerate(lines)
+        if s.strip() and not s.lstrip().startswith("#")
+    ]
 
 
 def _warn_not_increasing(path: Path, lines: list[int], t: np.ndarray) -> None:
@@ -397,7 +405,8 @@ def _warn_not_increasing(path: Path, lines: list[int], t: np.ndarray) -> None:
     if bad.size:
         j = int(bad[0]) + 1
         warnings.warn(
-            f"{path}:{lines[j]}: timestamp {t[j]!r} does not increase (previous {t[j - 1]!r}); "
+            f"{path}:{lines[j]}: timestamp {float(t[j])!r} does not increase "
+            f"(previous {float(t[j - 1])!r}); "
             f"{bad.size} such line(s), frames kept in file order",
             RecordingWarning,
             stacklevel=4,
@@ -455,7 +464,11 @@ def read_tum_trajectory(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def poses_at(
-    gt_t: np.ndarray, gt_T: np.ndarray, t: np.ndarray, max_dt: float = GT_MAX_DT, max_gap: float = GT_MAX_GAP
+    gt_t: np.ndarray,
+    gt_T: np.ndarray,
+    t: np.ndarray,
+    max_dt: float = GT_MAX_DT,
+    max_gap: float = GT_MAX_GAP,
 ) -> list[np.ndarray | None]:
     """Ground-truth poses at times `t`: exact sample when one is within TIME_MATCH_EPS, else
     interpolated (linear translation, slerp rotation) between bracketing samples at most `max_gap`
@@ -519,7 +532,9 @@ def read_light_json(path: Path) -> dict[int, np.ndarray]:
     for k, v in d["frames"].items():
         a = np.asarray(v, dtype=np.float64)
         if a.shape != (16, 3) or not np.all(np.isfinite(a)):
-            raise FrameError(f"{path}: frame {k}: expected 16 finite [r, g, b] rows, got shape {a.shape}")
+            raise FrameError(
+                f"{path}: frame {k}: expected 16 finite [r, g, b] rows, got shape {a.shape}"
+            )
         out[int(k)] = a
     return out
 
@@ -560,10 +575,16 @@ def read_native(path: Path, intrinsics=None, depth_scale: float | None = None) -
             idx = int(parts[0])
             ts = float(parts[1])
             exp = float(parts[2]) if len(parts) == 3 else None
-            if not np.isfinite(ts) or idx < 0 or (exp is not None and not (np.isfinite(exp) and exp > 0)):
+            if (
+                not np.isfinite(ts)
+                or idx < 0
+                or (exp is not None and not (np.isfinite(exp) and exp > 0))
+            ):
                 raise ValueError
         except ValueError:
-            raise FrameError(f"{idx_p}:{n}: expected 'index timestamp [exposure]', got {s!r}") from None
+            raise FrameError(
+                f"{idx_p}:{n}: expected 'index timestamp [exposure]', got {s!r}"
+            ) from None
         if idx in seen:
             raise FrameError(f"{idx_p}:{n}: frame index {idx} listed twice")
         seen.add(idx)
@@ -583,7 +604,7 @@ def read_native(path: Path, intrinsics=None, depth_scale: float | None = None) -
     gt_p = path / "groundtruth.txt"
     if gt_p.is_file():
         gt_t, gt_T = read_tum_trajectory(gt_p)
-        for e, T in zip(entries, poses_at(gt_t, gt_T, np.array([e.timestamp for e in entries]))):
+        for e, T in zip(entries, poses_at(gt_t, gt_T, np.array([e.timestamp for e in entries])), strict=True):
             e.pose = T
     light_p = path / "light.json"
     if light_p.is_file():
@@ -716,7 +737,9 @@ class RecordingWriter:
         if frame.world_from_camera is not None:
             T = np.asarray(frame.world_from_camera, dtype=np.float64)
             if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-                raise FrameError(f"{self.path}: frame {frame.index}: pose must be a finite (4, 4) matrix")
+                raise FrameError(
+                    f"{self.path}: frame {frame.index}: pose must be a finite (4, 4) matrix"
+                )
             if self._gt is None:
                 self._gt = open(self.path / "groundtruth.txt", "a", encoding="utf-8")
                 self._gt.write("# timestamp tx ty tz qx qy qz qw (world_from_camera)\n")
@@ -730,7 +753,11 @@ class RecordingWriter:
                 raise FrameError(f"{self.path}: frame {frame.index}: light must be finite (16, 3)")
             self._light[str(i)] = [[float(c) for c in row] for row in L]
             doc = {"convention": LIGHT_CONVENTION, "frame": "world", "frames": self._light}
-            _atomic_write(self.path / "light.json", json.dumps(doc, separators=(",", ":")).encode(), self.durable)
+            _atomic_write(
+                self.path / "light.json",
+                json.dumps(doc, separators=(",", ":")).encode(),
+                self.durable,
+            )
         if self.durable:
             _fsync_dir(self.path / "color")
             _fsync_dir(self.path / "depth")
@@ -776,7 +803,9 @@ def detect_format(path: str | Path) -> str:
         raise FrameError(f"{p}: a recording is a folder, this is a file")
     if (p / "meta.json").is_file():
         return "native"
-    if (p / "associations.txt").is_file() or ((p / "rgb.txt").is_file() and (p / "depth.txt").is_file()):
+    if (p / "associations.txt").is_file() or (
+        (p / "rgb.txt").is_file() and (p / "depth.txt").is_file()
+    ):
         return "tum"
     if (p / "color").is_dir() and (p / "depth").is_dir():
         return "redwood"
@@ -787,7 +816,9 @@ def detect_format(path: str | Path) -> str:
     )
 
 
-def open_recording(path: str | Path, intrinsics=None, depth_scale: float | None = None) -> FrameSource:
+def open_recording(
+    path: str | Path, intrinsics=None, depth_scale: float | None = None
+) -> FrameSource:
     """Open a recording folder in any supported layout.
 
     intrinsics : None (from the recording), an `Intrinsics`, or a path to an Open3D JSON file
@@ -822,7 +853,9 @@ def _read_tum_list(path: Path) -> tuple[np.ndarray, list[str], list[int]]:
     return np.array(ts, dtype=np.float64), names, nums
 
 
-def pair_by_timestamp(t_a: np.ndarray, t_b: np.ndarray, max_dt: float = TUM_PAIR_MAX_DT) -> list[tuple[int, int]]:
+def pair_by_timestamp(
+    t_a: np.ndarray, t_b: np.ndarray, max_dt: float = TUM_PAIR_MAX_DT
+) -> list[tuple[int, int]]:
     """One-to-one nearest-timestamp pairs (i, j) with |t_a[i] - t_b[j]| <= max_dt, chosen greedily
     by increasing time difference (as TUM's associate.py), returned in order of i."""
     if len(t_a) == 0 or len(t_b) == 0:
@@ -878,8 +911,13 @@ def read_tum(path: Path, intrinsics=None, depth_scale: float | None = None) -> F
                     f"{assoc_p}:{n}: expected 'timestamp file timestamp file', got {s!r}"
                 ) from None
             fa, fb = parts[1], parts[3]
-            a_is_depth = fa in depth_names or fb in rgb_names or (
-                not (fb in depth_names or fa in rgb_names) and fa.split("/")[0].lower().startswith("depth")
+            a_is_depth = (
+                fa in depth_names
+                or fb in rgb_names
+                or (
+                    not (fb in depth_names or fa in rgb_names)
+                    and fa.split("/")[0].lower().startswith("depth")
+                )
             )
             if a_is_depth:
                 triples.append((tb, fb, fa, n))
@@ -900,7 +938,9 @@ def read_tum(path: Path, intrinsics=None, depth_scale: float | None = None) -> F
         ts_file = assoc_p
     else:
         if rgb is None or dep is None:
-            raise FrameError(f"{path}: TUM layout needs rgb.txt and depth.txt (or associations.txt)")
+            raise FrameError(
+                f"{path}: TUM layout needs rgb.txt and depth.txt (or associations.txt)"
+            )
         pairs = pair_by_timestamp(rgb[0], dep[0])
         triples = [(rgb[0][a], rgb[1][a], dep[1][b], rgb[2][a]) for a, b in pairs]
         self_note = (
@@ -917,7 +957,7 @@ def read_tum(path: Path, intrinsics=None, depth_scale: float | None = None) -> F
     gt_p = path / "groundtruth.txt"
     if gt_p.is_file():
         gt_t, gt_T = read_tum_trajectory(gt_p)
-        for e, T in zip(entries, poses_at(gt_t, gt_T, t)):
+        for e, T in zip(entries, poses_at(gt_t, gt_T, t), strict=True):
             e.pose = T
     rec = FileRecording(path, "tum", entries, K, depth_scale, ksrc)
     rec.notes.append(self_note)
@@ -933,14 +973,18 @@ def read_open3d_log(path: Path) -> dict[int, np.ndarray]:
     rows = [(n, s) for n, s in _read_lines_all(path)]
     out: dict[int, np.ndarray] = {}
     if len(rows) % 5:
-        raise FrameError(f"{path}: {len(rows)} non-blank lines; a .log has 5 per record (header + 4x4)")
+        raise FrameError(
+            f"{path}: {len(rows)} non-blank lines; a .log has 5 per record (header + 4x4)"
+        )
     for r in range(0, len(rows), 5):
         n, head = rows[r]
         try:
             fid = int(head.split()[0])
             M = np.array([[float(v) for v in rows[r + k][1].split()] for k in range(1, 5)])
         except (ValueError, IndexError):
-            raise FrameError(f"{path}:{n}: malformed record (expected 'id id id+1' and 4 rows of 4)") from None
+            raise FrameError(
+                f"{path}:{n}: malformed record (expected 'id id id+1' and 4 rows of 4)"
+            ) from None
         if M.shape != (4, 4) or not np.all(np.isfinite(M)):
             raise FrameError(f"{path}:{n}: record {fid}: matrix is not a finite 4x4")
         out[fid] = M
@@ -950,7 +994,11 @@ def read_open3d_log(path: Path) -> dict[int, np.ndarray]:
 def _read_lines_all(path: Path) -> list[tuple[int, str]]:
     """Like _read_lines but keeps an unterminated last line (files not written by us)."""
     text = path.read_text(errors="replace")
-    return [(n + 1, s.strip()) for n, s in enumerate(text.split("\n")) if s.strip() and not s.lstrip().startswith("#")]
+    return [
+        (n + 1, s.strip())
+        for n, s in enumerate(text.split("\n"))
+        if s.strip() and not s.lstrip().startswith("#")
+    ]
 
 
 def read_redwood(path: Path, intrinsics=None, depth_scale: float | None = None) -> FileRecording:
@@ -959,7 +1007,9 @@ def read_redwood(path: Path, intrinsics=None, depth_scale: float | None = None) 
     poses from trajectory.log (world_from_camera, keyed by frame id = pair number). Timestamps are
     not recorded in this layout: frame i gets i / DEFAULT_FPS seconds (noted in `.notes`)."""
     path = Path(path)
-    K, ksrc = _resolve_intrinsics(intrinsics, [path / "camera_intrinsic.json", path / "intrinsics.json"], path)
+    K, ksrc = _resolve_intrinsics(
+        intrinsics, [path / "camera_intrinsic.json", path / "intrinsics.json"], path
+    )
     depth_scale = 1000.0 if depth_scale is None else float(depth_scale)
     match_p = path / "rgbd.match"
     pairs: list[tuple[Path, Path]] = []
@@ -980,10 +1030,12 @@ def read_redwood(path: Path, intrinsics=None, depth_scale: float | None = None) 
             raise FrameError(
                 f"{path}: no rgbd.match and {len(cs)} colour vs {len(ds)} depth images; cannot pair them"
             )
-        pairs = list(zip(cs, ds))
+        pairs = list(zip(cs, ds, strict=True))
         how = "sorted file names (no rgbd.match)"
     if not pairs:
-        raise FrameError(f"{path}: Open3D/Redwood layout without any image (looked in color/ and depth/)")
+        raise FrameError(
+            f"{path}: Open3D/Redwood layout without any image (looked in color/ and depth/)"
+        )
     entries = [_Entry(k, k / DEFAULT_FPS, c, d) for k, (c, d) in enumerate(pairs)]
     traj_p = path / "trajectory.log"
     if traj_p.is_file():

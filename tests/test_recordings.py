@@ -1,0 +1,602 @@
+"""Recordings: native writer/reader round trip, crash safety (killed writer), TUM and Redwood
+readers on the shared data, and every kind of bad input named in issue 2."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from core.frames import FrameError, Intrinsics, RGBDFrame
+from core.recordings import (
+    DEPTH_SATURATED,
+    FrameSource,
+    RecordingWarning,
+    RecordingWriter,
+    decode_depth,
+    detect_format,
+    open_recording,
+    pair_by_timestamp,
+    pose_to_tum,
+    poses_at,
+    read_open3d_log,
+    tum_to_poses,
+)
+from core.sh import directional_light
+
+ROOT = Path(__file__).resolve().parent.parent
+W, H = 32, 24
+K = Intrinsics(30.0, 30.0, (W - 1) / 2, (H - 1) / 2, W, H)
+
+
+def _pose(i: int) -> np.ndarray:
+    """A rigid world_from_camera that changes with i."""
+    from scipy.spatial.transform import Rotation
+
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec([0.01 * i, 0.2, -0.05 * i]).as_matrix()
+    T[:3, 3] = [0.1 * i, -0.02 * i, 0.5]
+    return T
+
+
+def _frame(i: int, rng: np.random.Generator, w: int = W, h: int = H) -> RGBDFrame:
+    intr = K if (w, h) == (W, H) else Intrinsics(30.0, 30.0, (w - 1) / 2, (h - 1) / 2, w, h)
+    color = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    depth = rng.uniform(0.3, 4.0, (h, w)).astype(np.float32)
+    depth[0, :4] = 0.0  # some invalid pixels
+    return RGBDFrame(
+        color, depth, 10.0 + i / 30.0, intr, i, _pose(i), directional_light([0, -1, 0], [1, 1, 1]) * (i + 1), 1.0 + 0.1 * i
+    )
+
+
+def _write(path: Path, n: int, rng, **kw) -> list[RGBDFrame]:
+    frames = [_frame(i, rng) for i in range(n)]
+    with RecordingWriter(path, K, sensor="test", **kw) as w:
+        for f in frames:
+            w.write(f)
+    return frames
+
+
+@pytest.fixture
+def native(tmp_path, rng):
+    """A 6-frame native recording and the frames written into it."""
+    p = tmp_path / "rec"
+    return p, _write(p, 6, rng, meta={"sequence": "unit"})
+
+
+# ---------------------------------------------------------------------------------------------
+# native round trip
+# ---------------------------------------------------------------------------------------------
+
+
+def test_native_round_trip(native):
+    path, frames = native
+    rec = open_recording(path)
+    assert isinstance(rec, FrameSource)
+    assert rec.format == "native" and len(rec) == 6 and rec.has_poses and rec.has_light
+    assert rec.intrinsics == K
+    np.testing.assert_array_equal(rec.timestamps, [f.timestamp for f in frames])  # repr: exact
+    meta = json.loads((path / "meta.json").read_text())
+    assert meta["depth_scale"] == 1000.0 and meta["sensor"] == "test" and meta["sequence"] == "unit"
+    assert "frames" not in meta and "frame_count" not in meta  # the index is the truth
+    for f, g in zip(frames, rec, strict=True):
+        np.testing.assert_array_equal(g.color, f.color)
+        assert g.depth.dtype == np.float32 and g.depth.shape == (H, W)
+        # uint16 millimetres: quantisation error at most half a unit
+        np.testing.assert_allclose(g.depth, f.depth, atol=0.5 / 1000 + 1e-6)
+        assert np.all(g.depth[0, :4] == 0)
+        np.testing.assert_allclose(g.world_from_camera, f.world_from_camera, atol=1e-12)
+        np.testing.assert_array_equal(g.light, f.light)
+        assert g.exposure == pytest.approx(f.exposure, abs=0)
+        assert g.index == f.index and g.timestamp == f.timestamp
+
+
+def test_writer_refuses_bad_frames(tmp_path, rng):
+    with RecordingWriter(tmp_path / "r", K) as w:
+        w.write(_frame(0, rng))
+        with pytest.raises(FrameError, match="does not increase"):
+            w.write(_frame(0, rng))
+        with pytest.raises(FrameError, match="colour must be"):
+            w.write(_frame(1, rng, w=16, h=12))
+    with pytest.raises(FileExistsError):
+        RecordingWriter(tmp_path / "r", K)
+    with pytest.raises(FrameError, match="focal"):
+        RecordingWriter(tmp_path / "s", Intrinsics(0.0, 1.0, 1.0, 1.0, 4, 4))
+    with pytest.raises(ValueError, match="reserved"):
+        RecordingWriter(tmp_path / "t", K, meta={"intrinsics": 1})
+
+
+def test_writer_depth_out_of_range_stored_invalid(tmp_path, rng):
+    f = _frame(0, rng)
+    f.depth[5, 5] = 70.0  # 70 m * 1000 does not fit uint16
+    with RecordingWriter(tmp_path / "r", K) as w:
+        w.write(f)
+        assert w.clipped == 1
+    raw = cv2.imread(str(tmp_path / "r" / "depth" / "000000.png"), cv2.IMREAD_UNCHANGED)
+    assert raw.dtype == np.uint16 and raw[5, 5] == 0
+
+
+def test_frames_range_loop_and_realtime(native):
+    path, _ = native
+    rec = open_recording(path)
+    assert [f.index for f in rec.frames(start=2, count=3)] == [2, 3, 4]
+    assert [f.index for f in rec.frames(start=4)] == [4, 5]
+    assert [f.index for f in rec.frames(start=5, count=10)] == [5]
+    assert [f.index for f in itertools.islice(rec.frames(start=1, count=2, loop=True), 5)] == [
+        1, 2, 1, 2, 1,
+    ]
+    assert rec[-1].index == 5
+    with pytest.raises(IndexError):
+        rec[6]
+    with pytest.raises(IndexError):
+        list(rec.frames(start=6))
+    # realtime: 4 frames 1/30 s apart take >= 0.1 s; unpaced is not slowed down by the schedule
+    t0 = time.monotonic()
+    n = sum(1 for _ in rec.frames(count=4, realtime=True))
+    dt = time.monotonic() - t0
+    assert n == 4 and dt >= 3 / 30 - 0.005
+
+
+def test_partial_last_index_line_ignored(native):
+    path, frames = native
+    with open(path / "frames.txt", "a") as f:
+        f.write("6 10.2")  # writer killed mid-line; the images do not even exist
+    rec = open_recording(path)
+    assert len(rec) == 6
+
+
+_WRITER = r"""
+import sys, numpy as np
+from core.frames import Intrinsics, RGBDFrame
+from core.recordings import RecordingWriter
+from core.sh import directional_light
+K = Intrinsics(100.0, 100.0, 79.5, 59.5, 160, 120)
+w = RecordingWriter(sys.argv[1], K, sensor="crash-test")
+for i in range(100000):
+    c = np.zeros((120, 160, 3), np.uint8); c[..., 0] = i % 256; c[..., 1] = np.arange(160) % 256
+    d = np.full((120, 160), 0.5 + 0.001 * (i % 1000), np.float32)
+    T = np.eye(4); T[0, 3] = float(i)
+    w.write(RGBDFrame(c, d, i * 0.01, K, i, T, directional_light([0, 0, 1], [1, 1, 1]) * (i + 1)))
+"""
+
+
+@pytest.mark.parametrize("kill_after", [3, 11, 26])
+def test_killed_writer_leaves_readable_recording(tmp_path, kill_after):
+    """SIGKILL a writer mid-loop; every indexed frame must be whole and match what was written."""
+    out = tmp_path / "crash"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _WRITER, str(out)],
+        cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    idx = out / "frames.txt"
+    deadline = time.monotonic() + 60
+    try:
+        while time.monotonic() < deadline:
+            if idx.is_file() and idx.read_bytes().count(b"\n") >= kill_after:
+                break
+            if proc.poll() is not None:
+                pytest.fail(f"writer exited early: {proc.stderr.read().decode()[-2000:]}")
+            time.sleep(0.002)
+        else:
+            pytest.fail("writer too slow")
+        # land the kill at a pseudo-random phase within a frame write
+        time.sleep((kill_after % 7) * 0.0011)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    rec = open_recording(out)
+    assert len(rec) >= kill_after
+    for f in rec:
+        i = f.index
+        assert np.all(f.color[..., 0] == i % 256)
+        np.testing.assert_array_equal(f.color[0, :, 1], np.arange(160) % 256)
+        np.testing.assert_allclose(f.depth, 0.5 + 0.001 * (i % 1000), atol=0.5e-3 + 1e-6)
+        assert f.timestamp == pytest.approx(i * 0.01, abs=1e-12)
+        assert f.world_from_camera[0, 3] == i
+        assert f.light is not None and f.light[0, 0] > 0
+    assert [f.index for f in rec] == list(range(len(rec)))
+
+
+# ---------------------------------------------------------------------------------------------
+# bad input
+# ---------------------------------------------------------------------------------------------
+
+
+def test_corrupt_image_names_file_and_frame(native):
+    path, _ = native
+    bad = path / "color" / "000002.png"
+    data = bad.read_bytes()
+    bad.write_bytes(data[: len(data) // 3])
+    rec = open_recording(path)
+    rec[1]  # others fine
+    with pytest.raises(FrameError, match=r"frame 2.*color/000002\.png"):
+        rec[2]
+    (path / "depth" / "000003.png").write_bytes(b"not a png at all")
+    with pytest.raises(FrameError, match=r"frame 3.*depth/000003\.png"):
+        rec[3]
+
+
+def test_missing_files_skipped_with_one_counting_warning(native):
+    path, _ = native
+    (path / "depth" / "000001.png").unlink()
+    (path / "color" / "000004.png").unlink()
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        rec = open_recording(path)
+    msgs = [str(x.message) for x in w if issubclass(x.category, RecordingWarning)]
+    assert len(msgs) == 1 and "2 listed frame" in msgs[0]
+    assert [f.index for f in rec] == [0, 2, 3, 5]
+    assert rec.skipped == 2
+
+
+def test_all_frames_missing_is_an_error(native):
+    path, _ = native
+    shutil.rmtree(path / "color")
+    with pytest.warns(RecordingWarning), pytest.raises(FrameError, match="no frames"):
+        open_recording(path)
+
+
+def test_colour_and_depth_sizes_differ(native):
+    path, _ = native
+    cv2.imwrite(str(path / "depth" / "000002.png"), np.full((H // 2, W // 2), 1000, np.uint16))
+    rec = open_recording(path)
+    with pytest.raises(FrameError, match=r"frame 2: colour .* is 32x24 but depth .* is 16x12"):
+        rec[2]
+
+
+def test_image_size_differs_from_intrinsics(native):
+    path, _ = native
+    big = Intrinsics(30.0, 30.0, 31.5, 23.5, 64, 48)
+    rec = open_recording(path, intrinsics=big)
+    with pytest.raises(FrameError, match="intrinsics .* are for 64x48"):
+        rec[0]
+
+
+@pytest.mark.parametrize(
+    "matrix, size, msg",
+    [
+        ([0.0, 0, 0, 0, 30.0, 0, 15.5, 11.5, 1], (32, 24), "focal"),
+        ([-5.0, 0, 0, 0, 30.0, 0, 15.5, 11.5, 1], (32, 24), "focal"),
+        ([30.0, 0, 0, 0, 30.0, 0, 80.0, 11.5, 1], (32, 24), "principal point"),
+        ([30.0, 0, 0, 0, 30.0, 0, 15.5, -3.0, 1], (32, 24), "principal point"),
+        ([30.0, 0, 0, 0, float("nan"), 0, 15.5, 11.5, 1], (32, 24), "NaN"),
+    ],
+)
+def test_absurd_intrinsics(native, tmp_path, matrix, size, msg):
+    path, _ = native
+    # in meta.json
+    meta = json.loads((path / "meta.json").read_text())
+    meta["intrinsics"] = {"width": size[0], "height": size[1], "intrinsic_matrix": matrix}
+    (path / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(FrameError, match=f"meta.json.*{msg}"):
+        open_recording(path)
+    # as an --intrinsics FILE override
+    f = tmp_path / "k.json"
+    f.write_text(json.dumps(meta["intrinsics"]))
+    with pytest.raises(FrameError, match=f"k.json.*{msg}"):
+        open_recording(path, intrinsics=f)
+
+
+def test_intrinsics_missing(native, tmp_path, shared_data):
+    path, _ = native
+    meta = json.loads((path / "meta.json").read_text())
+    del meta["intrinsics"]
+    (path / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(FrameError, match="no 'intrinsics'"):
+        open_recording(path)
+    assert open_recording(path, intrinsics=K).intrinsics == K  # the override fixes it
+    tum = _tum_copy(shared_data, tmp_path / "tum", intrinsics=False)
+    with pytest.raises(FrameError, match=r"no intrinsics \(looked for intrinsics.json, camera_intrinsic.json\)"):
+        open_recording(tum)
+    kf = tmp_path / "k.json"
+    Path(kf).write_text(json.dumps(Intrinsics(520.0, 521.0, 320.0, 240.0, 640, 480).to_open3d_json()))
+    assert open_recording(tum, intrinsics=kf).intrinsics.fx == 520.0
+
+
+def test_intrinsics_file_not_json(native, tmp_path):
+    path, _ = native
+    f = tmp_path / "k.json"
+    f.write_text("{nope")
+    with pytest.raises(FrameError, match="k.json: not valid JSON"):
+        open_recording(path, intrinsics=f)
+    with pytest.raises(FrameError, match="not found"):
+        open_recording(path, intrinsics=tmp_path / "absent.json")
+
+
+@pytest.mark.parametrize("scale, likely", [(1.0, "1000"), (1e6, "1000"), (50.0, "1000")])
+def test_implausible_depth_scale_warns_with_likely_scale(native, scale, likely):
+    path, _ = native  # written at 1000 units per metre, median ~2 m
+    with pytest.warns(RecordingWarning, match=rf"median depth .* likely depth scale {likely} "):
+        rec = open_recording(path, depth_scale=scale)
+    assert rec.depth_scale == scale  # warned, not silently changed
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        open_recording(path, depth_scale=1000)
+        open_recording(path)
+
+
+def test_depth_scale_names_5000_for_tum_like_data(native):
+    path, _ = native
+    # rewrite frame 0 depth as 5000 units per metre, median ~0.4 m at 1000 is plausible -> no
+    # warning; at 0.1 m true depth * 5000 = 500 units: 1000 gives 0.5 m (plausible), fine.
+    # Units that only 5000 explains: true 15 m * 5000 = 75000 does not fit; use 10000-unit data:
+    raw = np.full((H, W), 60000, np.uint16)  # 6 m at 10000, 12 m at 5000, 60 m at 1000
+    cv2.imwrite(str(path / "depth" / "000000.png"), raw)
+    with pytest.warns(RecordingWarning, match=r"60 m .* likely depth scale 5000 \(median 12.00 m\)"):
+        open_recording(path)
+
+
+def test_bad_depth_scale_value(native):
+    path, _ = native
+    for s in (0.0, -1.0, float("nan")):
+        with pytest.raises(FrameError, match="depth scale must be a positive number"):
+            open_recording(path, depth_scale=s)
+
+
+def test_decode_depth_invalid_values():
+    raw = np.array([[0, 1000, DEPTH_SATURATED, 30], [25000, 2000, 1, 5000]], np.uint16)
+    d = decode_depth(raw, 1000.0)
+    assert d.dtype == np.float32
+    # 0 invalid, 65535 saturated -> invalid, 0.03 m < 5 cm -> invalid, 25 m > 20 m -> invalid
+    np.testing.assert_array_equal(d, [[0, 1.0, 0, 0], [0, 2.0, 0, 5.0]])
+    f = np.array([[np.nan, np.inf, -np.inf, -1.0, 0.0, 1.5]], np.float32)
+    np.testing.assert_array_equal(decode_depth(f, 1.0), [[0, 0, 0, 0, 0, 1.5]])
+
+
+def test_float_depth_files_npy_and_exr(native):
+    import OpenEXR
+
+    path, frames = native
+    bad = np.full((H, W), 1.25, np.float32)
+    bad[0, 0], bad[0, 1], bad[0, 2], bad[0, 3] = np.nan, np.inf, -2.0, -np.inf
+    (path / "depth" / "000001.png").unlink()
+    np.save(path / "depth" / "000001.npy", bad)
+    (path / "depth" / "000002.png").unlink()
+    hdr = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    with OpenEXR.File(hdr, {"Z": bad}) as f:
+        f.write(str(path / "depth" / "000002.exr"))
+    rec = open_recording(path)
+    for i in (1, 2):
+        d = rec[i].depth
+        assert d.dtype == np.float32 and np.all(np.isfinite(d)) and np.all(d >= 0)
+        np.testing.assert_array_equal(d[0, :4], 0)
+        np.testing.assert_array_equal(d[1:], 1.25)  # float files are metres: no depth scale
+    (path / "depth" / "000002.exr").write_bytes(b"garbage")
+    with pytest.raises(FrameError, match=r"frame 2.*000002\.exr"):
+        rec[2]
+
+
+def test_empty_missing_and_unknown_folders(tmp_path):
+    e = tmp_path / "empty"
+    e.mkdir()
+    for p, msg in [
+        (e, "empty folder: looked for meta.json"),
+        (tmp_path / "nope", "does not exist"),
+    ]:
+        with pytest.raises(FrameError, match=msg) as ei:
+            open_recording(p)
+        assert "\n" not in str(ei.value) and str(p) in str(ei.value)
+    (e / "notes.txt").write_text("hi")
+    with pytest.raises(FrameError, match="no known layout: looked for .*TUM.*Redwood"):
+        detect_format(e)
+    with pytest.raises(FrameError, match="is a file"):
+        open_recording(e / "notes.txt")
+
+
+def test_native_without_frames(tmp_path):
+    RecordingWriter(tmp_path / "r", K).close()
+    with pytest.raises(FrameError, match="no frames listed"):
+        open_recording(tmp_path / "r")
+    (tmp_path / "r" / "frames.txt").unlink()
+    with pytest.raises(FrameError, match="without frames.txt"):
+        open_recording(tmp_path / "r")
+
+
+def test_timestamps_not_increasing_warn_naming_line(native):
+    path, _ = native
+    lines = (path / "frames.txt").read_text().splitlines()
+    i, t = lines[3].split()[:2]
+    lines[3] = f"{i} 5.0"  # backwards
+    (path / "frames.txt").write_text("\n".join(lines) + "\n")
+    with pytest.warns(RecordingWarning, match=r"frames.txt:4: timestamp 5.0 does not increase"):
+        rec = open_recording(path)
+    assert [f.index for f in rec] == list(range(6))  # kept in file order
+    t0 = time.monotonic()
+    assert len(list(rec.frames(count=5, realtime=True))) == 5  # the backward step: no delay
+    assert time.monotonic() - t0 < 2.0
+
+
+def test_malformed_index_lines(native):
+    path, _ = native
+    txt = (path / "frames.txt").read_text()
+    (path / "frames.txt").write_text(txt + "seven 1.0\n")
+    with pytest.raises(FrameError, match=r"frames.txt:7: expected 'index timestamp"):
+        open_recording(path)
+    (path / "frames.txt").write_text(txt + "2 99.0\n")
+    with pytest.raises(FrameError, match="listed twice"):
+        open_recording(path)
+
+
+def test_light_json_bad(native):
+    path, _ = native
+    (path / "light.json").write_text('{"frames": {"0": [[1, 2, 3]]}}')
+    with pytest.raises(FrameError, match=r"light.json: frame 0: expected 16"):
+        open_recording(path)
+
+
+# ---------------------------------------------------------------------------------------------
+# poses
+# ---------------------------------------------------------------------------------------------
+
+
+def test_tum_pose_round_trip(rng):
+    from scipy.spatial.transform import Rotation
+
+    for _ in range(20):
+        T = np.eye(4)
+        T[:3, :3] = Rotation.random(random_state=int(rng.integers(1 << 30))).as_matrix()
+        T[:3, 3] = rng.normal(size=3)
+        np.testing.assert_allclose(tum_to_poses(np.array([pose_to_tum(T)]))[0], T, atol=1e-12)
+
+
+def test_poses_at_interpolates_and_matches():
+    from scipy.spatial.transform import Rotation
+
+    t = np.arange(10) * 0.01  # 100 Hz ground truth
+    T = np.tile(np.eye(4), (10, 1, 1))
+    T[:, :3, 3] = np.stack([t, 2 * t, 0 * t], 1)
+    T[:, :3, :3] = Rotation.from_rotvec(np.outer(t, [0, 0, 1.0])).as_matrix()
+    out = poses_at(t, T, np.array([0.03, 0.035, 0.0905, 0.1, 0.2, -0.5]))
+    np.testing.assert_array_equal(out[0], T[3])  # exact sample
+    np.testing.assert_allclose(out[1][:3, 3], [0.035, 0.07, 0], atol=1e-12)  # interpolated
+    np.testing.assert_allclose(
+        out[1][:3, :3], Rotation.from_rotvec([0, 0, 0.035]).as_matrix(), atol=1e-12
+    )
+    np.testing.assert_array_equal(out[2], T[9])  # 0.5 ms beyond the end: nearest
+    np.testing.assert_array_equal(out[3], T[9])  # 10 ms beyond: nearest within 20 ms
+    assert out[4] is None and out[5] is None
+
+
+def test_pair_by_timestamp_one_to_one(rng):
+    ta = np.sort(rng.uniform(0, 10, 200))
+    tb = np.sort(np.concatenate([ta[::2] + rng.uniform(-0.01, 0.01, 100), rng.uniform(0, 10, 40)]))
+    pairs = pair_by_timestamp(ta, tb)
+    a = [p[0] for p in pairs]
+    b = [p[1] for p in pairs]
+    assert len(set(a)) == len(a) and len(set(b)) == len(b)
+    assert all(abs(ta[i] - tb[j]) <= 0.02 for i, j in pairs)
+    assert len(pairs) >= 100  # every jittered partner is within 10 ms
+
+
+# ---------------------------------------------------------------------------------------------
+# TUM and Redwood
+# ---------------------------------------------------------------------------------------------
+
+
+def _tum_copy(shared: Path, dst: Path, intrinsics: bool = True, associations: bool = True) -> Path:
+    """A TUM folder in tmp whose images are symlinks to the shared data (nothing is copied)."""
+    src = shared / "real_room_tum"
+    dst.mkdir()
+    for d in ("rgb", "depth"):
+        os.symlink(src / d, dst / d)
+    for f in ("rgb.txt", "depth.txt") + (("associations.txt",) if associations else ()):
+        shutil.copy(src / f, dst / f)
+    if intrinsics:
+        shutil.copy(src / "intrinsics.json", dst / "intrinsics.json")
+    return dst
+
+
+def test_tum_real_room(shared_data):
+    src = shared_data / "real_room_tum"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RecordingWarning)
+        rec = open_recording(src)
+    assert rec.format == "tum" and len(rec) == 17 and not rec.has_poses and not rec.has_light
+    assert rec.intrinsics == Intrinsics(525.0, 525.0, 319.5, 239.5, 640, 480)
+    assert any("17 pairs; 1 colour and 1 depth images unpaired" in n for n in rec.notes)
+    assert np.all(np.diff(rec.timestamps) > 0) and rec.timestamps[0] > 1.6e9  # UNIX seconds
+    saw_saturated = False
+    for f in rec:
+        assert f.color.shape == (480, 640, 3) and f.color.dtype == np.uint8
+        assert f.depth.dtype == np.float32 and np.all(np.isfinite(f.depth)) and np.all(f.depth >= 0)
+        raw = cv2.imread(f.meta["depth_file"], cv2.IMREAD_UNCHANGED)
+        assert raw.dtype == np.uint16
+        if (raw == DEPTH_SATURATED).any():
+            saw_saturated = True
+            assert np.all(f.depth[raw == DEPTH_SATURATED] == 0)  # saturated -> invalid
+        assert np.all(f.depth[raw == 0] == 0)
+        ok = (raw > 0) & (raw != DEPTH_SATURATED)
+        np.testing.assert_allclose(f.depth[ok & (f.depth > 0)], raw[ok & (f.depth > 0)] / 5000.0, rtol=1e-6)
+        assert 0.3 < np.median(f.depth[f.depth > 0]) < 5.0  # plausible room distances
+        # the frame's timestamp is the colour image's (file name is the timestamp in this set)
+        assert f.timestamp == pytest.approx(float(Path(f.meta["color_file"]).stem), abs=1e-6)
+    assert saw_saturated
+
+
+def test_tum_nearest_pairing_and_groundtruth(shared_data, tmp_path):
+    d = _tum_copy(shared_data, tmp_path / "tum", associations=False)
+    rec = open_recording(d)
+    # the same 17 pairs as associations.txt (identical timestamps) and the same two left over
+    assert len(rec) == 17 and any("1 colour and 1 depth images unpaired" in n for n in rec.notes)
+    ref = open_recording(shared_data / "real_room_tum")
+    np.testing.assert_array_equal(rec.timestamps, ref.timestamps)
+    # a ground truth at 100 Hz covering part of the frames
+    t0, t1 = rec.timestamps[2], rec.timestamps[10]
+    gt_t = np.arange(t0, t1, 0.01)
+    lines = [f"{float(t)!r} {float(0.1 * (t - t0))!r} 0 0 0 0 0 1" for t in gt_t]
+    (d / "groundtruth.txt").write_text("# ts tx ty tz qx qy qz qw\n" + "\n".join(lines) + "\n")
+    rec = open_recording(d)
+    assert rec.has_poses
+    for i, f in enumerate(rec):
+        if 2 <= i < 10:
+            assert f.world_from_camera[0, 3] == pytest.approx(0.1 * (f.timestamp - t0), abs=1e-9)
+        elif i > 11 or i < 2:
+            assert f.world_from_camera is None
+
+
+def test_tum_association_column_order(shared_data, tmp_path):
+    d = _tum_copy(shared_data, tmp_path / "tum")
+    rows = [ln.split() for ln in (d / "associations.txt").read_text().splitlines() if ln.strip()]
+    # write rgb first (associate.py rgb.txt depth.txt order): the same frames come out
+    (d / "associations.txt").write_text("\n".join(f"{r[2]} {r[3]} {r[0]} {r[1]}" for r in rows) + "\n")
+    rec = open_recording(d)
+    ref = open_recording(shared_data / "real_room_tum")
+    assert [Path(f.meta["color_file"]).name for f in rec] == [
+        Path(f.meta["color_file"]).name for f in ref
+    ]
+
+
+def test_tum_depth_scale_override_warns(shared_data):
+    with pytest.warns(RecordingWarning, match=r"likely depth scale 1000 "):
+        rec = open_recording(shared_data / "real_room_tum", depth_scale=10.0)
+    assert rec.depth_scale == 10.0
+
+
+def test_redwood_sample(shared_data):
+    src = shared_data / "open3d_redwood_sample"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RecordingWarning)
+        rec = open_recording(src)
+    assert rec.format == "redwood" and len(rec) == 5 and rec.has_poses
+    assert rec.intrinsics == Intrinsics(525.0, 525.0, 319.5, 239.5, 640, 480)
+    np.testing.assert_allclose(rec.timestamps, np.arange(5) / 30.0)
+    assert any("i/30 s" in n for n in rec.notes)
+    log = read_open3d_log(src / "trajectory.log")
+    assert sorted(log) == [0, 1, 2, 3, 4]
+    for f in rec:
+        np.testing.assert_array_equal(f.world_from_camera, log[f.index])
+        R = f.world_from_camera[:3, :3]
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-6)
+        assert f.color.shape == (480, 640, 3)
+        v = f.depth[f.depth > 0]
+        assert v.size > 0.5 * f.depth.size and 0.5 < np.median(v) < 5.0
+        assert Path(f.meta["color_file"]).name == f"{f.index:05d}.jpg"
+
+
+def test_redwood_without_match_file(shared_data, tmp_path):
+    src = shared_data / "open3d_redwood_sample"
+    d = tmp_path / "rw"
+    d.mkdir()
+    for x in ("color", "depth"):
+        os.symlink(src / x, d / x)
+    with pytest.raises(FrameError, match=r"no intrinsics \(looked for camera_intrinsic.json"):
+        open_recording(d)
+    rec = open_recording(d, intrinsics=src / "camera_intrinsic.json")
+    assert len(rec) == 5 and not rec.has_poses
+    assert any("sorted file names" in n for n in rec.notes)
