@@ -1,0 +1,321 @@
+"""`probeless live`: the AR desktop window (glfw + moderngl).
+
+glfw is used for the window: it is a thin ctypes wrapper whose wheel carries the library, gives a
+plain GL context that moderngl attaches to (`moderngl.create_context()`), and has key and mouse
+callbacks; moderngl-window would add a resource system we do not need, pyglet its own GL layer.
+
+Keys: 1-6 method presets (RM REG4 REG8 ART1 ART4 ART8), D cycle debug views (AR / side by side /
+sample pattern / shading maps / virtual mask), R reset the reconstruction, SPACE start/stop
+recording, S screenshot, TAB select the next piece, H hide/show the selected piece, arrows move it
+on the floor, Q/E rotate it, ESC quit. Mouse: left click puts the selected piece on the floor
+under the cursor, left drag moves it, right drag rotates it.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from core.config import PRESET_ORDER, Config
+from core.scene_config import load_scene_spec
+
+DEBUG_VIEWS = ("ar", "side-by-side", "samples", "shading", "mask")
+
+_QUAD = """
+#version 330
+#if defined VERTEX_SHADER
+in vec2 in_pos;
+out vec2 uv;
+void main() { uv = vec2(in_pos.x * 0.5 + 0.5, 0.5 - in_pos.y * 0.5); gl_Position = vec4(in_pos, 0.0, 1.0); }
+#elif defined FRAGMENT_SHADER
+uniform sampler2D image;
+in vec2 uv;
+out vec4 colour;
+void main() { colour = vec4(texture(image, uv).rgb, 1.0); }
+#endif
+"""
+
+
+def run_live(cfg: Config, sensor="auto", scene=None, args=None) -> int:
+    """Open the sensor (or a recording path) and run the window."""
+    from core.sensors import SensorError, open_sensor
+
+    p = Path(sensor)
+    if sensor not in ("auto", "openni", "depthai", "realsense") and p.exists():
+        from core.recordings import open_recording
+
+        source = open_recording(p)
+    else:
+        try:
+            source = open_sensor(sensor)
+        except SensorError as e:
+            if sensor == "auto":
+                from app.demo import SAMPLE
+
+                raise SensorError(f"{e}. To try the app without a camera: probeless live --sensor {SAMPLE}") from None
+            raise
+    run_window(cfg, source, scene=scene or "shop", realtime=True, loop=True)
+    return 0
+
+
+class LiveApp:
+    """The window, the pipeline and the input handling. `frame()` runs one iteration."""
+
+    def __init__(self, cfg: Config, source, scene="shop", poses="track", size=None, visible=True):
+        import glfw
+        import moderngl
+
+        from app.pipeline import Pipeline
+
+        if not glfw.init():
+            raise RuntimeError("glfw could not initialise (no display? set DISPLAY or use --headless)")
+        self.glfw = glfw
+        w, h = source.intrinsics.width, source.intrinsics.height
+        self.win_size = size or (w, h)
+        glfw.window_hint(glfw.CONTEXT_VERSION_MAJOR, 3)
+        glfw.window_hint(glfw.CONTEXT_VERSION_MINOR, 3)
+        glfw.window_hint(glfw.OPENGL_PROFILE, glfw.OPENGL_CORE_PROFILE)
+        glfw.window_hint(glfw.VISIBLE, glfw.TRUE if visible else glfw.FALSE)
+        self.window = glfw.create_window(*self.win_size, "probeless-ar", None, None)
+        if not self.window:
+            glfw.terminate()
+            raise RuntimeError("glfw could not open a window with an OpenGL 3.3 core context")
+        glfw.make_context_current(self.window)
+        glfw.swap_interval(0)
+        self.ctx = moderngl.create_context()
+        self.cfg = cfg
+        self.source = source
+        self.pipe = Pipeline(cfg, source.intrinsics, load_scene_spec(scene), poses=poses,
+                             render=True, ctx=self.ctx)
+        vs, fs = (_QUAD.strip().replace("#version 330", f"#version 330\n#define {s}", 1)
+                  for s in ("VERTEX_SHADER", "FRAGMENT_SHADER"))
+        self.prog = self.ctx.program(vertex_shader=vs, fragment_shader=fs)
+        quad = np.array([-1, -1, 1, -1, -1, 1, 1, 1], dtype="f4")
+        self.vao = self.ctx.vertex_array(self.prog, [(self.ctx.buffer(quad), "2f", "in_pos")])
+        self.tex = self.ctx.texture((w, h), 3)
+        self.view = 0
+        self.selected = 0
+        self.recording = None
+        self.last = None
+        self.last_display = None
+        self.fps = None
+        self.screenshots: list[str] = []
+        self._drag = None
+        glfw.set_key_callback(self.window, self._on_key_cb)
+        glfw.set_mouse_button_callback(self.window, self._on_mouse_cb)
+        glfw.set_cursor_pos_callback(self.window, self._on_cursor_cb)
+
+    # ------------------------------------------------------------ input
+    def _on_key_cb(self, window, key, scancode, action, mods):
+        if action in (self.glfw.PRESS, self.glfw.REPEAT):
+            self.on_key(key)
+
+    def on_key(self, key) -> None:
+        g = self.glfw
+        if g.KEY_1 <= key <= g.KEY_6:
+            self.pipe.set_method(PRESET_ORDER[key - g.KEY_1])
+        elif key == g.KEY_D:
+            self.view = (self.view + 1) % len(DEBUG_VIEWS)
+        elif key == g.KEY_R:
+            self.pipe.reset()
+        elif key == g.KEY_S:
+            self.screenshot()
+        elif key == g.KEY_SPACE:
+            self.toggle_recording()
+        elif key == g.KEY_TAB and self.pipe.scene is not None:
+            self.selected = (self.selected + 1) % max(1, len(self.pipe.scene.objects))
+        elif key == g.KEY_H and self._obj() is not None:
+            self._obj().visible = not self._obj().visible
+        elif key in (g.KEY_LEFT, g.KEY_RIGHT, g.KEY_UP, g.KEY_DOWN):
+            d = {g.KEY_LEFT: (-0.05, 0), g.KEY_RIGHT: (0.05, 0), g.KEY_UP: (0, 0.05), g.KEY_DOWN: (0, -0.05)}[key]
+            self.move_selected(*d)
+        elif key in (g.KEY_Q, g.KEY_E):
+            self.rotate_selected(np.radians(10 if key == g.KEY_Q else -10))
+        elif key == g.KEY_ESCAPE:
+            g.set_window_should_close(self.window, True)
+
+    def _obj(self):
+        sc = self.pipe.scene
+        if sc is None or not sc.objects:
+            return None
+        return sc.objects[self.selected % len(sc.objects)]
+
+    def _floor_axes(self):
+        fl = self.pipe.floor
+        if fl is None or self.last is None:
+            return None
+        from core.scene_config import floor_frame
+
+        return floor_frame(fl.normal, np.zeros(3), self.last.world_from_camera)
+
+    def move_selected(self, right: float, forward: float) -> None:
+        o, F = self._obj(), self._floor_axes()
+        if o is None or F is None:
+            return
+        o.world_from_object[:3, 3] += F[:3, 0] * right + F[:3, 2] * forward
+
+    def rotate_selected(self, angle: float) -> None:
+        o = self._obj()
+        if o is None or self.pipe.floor is None:
+            return
+        n = np.asarray(self.pipe.floor.normal, float)
+        K = np.array([[0, -n[2], n[1]], [n[2], 0, -n[0]], [-n[1], n[0], 0]])
+        R = np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+        o.world_from_object[:3, :3] = R @ o.world_from_object[:3, :3]
+
+    def floor_hit(self, x: float, y: float):
+        """World point on the floor under window pixel (x, y), or None."""
+        fl = self.pipe.floor
+        if fl is None or self.last is None:
+            return None
+        intr = self.source.intrinsics
+        u = x * intr.width / self.win_size[0]
+        v = y * intr.height / self.win_size[1]
+        T = self.last.world_from_camera
+        d = T[:3, :3] @ np.array([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, 1.0])
+        c = T[:3, 3]
+        n = np.asarray(fl.normal, float)
+        den = n @ d
+        if abs(den) < 1e-9:
+            return None
+        t = -(n @ c + fl.offset) / den
+        return c + t * d if t > 0 else None
+
+    def place_selected_at(self, x: float, y: float) -> None:
+        o, p = self._obj(), self.floor_hit(x, y)
+        if o is not None and p is not None:
+            o.world_from_object[:3, 3] = p
+
+    def _on_mouse_cb(self, window, button, action, mods):
+        x, y = self.glfw.get_cursor_pos(window)
+        if action == self.glfw.PRESS:
+            self._drag = (button, x, y)
+            if button == self.glfw.MOUSE_BUTTON_LEFT:
+                self.place_selected_at(x, y)
+        else:
+            self._drag = None
+
+    def _on_cursor_cb(self, window, x, y):
+        if self._drag is None:
+            return
+        button, x0, y0 = self._drag
+        if button == self.glfw.MOUSE_BUTTON_LEFT:
+            self.place_selected_at(x, y)
+        elif button == self.glfw.MOUSE_BUTTON_RIGHT:
+            self.rotate_selected((x - x0) * 0.01)
+        self._drag = (button, x, y)
+
+    # ------------------------------------------------------------ actions
+    def screenshot(self, path=None) -> str:
+        import cv2
+
+        path = Path(path or f"out/screenshots/probeless-{time.strftime('%Y%m%d-%H%M%S')}-{len(self.screenshots)}.png")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        w, h = self.glfw.get_framebuffer_size(self.window)
+        raw = self.ctx.screen.read(components=3)
+        img = np.frombuffer(raw, np.uint8).reshape(h, w, 3)[::-1]
+        cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+        self.screenshots.append(str(path))
+        return str(path)
+
+    def toggle_recording(self) -> None:
+        from core.recordings import RecordingWriter
+
+        if self.recording is None:
+            out = Path(f"out/recordings/live-{time.strftime('%Y%m%d-%H%M%S')}")
+            self.recording = RecordingWriter(out, self.source.intrinsics, sensor="probeless live")
+        else:
+            self.recording.close()
+            self.recording = None
+
+    # ------------------------------------------------------------ loop
+    def display_image(self, res) -> np.ndarray:
+        from app.playback import env_inset, hud
+
+        view = DEBUG_VIEWS[self.view]
+        img = res.ar_image
+        if view == "side-by-side":
+            import cv2
+
+            both = np.concatenate([res.camera_image, res.ar_image], 1)
+            img = cv2.resize(both, (res.ar_image.shape[1], res.ar_image.shape[0] // 2))
+            img = np.concatenate([img, np.zeros_like(img)], 0)
+        elif view == "samples":
+            img = res.camera_image.copy() // 2
+            px = res.transfer.pixels
+            img[px[:, 1], px[:, 0]] = np.where(res.transfer.is_virtual[:, None], [255, 80, 80], [80, 255, 80])
+        elif view == "shading":
+            from core import sh as shm
+
+            T = res.transfer.T_full
+            s = T @ np.asarray(res.light.sh, np.float32)[:, :]
+            img = res.camera_image.copy() // 4
+            px = res.transfer.pixels
+            m = float(np.percentile(s, 99)) or 1.0
+            img[px[:, 1], px[:, 0]] = np.clip(s / m * 255, 0, 255).astype(np.uint8)
+            _ = shm
+        elif view == "mask":
+            img = res.camera_image.copy()
+            img[res.virtual_mask] = [255, 0, 255]
+        fl = self.pipe.floor.normal if self.pipe.floor is not None else None
+        return hud(img, res, f"{self.pipe.method.name} [{view}]", self.fps, env_inset(res.light, 128, fl))
+
+    def frame(self, rgbd) -> None:
+        t0 = time.perf_counter()
+        res = self.pipe.step(rgbd)
+        self.last = res
+        if self.recording is not None:
+            self.recording.write(rgbd)
+        img = self.display_image(res)
+        self.last_display = img
+        self.tex.write(np.ascontiguousarray(img).tobytes())
+        self.ctx.screen.use()
+        w, h = self.glfw.get_framebuffer_size(self.window)
+        self.ctx.viewport = (0, 0, w, h)
+        self.tex.use(0)
+        self.vao.render(mode=5)  # TRIANGLE_STRIP
+        self.glfw.swap_buffers(self.window)
+        self.glfw.poll_events()
+        dt = time.perf_counter() - t0
+        self.fps = 1.0 / dt if self.fps is None else 0.8 * self.fps + 0.2 / dt
+
+    def should_close(self) -> bool:
+        return bool(self.glfw.window_should_close(self.window))
+
+    def close(self) -> None:
+        if self.recording is not None:
+            self.recording.close()
+        self.pipe.close()
+        self.glfw.destroy_window(self.window)
+        self.glfw.terminate()
+
+
+def run_window(cfg: Config, source, scene="shop", start=0, count=None, realtime=True,
+               poses="track", loop=True) -> dict:
+    """Run the window over a frame source until closed (or the frames end without loop)."""
+    from app.playback import summarise
+
+    app = LiveApp(cfg, source, scene=scene or "shop", poses=poses)
+    mss, states = [], []
+    try:
+        frames = source.frames(start=start, count=count, loop=loop, realtime=realtime) \
+            if hasattr(source, "__len__") and _has_len(source) else source.frames()
+        for rgbd in frames:
+            app.frame(rgbd)
+            mss.append(app.last.ms)
+            states.append(app.last.state)
+            if app.should_close():
+                break
+    finally:
+        app.close()
+    return summarise(mss, states, app.last.light if app.last else None,
+                     {"screenshots": ", ".join(app.screenshots) or "none"})
+
+
+def _has_len(source) -> bool:
+    try:
+        return len(source) > 0
+    except TypeError:
+        return False

@@ -1,0 +1,200 @@
+"""The frame loop: read -> track -> integrate -> raycast -> G-buffer -> sample -> estimate -> render.
+
+`Pipeline.step` is the whole per-frame pipeline in one short function; everything else lives in
+the stages (core.reconstruction, core.transfer, core.light, app.render). Usable as a library from a
+user's own loop (see README, "Use it from your own code").
+"""
+
+from __future__ import annotations
+
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from core.config import Config, MethodConfig, get_method
+from core.frames import Intrinsics, RGBDFrame, srgb_to_linear
+from core.scene import VirtualScene, raycast_virtual_buffers
+from core.scene_config import SceneSpec, build_scene, default_spot, floor_frame
+
+#: sRGB uint8 -> linear float32 lookup table (per-sample colour conversion without a full image).
+_SRGB_LUT = srgb_to_linear(np.arange(256, dtype=np.uint8))
+
+STAGES = ("read", "track", "integrate", "raycast", "gbuffer", "rt", "light", "render", "total")
+
+
+@dataclass
+class FrameResult:
+    """What one frame produced. Images (H, W, 3) uint8 sRGB; ms per stage."""
+
+    index: int
+    timestamp: float
+    state: str
+    world_from_camera: np.ndarray
+    light: object
+    transfer: object
+    camera_image: np.ndarray
+    ar_image: np.ndarray | None
+    virtual_mask: np.ndarray
+    maps: object = None
+    ms: dict = field(default_factory=dict)
+
+
+class _Timer:
+    def __init__(self):
+        self.ms: dict[str, float] = {}
+
+    @contextmanager
+    def __call__(self, name: str):
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.ms[name] = self.ms.get(name, 0.0) + (time.perf_counter() - t0) * 1e3
+
+
+class Pipeline:
+    """Probeless AR for one camera stream.
+
+    cfg : the whole configuration (method preset by name in cfg.method)
+    intrinsics : of the colour image (depth registered to it)
+    scene : virtual objects with world poses, or a SceneSpec placed on the floor once found,
+        or None (no virtual objects: light estimation only)
+    poses : "track" (odometry) or "recording" (use frame.world_from_camera)
+    render : build the GL renderer (False: light estimation only, virtual buffers by raycasting)
+    """
+
+    def __init__(self, cfg: Config, intrinsics: Intrinsics, scene: VirtualScene | SceneSpec | None = None,
+                 poses: str = "track", render: bool = True, ctx=None):
+        from core.light import LightEstimator
+        from core.reconstruction import Reconstruction
+        from core.transfer import RadianceTransferSampler
+
+        if poses not in ("track", "recording"):
+            raise ValueError(f"poses must be 'track' or 'recording', got {poses!r}")
+        self.cfg = cfg
+        self.intrinsics = intrinsics
+        self.poses = poses
+        self.method = cfg.method_config
+        self.recon = Reconstruction(cfg.reconstruction, intrinsics)
+        self.sampler = RadianceTransferSampler(self.method, cfg.visibility, cfg.reconstruction.voxel_size)
+        self.estimator = LightEstimator(cfg.light)
+        self.scene_spec = scene if isinstance(scene, SceneSpec) else None
+        self.scene = scene if isinstance(scene, VirtualScene) else None
+        self.floor = None
+        self.renderer = None
+        if render:
+            from app.render import Renderer, create_context
+
+            self.ctx = ctx or create_context(headless=True)
+            self.renderer = Renderer(self.ctx, intrinsics.width, intrinsics.height, cfg.render)
+        self._pending_method: MethodConfig | None = None
+        self.frame_count = 0
+
+    # ---------------------------------------------------------------- the loop
+    def step(self, frame: RGBDFrame) -> FrameResult:
+        """Run the whole pipeline on one frame."""
+        t = _Timer()
+        t0 = time.perf_counter()
+        self._apply_pending_method()
+        pose = frame.world_from_camera if self.poses == "recording" else None
+        tr = self.recon.process(frame, pose=pose)  # track, integrate, raycast
+        t.ms.update({k: tr.ms.get(k, 0.0) for k in ("track", "integrate", "raycast", "mesh")})
+        self._place_scene_once(tr)
+        with t("gbuffer"):
+            vbuf = self._virtual_buffers(tr)
+        with t("rt"):
+            transfer = self.sampler.process(
+                self.frame_count, self.intrinsics, tr.world_from_camera, tr.maps, vbuf,
+                self.recon.mesh(), self._visible_objects(), tsdf=None)
+        with t("light"):
+            light = self._estimate(frame, tr, transfer, vbuf)
+        ar = None
+        if self.renderer is not None:
+            with t("render"):
+                ar = self.renderer.render(frame.color, self._gbuffer, transfer, light, tr.maps)
+        t.ms["total"] = (time.perf_counter() - t0) * 1e3
+        self.frame_count += 1
+        return FrameResult(frame.index, frame.timestamp, tr.state, tr.world_from_camera, light,
+                           transfer, frame.color, ar, vbuf.mask, tr.maps, t.ms)
+
+    # ---------------------------------------------------------------- stages
+    def _visible_objects(self):
+        return self.scene.visible_objects() if self.scene is not None else []
+
+    def _virtual_buffers(self, tr):
+        from core.transfer import VirtualBuffers
+
+        h, w = self.intrinsics.height, self.intrinsics.width
+        self._gbuffer = None
+        if not self._visible_objects():
+            return VirtualBuffers(np.zeros((h, w), np.float32), np.zeros((h, w, 3), np.float32),
+                                  np.zeros((h, w), bool))
+        if self.renderer is not None:
+            gb = self.renderer.gbuffer(self.scene, self.intrinsics, tr.world_from_camera, tr.maps.depth)
+            self._gbuffer = gb
+            return VirtualBuffers(gb.depth, gb.normals, gb.mask, getattr(gb, "material_id", None))
+        d, n, m, mid = raycast_virtual_buffers(self.scene, self.intrinsics, tr.world_from_camera,
+                                               tr.maps.depth)
+        return VirtualBuffers(d, n, m, mid)
+
+    def _estimate(self, frame, tr, transfer, vbuf):
+        real = ~transfer.is_virtual
+        px = transfer.pixels[real]
+        x, y = px[:, 0], px[:, 1]
+        keep = ~vbuf.mask[y, x]
+        x, y = x[keep], y[keep]
+        idx = np.flatnonzero(real)[keep]
+        colour = _SRGB_LUT[frame.color[y, x]]
+        hint = tr.maps.colors[y, x] if getattr(tr.maps, "colors", None) is not None else None
+        return self.estimator.update(
+            self.frame_count, colour, transfer.T_real[idx], transfer.points[idx],
+            transfer.normals[idx], tr.world_from_camera[:3, 3], exposure=frame.exposure,
+            cluster_hint=hint, lost=tr.state == "lost")
+
+    def _place_scene_once(self, tr):
+        """Put the scene spec's pieces on the floor once the floor is seen."""
+        if self.scene is not None or self.scene_spec is None or tr.state == "lost":
+            return
+        from core.floor import detect_floor
+
+        pts = tr.maps.points[tr.maps.valid]
+        if len(pts) > 20000:
+            pts = pts[:: len(pts) // 20000]
+        floor = detect_floor(pts)
+        if floor is None:
+            return
+        self.floor = floor
+        spot = default_spot(floor.normal, floor.offset, tr.world_from_camera)
+        self.scene = build_scene(self.scene_spec, floor_frame(floor.normal, spot, tr.world_from_camera))
+
+    # ---------------------------------------------------------------- control
+    def set_method(self, method: str | MethodConfig) -> None:
+        """Switch the method preset; takes effect at the next frame."""
+        self._pending_method = get_method(method)
+
+    def _apply_pending_method(self):
+        if self._pending_method is None:
+            return
+        from core.transfer import RadianceTransferSampler
+
+        self.method = self._pending_method
+        self._pending_method = None
+        self.sampler = RadianceTransferSampler(self.method, self.cfg.visibility,
+                                               self.cfg.reconstruction.voxel_size)
+
+    def reset(self) -> None:
+        """Forget the reconstruction, caches and light history (the scene stays)."""
+        from core.light import LightEstimator
+        from core.transfer import RadianceTransferSampler
+
+        self.recon.reset()
+        self.sampler = RadianceTransferSampler(self.method, self.cfg.visibility,
+                                               self.cfg.reconstruction.voxel_size)
+        self.estimator = LightEstimator(self.cfg.light)
+        self.frame_count = 0
+
+    def close(self) -> None:
+        if self.renderer is not None and hasattr(self.renderer, "release"):
+            self.renderer.release()

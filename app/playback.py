@@ -1,0 +1,240 @@
+"""Recorded-session playback (`probeless play`) and light-only estimation (`probeless estimate`)."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from core.config import Config
+from core.scene_config import load_scene_spec
+
+HUD_STATES = {"tracking": (90, 220, 90), "recovered": (230, 200, 60), "lost": (230, 70, 60),
+              "initial": (200, 200, 200)}
+
+
+def _progress(total, desc):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="frame", dynamic_ncols=True)
+
+
+def frame_range(source, start: int, count: int | None) -> int:
+    n = len(source)
+    if start < 0 or start >= n:
+        from app.cli import UserError
+
+        raise UserError(f"--start {start} is outside the recording's {n} frames (0..{n - 1})")
+    return n - start if count is None else max(0, min(count, n - start))
+
+
+def summarise(results_ms: list[dict], states: list[str], light=None, extra=None) -> dict:
+    """Median ms per stage, FPS, tracking states and the final light direction."""
+    keys = sorted({k for m in results_ms for k in m})
+    med = {k: float(np.median([m.get(k, 0.0) for m in results_ms])) for k in keys} if results_ms else {}
+    out = {"frames": len(results_ms)}
+    if "total" in med and med["total"] > 0:
+        out["fps"] = 1000.0 / med["total"]
+    out["median_ms"] = med
+    out["states"] = {s: states.count(s) for s in sorted(set(states))}
+    if light is not None:
+        d = np.asarray(light.dominant_direction, dtype=float)
+        out["dominant_direction"] = "(" + ", ".join(f"{v:+.3f}" for v in d) + ")"
+        out["bands"] = int(light.bands)
+    if extra:
+        out.update(extra)
+    return out
+
+
+def light_record(res) -> dict:
+    """One frame of the estimate JSON (DESIGN.md section 5)."""
+    L = res.light
+    return {
+        "index": int(res.index),
+        "timestamp": float(res.timestamp),
+        "state": res.state,
+        "sh": np.asarray(L.sh, dtype=float).round(6).tolist(),
+        "dominant_direction": np.asarray(L.dominant_direction, dtype=float).round(6).tolist(),
+        "dominant_color": np.asarray(L.dominant_color, dtype=float).round(6).tolist(),
+        "bands": int(L.bands),
+        "fallback": bool(L.fallback),
+        "ms": {k: round(float(v), 3) for k, v in res.ms.items()},
+    }
+
+
+def write_light_json(path, method: str, records: list[dict]) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps({"method": method, "world": "first camera frame", "frames": records}))
+    tmp.replace(path)
+
+
+def write_envmap(sh_coeffs, out_dir, floor_normal=None, stem="envmap") -> list[str]:
+    from core import envmap
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    img = envmap.equirect(np.asarray(sh_coeffs), 256, 128, up=floor_normal)
+    files = [str(out_dir / f"{stem}.exr"), str(out_dir / f"{stem}.png")]
+    envmap.write_exr(files[0], img)
+    envmap.write_png(files[1], img)
+    return files
+
+
+def estimate_recording(source, cfg: Config, out_json="light.json", poses="track", scene=None,
+                       start=0, count=None, envmap_dir=None, progress=True) -> dict:
+    """Light estimation only (no renderer). JSON as in DESIGN.md section 5."""
+    from app.pipeline import Pipeline
+
+    n = frame_range(source, start, count)
+    spec = load_scene_spec(scene) if scene else None
+    pipe = Pipeline(cfg, source.intrinsics, spec, poses=poses, render=False)
+    records, mss, states = [], [], []
+    bar = _progress(n, "estimate") if progress else None
+    res = None
+    for frame in source.frames(start=start, count=n):
+        res = pipe.step(frame)
+        records.append(light_record(res))
+        mss.append(res.ms)
+        states.append(res.state)
+        if bar:
+            bar.update(1)
+            bar.set_postfix(state=res.state, bands=res.light.bands)
+    if bar:
+        bar.close()
+    write_light_json(out_json, cfg.method, records)
+    extra = {"light_json": str(out_json)}
+    if envmap_dir and res is not None:
+        fl = pipe.floor.normal if pipe.floor is not None else None
+        extra["envmap"] = ", ".join(write_envmap(res.light.sh, envmap_dir, fl))
+    return summarise(mss, states, res.light if res else None, extra)
+
+
+def hud(image: np.ndarray, res, method: str, fps: float | None = None, env_inset=None) -> np.ndarray:
+    """Draw the HUD (FPS, per-stage ms, tracking state, preset, bands, light direction, env-map
+    inset) onto a copy of an (H, W, 3) uint8 RGB image."""
+    import cv2
+
+    img = np.ascontiguousarray(image).copy()
+    h, w = img.shape[:2]
+    s = max(0.35, w / 1600)
+    lines = [
+        f"{method}  {fps:.1f} FPS" if fps else method,
+        f"state: {res.state}",
+        f"bands: {res.light.bands}{'  (fallback)' if res.light.fallback else ''}",
+        "ms " + " ".join(f"{k}:{res.ms[k]:.0f}" for k in ("track", "integrate", "raycast", "rt",
+                                                           "light", "render") if k in res.ms),
+    ]
+    y = int(18 * s / 0.4)
+    for i, line in enumerate(lines):
+        col = HUD_STATES.get(res.state, (255, 255, 255)) if i == 1 else (255, 255, 255)
+        cv2.putText(img, line, (6, y), cv2.FONT_HERSHEY_SIMPLEX, s, (0, 0, 0), 3, cv2.LINE_AA)
+        cv2.putText(img, line, (6, y), cv2.FONT_HERSHEY_SIMPLEX, s, col, 1, cv2.LINE_AA)
+        y += int(16 * s / 0.4)
+    if env_inset is not None:
+        eh, ew = env_inset.shape[:2]
+        img[h - eh - 4 : h - 4, w - ew - 4 : w - 4] = env_inset
+        d = np.asarray(res.light.dominant_direction, dtype=float)
+        if np.linalg.norm(d) > 0:
+            # mark the dominant direction on the inset (equirect, up = -y)
+            lon = np.arctan2(d[0], d[2])
+            lat = np.arcsin(np.clip(-d[1], -1, 1))
+            px = int((lon / (2 * np.pi) + 0.5) * (ew - 1)) + w - ew - 4
+            py = int((0.5 - lat / np.pi) * (eh - 1)) + h - eh - 4
+            cv2.circle(img, (px, py), 4, (255, 255, 0), 1, cv2.LINE_AA)
+    return img
+
+
+def env_inset(light, width=128, floor_normal=None) -> np.ndarray:
+    from core import envmap
+    from core.frames import linear_to_srgb8
+
+    e = envmap.equirect(np.asarray(light.sh), width, width // 2, up=floor_normal)
+    m = float(np.percentile(e, 99)) or 1.0
+    return linear_to_srgb8(np.clip(e / m, 0, 1))
+
+
+class FrameSink:
+    """AR frames to PNG (every `png_every`-th and the last) and MP4 (OpenCV VideoWriter)."""
+
+    def __init__(self, out_dir, fps: float = 15.0, png_every: int = 10, side_by_side=False):
+        self.out = Path(out_dir)
+        (self.out / "frames").mkdir(parents=True, exist_ok=True)
+        self.fps, self.png_every, self.sbs = fps, png_every, side_by_side
+        self.video = None
+        self.count = 0
+        self.last = None
+
+    def write(self, res, image):
+        import cv2
+
+        frame = np.concatenate([res.camera_image, image], 1) if self.sbs else image
+        bgr = cv2.cvtColor(frame, cv2.COLOR_RGB2BGR)
+        if self.video is None:
+            h, w = bgr.shape[:2]
+            self.video = cv2.VideoWriter(str(self.out / "ar.mp4"), cv2.VideoWriter_fourcc(*"mp4v"),
+                                         self.fps, (w, h))
+            if not self.video.isOpened():
+                raise RuntimeError(f"OpenCV could not open an MP4 writer at {self.out / 'ar.mp4'}")
+        self.video.write(bgr)
+        if self.count % self.png_every == 0:
+            cv2.imwrite(str(self.out / "frames" / f"{res.index:06d}.png"), bgr)
+        self.last = (res.index, bgr)
+        self.count += 1
+
+    def close(self):
+        import cv2
+
+        if self.last is not None:
+            cv2.imwrite(str(self.out / "frames" / f"{self.last[0]:06d}.png"), self.last[1])
+            cv2.imwrite(str(self.out / "last.png"), self.last[1])
+        if self.video is not None:
+            self.video.release()
+
+
+def play(source, cfg: Config, scene=None, headless=True, out_dir=None, start=0, count=None,
+         realtime=False, poses="track", loop=False, progress=True) -> dict:
+    """Play a recording through the whole pipeline; headless: PNG + MP4 into out_dir."""
+    if not headless:
+        from app.live import run_window
+
+        return run_window(cfg, source, scene=scene, start=start, count=count, realtime=realtime,
+                          poses=poses, loop=loop)
+    from app.pipeline import Pipeline
+
+    n = frame_range(source, start, count)
+    spec = load_scene_spec(scene or "single")
+    pipe = Pipeline(cfg, source.intrinsics, spec, poses=poses, render=True)
+    sink = FrameSink(out_dir, fps=_recorded_fps(source))
+    mss, states, records = [], [], []
+    res = None
+    bar = _progress(n, "play") if progress else None
+    t_start = time.perf_counter()
+    for frame in source.frames(start=start, count=n, realtime=realtime):
+        res = pipe.step(frame)
+        mss.append(res.ms)
+        states.append(res.state)
+        records.append(light_record(res))
+        sink.write(res, res.ar_image)
+        if bar:
+            bar.update(1)
+            bar.set_postfix(state=res.state, ms=f"{res.ms['total']:.0f}")
+    if bar:
+        bar.close()
+    sink.close()
+    write_light_json(Path(out_dir) / "light.json", cfg.method, records)
+    wall = time.perf_counter() - t_start
+    extra = {"out": str(out_dir), "wall_s": wall,
+             "objects": ", ".join(o.name for o in pipe._visible_objects()) or "none (no floor found)"}
+    pipe.close()
+    return summarise(mss, states, res.light if res else None, extra)
+
+
+def _recorded_fps(source) -> float:
+    ts = np.asarray(source.timestamps, dtype=float)
+    if len(ts) > 1 and np.all(np.diff(ts) > 0):
+        return float(np.clip(1.0 / np.median(np.diff(ts)), 1.0, 60.0))
+    return 15.0
