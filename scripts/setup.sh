@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
-# One-time set-up, idempotent: system libraries (apt-get), the virtual environment at .venv/,
+# One-time set-up, idempotent: system libraries (apt-get: Open3D needs libusb, headless GL needs
+# EGL + Mesa, the OpenNI backend libopenni2-0, the window test Xvfb), the virtual environment at .venv/,
 # and the pip packages. Called by `make demo` and `make test`; safe to run again.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 need=()
-for pkg in libusb-1.0-0 libegl1 libgl1-mesa-dri libgomp1 python3-venv; do
+for pkg in libusb-1.0-0 libegl1 libgl1 libgl1-mesa-dri libglx-mesa0 libgomp1 libopenni2-0 xvfb python3-venv; do
   dpkg -s "$pkg" >/dev/null 2>&1 || need+=("$pkg")
 done
 if [ ${#need[@]} -gt 0 ]; then
