@@ -220,6 +220,7 @@ def cmd_estimate(args) -> int:
     from app.playback import estimate_recording
 
     cfg = load_cfg(args)
+    _check_scene(args)
     src = open_source(args)
     summary = estimate_recording(src, cfg, out_json=args.out, poses=args.poses, scene=args.scene,
                                  start=args.start, count=args.frames, envmap_dir=args.envmap)
@@ -227,10 +228,18 @@ def cmd_estimate(args) -> int:
     return 0
 
 
+def _check_scene(args) -> None:
+    if getattr(args, "scene", None):
+        from core.scene_config import load_scene_spec
+
+        load_scene_spec(args.scene)  # ConfigError naming the file and the known scenes
+
+
 def cmd_play(args) -> int:
     from app.playback import play
 
     cfg = load_cfg(args)
+    _check_scene(args)
     src = open_source(args)
     headless = args.headless or not has_display()
     out = args.out or (f"out/play/{Path(args.recording).name}" if headless else None)
