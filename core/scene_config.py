@@ -7,11 +7,11 @@ where the first view's optical axis meets the floor, or at an explicit `world_fr
 
 from __future__ import annotations
 
+import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import tomllib
 
 from core.config import CONFIG_DIR, ConfigError
 from core.furniture import CATALOGUE
