@@ -8,13 +8,13 @@ value is a `ConfigError` naming the key and the file. Every field states its uni
 from __future__ import annotations
 
 import dataclasses
+import math
+import tomllib
 import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-
-import tomllib
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG_DIR = ROOT / "config"
@@ -232,7 +232,8 @@ def _type_ok(tp: Any, v: Any) -> tuple[bool, Any]:
     if tp is int:
         return isinstance(v, int) and not isinstance(v, bool), v
     if tp is float:
-        return isinstance(v, (int, float)) and not isinstance(v, bool), float(v) if isinstance(v, (int, float)) else v
+        ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+        return ok, float(v) if ok else v
     if tp is str:
         return isinstance(v, str), v
     if origin is tuple:
@@ -288,6 +289,8 @@ def _read_toml(path: Path) -> dict:
         raise ConfigError(f"{path}: config file not found") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML ({e})") from None
+    except OSError as e:  # a folder, no permission, ...
+        raise ConfigError(f"{path}: cannot read config file ({e.strerror})") from None
 
 
 def load_method(path: str | Path) -> MethodConfig:
@@ -362,8 +365,8 @@ def load_config(
     for src, data in layers:
         cfg = _build(Config, data, cfg, src)
         cfg.validate(src)
-    try:
-        get_method(cfg.method)
-    except ConfigError as e:
-        raise ConfigError(f"{layers[-1][0]}: key 'method' {e}") from None
+        try:  # checked per layer so the error names the file that set it
+            get_method(cfg.method)
+        except ConfigError as e:
+            raise ConfigError(f"{src}: key 'method' {e}") from None
     return cfg

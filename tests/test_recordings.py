@@ -56,7 +56,14 @@ def _frame(i: int, rng: np.random.Generator, w: int = W, h: int = H) -> RGBDFram
     depth = rng.uniform(0.3, 4.0, (h, w)).astype(np.float32)
     depth[0, :4] = 0.0  # some invalid pixels
     return RGBDFrame(
-        color, depth, 10.0 + i / 30.0, intr, i, _pose(i), directional_light([0, -1, 0], [1, 1, 1]) * (i + 1), 1.0 + 0.1 * i
+        color,
+        depth,
+        10.0 + i / 30.0,
+        intr,
+        i,
+        _pose(i),
+        directional_light([0, -1, 0], [1, 1, 1]) * (i + 1),
+        1.0 + 0.1 * i,
     )
 
 
@@ -134,7 +141,11 @@ def test_frames_range_loop_and_realtime(native):
     assert [f.index for f in rec.frames(start=4)] == [4, 5]
     assert [f.index for f in rec.frames(start=5, count=10)] == [5]
     assert [f.index for f in itertools.islice(rec.frames(start=1, count=2, loop=True), 5)] == [
-        1, 2, 1, 2, 1,
+        1,
+        2,
+        1,
+        2,
+        1,
     ]
     assert rec[-1].index == 5
     with pytest.raises(IndexError):
@@ -302,10 +313,14 @@ def test_intrinsics_missing(native, tmp_path, shared_data):
         open_recording(path)
     assert open_recording(path, intrinsics=K).intrinsics == K  # the override fixes it
     tum = _tum_copy(shared_data, tmp_path / "tum", intrinsics=False)
-    with pytest.raises(FrameError, match=r"no intrinsics \(looked for intrinsics.json, camera_intrinsic.json\)"):
+    with pytest.raises(
+        FrameError, match=r"no intrinsics \(looked for intrinsics.json, camera_intrinsic.json\)"
+    ):
         open_recording(tum)
     kf = tmp_path / "k.json"
-    Path(kf).write_text(json.dumps(Intrinsics(520.0, 521.0, 320.0, 240.0, 640, 480).to_open3d_json()))
+    Path(kf).write_text(
+        json.dumps(Intrinsics(520.0, 521.0, 320.0, 240.0, 640, 480).to_open3d_json())
+    )
     assert open_recording(tum, intrinsics=kf).intrinsics.fx == 520.0
 
 
@@ -338,7 +353,9 @@ def test_depth_scale_names_5000_for_tum_like_data(native):
     # Units that only 5000 explains: true 15 m * 5000 = 75000 does not fit; use 10000-unit data:
     raw = np.full((H, W), 60000, np.uint16)  # 6 m at 10000, 12 m at 5000, 60 m at 1000
     cv2.imwrite(str(path / "depth" / "000000.png"), raw)
-    with pytest.warns(RecordingWarning, match=r"60 m .* likely depth scale 5000 \(median 12.00 m\)"):
+    with pytest.warns(
+        RecordingWarning, match=r"60 m .* likely depth scale 5000 \(median 12.00 m\)"
+    ):
         open_recording(path)
 
 
@@ -522,7 +539,9 @@ def test_tum_real_room(shared_data):
             assert np.all(f.depth[raw == DEPTH_SATURATED] == 0)  # saturated -> invalid
         assert np.all(f.depth[raw == 0] == 0)
         ok = (raw > 0) & (raw != DEPTH_SATURATED)
-        np.testing.assert_allclose(f.depth[ok & (f.depth > 0)], raw[ok & (f.depth > 0)] / 5000.0, rtol=1e-6)
+        np.testing.assert_allclose(
+            f.depth[ok & (f.depth > 0)], raw[ok & (f.depth > 0)] / 5000.0, rtol=1e-6
+        )
         assert 0.3 < np.median(f.depth[f.depth > 0]) < 5.0  # plausible room distances
         # the frame's timestamp is the colour image's (file name is the timestamp in this set)
         assert f.timestamp == pytest.approx(float(Path(f.meta["color_file"]).stem), abs=1e-6)
@@ -554,7 +573,9 @@ def test_tum_association_column_order(shared_data, tmp_path):
     d = _tum_copy(shared_data, tmp_path / "tum")
     rows = [ln.split() for ln in (d / "associations.txt").read_text().splitlines() if ln.strip()]
     # write rgb first (associate.py rgb.txt depth.txt order): the same frames come out
-    (d / "associations.txt").write_text("\n".join(f"{r[2]} {r[3]} {r[0]} {r[1]}" for r in rows) + "\n")
+    (d / "associations.txt").write_text(
+        "\n".join(f"{r[2]} {r[3]} {r[0]} {r[1]}" for r in rows) + "\n"
+    )
     rec = open_recording(d)
     ref = open_recording(shared_data / "real_room_tum")
     assert [Path(f.meta["color_file"]).name for f in rec] == [
