@@ -125,9 +125,13 @@ class VisibilityConfig:
     unoccluded_fraction: float = 0.05
     #: image cache reprojection depth test threshold, metres.
     cache_depth_threshold: float = 0.02
+    #: world-space visibility-state cache granularity: "voxel" (one flag per voxel) or "block"
+    #: (one flag per 16^3-voxel block); benchmarks/bench_transfer.py measures both.
+    world_cache_cell: str = "voxel"
 
     def validate(self, src: str) -> None:
         _require(self.backend in ("embree", "tsdf"), src, "backend", "must be embree or tsdf")
+        _require(self.world_cache_cell in ("voxel", "block"), src, "world_cache_cell", "must be voxel or block")
         _require(self.normal_offset_voxels >= 0, src, "normal_offset_voxels", "must be >= 0")
         _require(0 <= self.unoccluded_fraction <= 1, src, "unoccluded_fraction", "must be in [0, 1]")
         _require(self.cache_depth_threshold > 0, src, "cache_depth_threshold", "must be > 0 metres")
@@ -159,6 +163,33 @@ class LightConfig:
     albedo_clusters: int = 8
     #: minimum samples before an estimate is trusted (else neutral fallback, flagged).
     min_samples: int = 64
+    #: albedo clusters: chromaticity radius of a cluster centre, (r, g) chromaticity units.
+    cluster_radius: float = 0.05
+    #: a new albedo cluster needs at least this fraction of a frame's samples.
+    cluster_min_fraction: float = 0.03
+    #: albedo prior weight, relative to the cluster's own data term (0 = free albedo).
+    albedo_prior: float = 0.05
+    #: alternating least-squares iterations (light <-> albedo) per IRLS pass.
+    als_iterations: int = 8
+    #: normal spread 1 - |mean normal| below which a cluster cannot separate albedo from light.
+    min_spread: float = 0.05
+    #: camera gain: "auto" (recorded exposure when given, else estimated), "exposure", "fixed".
+    gain_mode: str = "auto"
+    #: estimated gain changes smaller than this (|log ratio|) are ignored (no random walk).
+    gain_deadband: float = 0.01
+    #: larger per-frame gain jumps (|log ratio|) are read as a light change, not exposure.
+    gain_max_step: float = 0.2
+    #: frames after a (re)start before the gain is estimated.
+    gain_warmup: int = 3
+    #: light-change detection: prediction error > change_ratio x its running level ...
+    change_ratio: float = 3.0
+    #: ... and > this absolute relative error (median |observed - predicted| / predicted).
+    change_abs: float = 0.1
+    #: frames in a row that must exceed the thresholds before the memory is reset.
+    change_confirm: int = 2
+    #: a band is used when the visible normals give it at least this fraction of the information
+    #: of normals covering the whole sphere (mean normalised eigenvalue of its Schur block).
+    band_min_info: float = 0.02
 
     def validate(self, src: str) -> None:
         _require(1 <= self.bands <= 4, src, "bands", f"must be in 1..4, got {self.bands}")
@@ -172,6 +203,24 @@ class LightConfig:
         _require(0 <= self.min_view_cosine < 1, src, "min_view_cosine", "must be in [0, 1)")
         _require(self.albedo_clusters >= 1, src, "albedo_clusters", "must be >= 1")
         _require(self.min_samples >= 1, src, "min_samples", "must be >= 1")
+        _require(self.cluster_radius > 0, src, "cluster_radius", "must be > 0")
+        _require(0 <= self.cluster_min_fraction <= 1, src, "cluster_min_fraction", "must be in [0, 1]")
+        _require(self.albedo_prior >= 0, src, "albedo_prior", "must be >= 0")
+        _require(self.als_iterations >= 1, src, "als_iterations", "must be >= 1")
+        _require(0 <= self.min_spread <= 1, src, "min_spread", "must be in [0, 1]")
+        _require(
+            self.gain_mode in ("auto", "exposure", "fixed"),
+            src,
+            "gain_mode",
+            f"must be auto, exposure or fixed, got {self.gain_mode!r}",
+        )
+        _require(self.gain_deadband >= 0, src, "gain_deadband", "must be >= 0")
+        _require(self.gain_max_step > self.gain_deadband, src, "gain_max_step", "must be > gain_deadband")
+        _require(self.gain_warmup >= 0, src, "gain_warmup", "must be >= 0")
+        _require(self.change_ratio > 1, src, "change_ratio", "must be > 1")
+        _require(self.change_abs > 0, src, "change_abs", "must be > 0")
+        _require(self.change_confirm >= 1, src, "change_confirm", "must be >= 1")
+        _require(self.band_min_info >= 0, src, "band_min_info", "must be >= 0")
 
 
 @dataclass(frozen=True)

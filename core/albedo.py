@@ -1,0 +1,148 @@
+"""Albedo clusters: a persistent set of cluster centres in chromaticity space, updated online.
+
+Chromaticity (r, g) = (R, G) / (R + G + B) of linear RGB is invariant to shading and to a global
+camera gain, so one albedo lit from different directions keeps one chromaticity (under light of one
+colour) and the cluster identities stay consistent from frame to frame and over world space without
+any geometry: a surface seen again maps to the same centre. The key colour is the TSDF's fused
+colour when the caller gives it (`cluster_hint`, consistent in world space), else the observed
+colour. Intensity is deliberately not a key: it is where shading lives, and splitting one albedo by
+its shading would hand the light's directional signal to per-cluster albedos.
+
+Functions and the class work on (M, 3) float64/float32 linear RGB rows that passed the estimator's
+filters (finite, not black).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: histogram bins per chromaticity unit per radius when seeding a new centre (bin = radius).
+_SEED_BIN = 1.0
+
+
+def chromaticity(rgb: np.ndarray) -> np.ndarray:
+    """(M, 3) linear RGB (>= 0) -> (M, 2) float64 chromaticity (r, g); rows with a zero sum -> 1/3."""
+    c = np.maximum(np.asarray(rgb, dtype=np.float64), 0.0)
+    s = c.sum(axis=1)
+    ok = s > 0
+    out = np.full((len(c), 2), 1.0 / 3.0)
+    out[ok] = c[ok, :2] / s[ok, None]
+    return out
+
+
+class AlbedoClusters:
+    """Persistent chromaticity centres (at most `max_clusters`), created from unexplained samples
+    and moved slowly by a capped running mean.
+
+    radius : chromaticity distance within which a sample belongs to a centre (also the minimum
+        spacing of centres); samples up to `assign_factor * radius` from the nearest centre are
+        assigned to it, farther ones are "unclustered" (label -1) and seed new centres.
+    min_fraction : a new centre needs this fraction of the frame's samples (and `min_count`).
+    """
+
+    def __init__(
+        self,
+        max_clusters: int,
+        radius: float = 0.05,
+        min_fraction: float = 0.03,
+        min_count: int = 64,
+        assign_factor: float = 2.0,
+        count_cap: float = 1e6,
+    ):
+        if max_clusters < 1:
+            raise ValueError(f"max_clusters must be >= 1, got {max_clusters}")
+        self.max_clusters = int(max_clusters)
+        self.radius = float(radius)
+        self.min_fraction = float(min_fraction)
+        self.min_count = int(min_count)
+        self.assign_factor = float(assign_factor)
+        self.count_cap = float(count_cap)
+        self.centres = np.zeros((self.max_clusters, 2))
+        self.counts = np.zeros(self.max_clusters)
+        self.n = 0
+
+    def reset(self) -> None:
+        self.centres[:] = 0
+        self.counts[:] = 0
+        self.n = 0
+
+    def _nearest(self, ch: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        d2 = ((ch[:, None, :] - self.centres[None, : self.n, :]) ** 2).sum(-1)
+        k = np.argmin(d2, axis=1)
+        return k, np.sqrt(d2[np.arange(len(ch)), k])
+
+    def assign(self, rgb: np.ndarray, update: bool = True) -> np.ndarray:
+        """(M, 3) key colours -> (M,) int labels in [0, n) or -1 (unclustered). With update=True,
+        centres are created from unexplained samples and moved by the running mean."""
+        m = len(rgb)
+        if m == 0:
+            return np.zeros(0, dtype=np.int64)
+        if self.max_clusters == 1:
+            if update and self.n == 0:
+                self.n = 1
+            self.counts[0] = min(self.count_cap, self.counts[0] + m) if update else self.counts[0]
+            return np.zeros(m, dtype=np.int64)
+        ch = chromaticity(rgb)
+        labels = np.full(m, -1, dtype=np.int64)
+        if self.n:
+            k, d = self._nearest(ch)
+            near = d <= self.assign_factor * self.radius
+            labels[near] = k[near]
+        if update:
+            need = max(self.min_count, int(np.ceil(self.min_fraction * m)))
+            for _ in range(self.max_clusters):
+                if self.n >= self.max_clusters:
+                    break
+                free = labels < 0 if self.n else np.ones(m, dtype=bool)
+                if free.sum() < need:
+                    break
+                c = self._seed(ch[free], need)
+                if c is None:
+                    break
+                self.centres[self.n] = c
+                self.counts[self.n] = 0
+                self.n += 1
+                k, d = self._nearest(ch)
+                near = d <= self.assign_factor * self.radius
+                labels[:] = -1
+                labels[near] = k[near]
+            # capped running mean over the samples well inside each centre
+            if self.n:
+                k, d = self._nearest(ch)
+                inside = d <= self.radius
+                cnt = np.bincount(k[inside], minlength=self.n).astype(np.float64)
+                sx = np.bincount(k[inside], weights=ch[inside, 0], minlength=self.n)
+                sy = np.bincount(k[inside], weights=ch[inside, 1], minlength=self.n)
+                has = cnt > 0
+                old = self.counts[: self.n]
+                tot = old + cnt
+                upd = np.stack([sx, sy], axis=1)
+                cen = self.centres[: self.n]
+                cen[has] = (cen[has] * old[has, None] + upd[has]) / tot[has, None]
+                self.counts[: self.n] = np.minimum(self.count_cap, tot)
+        return labels
+
+    def _seed(self, ch: np.ndarray, need: int) -> np.ndarray | None:
+        """The densest radius-sized chromaticity bin of `ch` as a new centre (mean of the samples
+        within radius of the bin's mean), if it has `need` samples and is at least `radius` from
+        every existing centre."""
+        b = self.radius * _SEED_BIN
+        q = np.floor(ch / b).astype(np.int64)
+        key = q[:, 0] * 1_000_003 + q[:, 1]
+        uniq, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+        order = np.argsort(-cnt)
+        for j in order[:4]:
+            if cnt[j] < max(1, need // 4):
+                return None
+            c = ch[inv == j].mean(axis=0)
+            for _ in range(2):
+                sel = np.linalg.norm(ch - c, axis=1) <= self.radius
+                if not sel.any():
+                    break
+                c = ch[sel].mean(axis=0)
+            if sel.sum() < need:
+                continue
+            if self.n and np.min(np.linalg.norm(self.centres[: self.n] - c, axis=1)) < self.radius:
+                continue
+            return c
+        return None
