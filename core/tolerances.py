@@ -24,6 +24,13 @@ class Tolerances:
     #: evaluation: relative floor of SH norms in relative-change ratios (a dark light would
     #: otherwise turn noise into huge relative changes).
     eval_sh_norm_floor: float = 1e-6
+    #: renderer: a virtual fragment is hidden only when the real raycast depth is nearer by more
+    #: than this, metres (raycast depth noise; keeps objects resting on a real floor visible at
+    #: the contact).
+    render_occlusion_margin: float = 0.005
+    #: renderer: joint-bilateral weight sum (of at most 1 per tap) below which a pixel's upsampled
+    #: shading is "unknown" (no grid sample on the same surface nearby) and a fallback is used.
+    render_upsample_weight_min: float = 1e-3
 
 
 TOL = Tolerances()

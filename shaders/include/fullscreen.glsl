@@ -1,0 +1,11 @@
+// Vertex stage of a full-screen pass: one triangle from gl_VertexID (draw 3 vertices, no buffers).
+#pragma once
+
+#if defined VERTEX_SHADER
+out vec2 v_uv;
+void main() {
+    vec2 p = vec2(float((gl_VertexID << 1) & 2), float(gl_VertexID & 2));
+    v_uv = p;
+    gl_Position = vec4(p * 2.0 - 1.0, 0.0, 1.0);
+}
+#endif
