@@ -1,0 +1,362 @@
+"""Visibility caches of the radiance-transfer sampler.
+
+- `ImageCache` (step 3): one per interleaved direction subset, aligned to the image of the frame
+  that filled it. Stores that frame's pose, the sample pixels (nearest-entry lookup map), camera
+  depth, world point, real/virtual flag and the per-ray flags of its subset. `lookup` reprojects
+  the current frame's points into the cache camera, takes the nearest entry and rejects it when the
+  depth differs by more than a threshold (disocclusion, dynamic change) or the entry was
+  invalidated.
+- `WorldVisibilityCache` (section 3.3): one flag per voxel or per block meaning "no more than a
+  small fraction of the visibility rays is blocked by the real scene here"; flagged real points get
+  the closed-form unoccluded T_real without tracing. Real occluders only: virtual occluders are
+  always traced separately.
+- `CacheValidator`: cache-validation cameras (one overhead over the volume, one following the user)
+  raycast the real mesh whenever it changes and compare with their stored depth (ping-pong); the
+  world points where the surface changed are returned as a `ChangeRegion`, which clears world
+  flags and image-cache entries within ray reach.
+
+Arrays: points (M, 3) float32 world metres; flags (M, n_s) bool.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from core.frames import Intrinsics
+from core.tolerances import TOL
+
+#: cells per block edge for the per-block world cache (Open3D block resolution default).
+BLOCK_VOXELS = 16
+
+
+def _pack(k: np.ndarray) -> np.ndarray:
+    """(M, 3) int64 cell coordinates -> (M,) int64 keys (21 bits per axis, offset for negatives)."""
+    k = k.astype(np.int64) + (1 << 20)
+    return (k[:, 0] << 42) | (k[:, 1] << 21) | k[:, 2]
+
+
+def _cell_keys(points: np.ndarray, cell: float) -> np.ndarray:
+    return _pack(np.floor(np.asarray(points, np.float64) / cell).astype(np.int64))
+
+
+_NEIGH = np.array([[a, b, c] for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)], np.int64)
+
+
+@dataclass
+class ChangeRegion:
+    """World points where the real surface changed, quantised to cells of edge `reach` metres and
+    dilated by one cell: any point within `reach` of a changed point falls in `keys`.
+
+    keys : (K,) int64 sorted unique; reach : metres."""
+
+    keys: np.ndarray
+    reach: float
+
+    @staticmethod
+    def from_points(points: np.ndarray, reach: float) -> ChangeRegion:
+        p = np.asarray(points, np.float64).reshape(-1, 3)
+        p = p[np.isfinite(p).all(axis=1)]
+        if len(p) == 0:
+            return ChangeRegion(np.zeros(0, np.int64), reach)
+        c = np.unique(np.floor(p / reach).astype(np.int64), axis=0)
+        k = (c[:, None, :] + _NEIGH[None]).reshape(-1, 3)
+        return ChangeRegion(np.unique(_pack(k)), reach)
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        """(M,) bool: point lies within `reach` of a changed point (conservative superset)."""
+        p = np.asarray(points, np.float64).reshape(-1, 3)
+        if len(self.keys) == 0 or len(p) == 0:
+            return np.zeros(len(p), bool)
+        ok = np.isfinite(p).all(axis=1)
+        out = np.zeros(len(p), bool)
+        out[ok] = np.isin(_cell_keys(p[ok], self.reach), self.keys)
+        return out
+
+
+def _project(points: np.ndarray, camera_from_world: np.ndarray, intr: Intrinsics):
+    pc = points @ camera_from_world[:3, :3].T + camera_from_world[:3, 3]
+    z = pc[:, 2]
+    ok = np.isfinite(z) & (z > TOL.depth_min_valid)
+    zs = np.where(ok, z, 1.0)
+    u = np.rint(intr.fx * pc[:, 0] / zs + intr.cx)
+    v = np.rint(intr.fy * pc[:, 1] / zs + intr.cy)
+    ok &= (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height)
+    u = np.where(ok, u, 0).astype(np.int64)
+    v = np.where(ok, v, 0).astype(np.int64)
+    return u, v, z.astype(np.float32), ok
+
+
+class ImageCache:
+    """Cache of one direction subset, filled by one frame (see the module docstring).
+
+    subset : (n_s,) int32 direction indices this cache holds.
+    """
+
+    def __init__(self, subset: np.ndarray):
+        self.subset = np.asarray(subset, np.int32)
+        self.filled = False
+        self.frame = -1
+        self.virtual_version = -1
+        self.virtual_bounds = np.zeros((0, 2, 3), np.float32)
+
+    def fill(
+        self,
+        frame: int,
+        intr: Intrinsics,
+        world_from_camera: np.ndarray,
+        index_image: np.ndarray,
+        spacing: int,
+        grid_index: np.ndarray,
+        depth: np.ndarray,
+        points: np.ndarray,
+        is_virtual: np.ndarray,
+        blocked_real: np.ndarray,
+        blocked_virtual: np.ndarray,
+        resolved: np.ndarray,
+        virtual_version: int,
+        virtual_bounds: np.ndarray,
+    ) -> None:
+        """Store one frame's samples.
+
+        index_image : (H, W) int32 sample index per sampled pixel (-1 none); grid_index :
+        (Hg, Wg) int32; spacing : n; depth (M,) f32 camera z; points (M, 3) f32 world;
+        is_virtual (M,) bool; blocked_real / blocked_virtual / resolved : (M, n_s) bool flags of
+        this cache's subset (resolved = the flag is known; False for n·ω <= 0)."""
+        h, w = index_image.shape
+        # nearest entry: every pixel of a grid cell maps to the cell's sample, dense pixels to
+        # themselves.
+        g = np.repeat(np.repeat(grid_index, spacing, axis=0), spacing, axis=1)[:h, :w]
+        lut = np.where(index_image >= 0, index_image, g).astype(np.int32)
+        self.lut = np.ascontiguousarray(lut)
+        self.intr = intr
+        self.world_from_camera = np.asarray(world_from_camera, np.float64).copy()
+        self.camera_from_world = np.linalg.inv(self.world_from_camera).astype(np.float32)
+        self.depth = depth.astype(np.float32, copy=True)
+        self.points = points.astype(np.float32, copy=True)
+        self.is_virtual = is_virtual.copy()
+        self.blocked_real = blocked_real.copy()
+        self.blocked_virtual = blocked_virtual.copy()
+        self.resolved = resolved.copy()
+        self.entry_valid = np.ones(len(depth), bool)
+        self.frame = int(frame)
+        self.virtual_version = int(virtual_version)
+        self.virtual_bounds = np.asarray(virtual_bounds, np.float32).copy()
+        self.filled = True
+
+    def lookup(
+        self, points: np.ndarray, is_virtual: np.ndarray, depth_threshold: float
+    ) -> np.ndarray:
+        """Nearest cache entry of each point, or -1 when rejected.
+
+        points : (M, 3) float32 world; is_virtual : (M,) bool (entries must match);
+        depth_threshold : metres (|z in cache camera - cached depth| must not exceed it).
+        Returns (M,) int64 entry index or -1."""
+        m = len(points)
+        if not self.filled or m == 0:
+            return np.full(m, -1, np.int64)
+        u, v, z, ok = _project(points, self.camera_from_world, self.intr)
+        e = np.where(ok, self.lut[v, u], -1).astype(np.int64)
+        ok &= e >= 0
+        es = np.where(ok, e, 0)
+        ok &= self.entry_valid[es]
+        ok &= np.abs(z - self.depth[es]) <= depth_threshold
+        ok &= self.is_virtual[es] == is_virtual
+        return np.where(ok, e, -1)
+
+    def invalidate(self, region: ChangeRegion) -> int:
+        """Reject the entries whose points lie in `region`. Returns the number invalidated."""
+        if not self.filled or len(region) == 0:
+            return 0
+        hit = region.contains(self.points) & self.entry_valid
+        self.entry_valid &= ~hit
+        return int(hit.sum())
+
+    def invalidate_near_boxes(self, bounds: np.ndarray, reach: float) -> int:
+        """Reject entries within `reach` metres of any (min, max) box of bounds (O, 2, 3)."""
+        if not self.filled or len(bounds) == 0:
+            return 0
+        hit = np.zeros(len(self.points), bool)
+        for lo, hi in np.asarray(bounds, np.float32):
+            d = np.maximum(np.maximum(lo - self.points, self.points - hi), 0.0)
+            hit |= (d * d).sum(axis=1) <= reach * reach
+        hit &= self.entry_valid
+        self.entry_valid &= ~hit
+        return int(hit.sum())
+
+
+class WorldVisibilityCache:
+    """Section 3.3: per-cell "unoccluded by the real scene" flags.
+
+    cell : "voxel" (edge voxel_size) or "block" (edge BLOCK_VOXELS * voxel_size).
+    A cell is flagged when at least one full visibility vector was observed in it with blocked
+    fraction <= `fraction` and none above; an observation above the fraction blocks the cell until
+    a change clears it. Updates are visible from the next `lookup` (the next frame).
+    """
+
+    def __init__(self, voxel_size: float, cell: str = "voxel", fraction: float = 0.05):
+        if cell not in ("voxel", "block"):
+            raise ValueError(f"WorldVisibilityCache: cell must be voxel or block, got {cell!r}")
+        self.cell_kind = cell
+        self.cell = float(voxel_size) * (1 if cell == "voxel" else BLOCK_VOXELS)
+        self.fraction = float(fraction)
+        self.unoccluded = np.zeros(0, np.int64)  # sorted keys with an unoccluded observation
+        self.occluded = np.zeros(0, np.int64)  # sorted keys with an occluded observation
+        self.flagged = np.zeros(0, np.int64)  # unoccluded minus occluded
+
+    def __len__(self) -> int:
+        return len(self.flagged)
+
+    def keys(self, points: np.ndarray) -> np.ndarray:
+        return _cell_keys(points, self.cell)
+
+    def lookup(self, points: np.ndarray) -> np.ndarray:
+        """points : (M, 3) float32 world -> (M,) bool flagged (non-finite points: False)."""
+        p = np.asarray(points, np.float32).reshape(-1, 3)
+        out = np.zeros(len(p), bool)
+        if len(self.flagged) == 0 or len(p) == 0:
+            return out
+        ok = np.isfinite(p).all(axis=1)
+        k = self.keys(p[ok])
+        pos = np.minimum(np.searchsorted(self.flagged, k), len(self.flagged) - 1)
+        out[ok] = self.flagged[pos] == k
+        return out
+
+    def update(self, points: np.ndarray, blocked_fraction: np.ndarray) -> None:
+        """Record observations. points : (M, 3) float32 world real surface points with a full
+        visibility vector; blocked_fraction : (M,) float32 share of their traced (n·ω > 0) real
+        rays that were blocked."""
+        p = np.asarray(points, np.float32).reshape(-1, 3)
+        f = np.asarray(blocked_fraction, np.float32).reshape(-1)
+        ok = np.isfinite(p).all(axis=1) & np.isfinite(f)
+        if not ok.any():
+            return
+        k = self.keys(p[ok])
+        occ = f[ok] > self.fraction
+        self.unoccluded = np.union1d(self.unoccluded, k[~occ])
+        self.occluded = np.union1d(self.occluded, k[occ])
+        self.flagged = np.setdiff1d(self.unoccluded, self.occluded, assume_unique=True)
+
+    def clear(self, region: ChangeRegion) -> int:
+        """Forget all cells whose centre lies in `region` (both observation kinds: a changed
+        surface is re-learnt). Returns the number of flags cleared."""
+        if len(region) == 0:
+            return 0
+        n0 = len(self.flagged)
+
+        def keep(keys):
+            if len(keys) == 0:
+                return keys
+            c = np.stack([(keys >> 42) & 0x1FFFFF, (keys >> 21) & 0x1FFFFF, keys & 0x1FFFFF], 1) - (1 << 20)
+            centres = (c.astype(np.float64) + 0.5) * self.cell
+            # a cell is cleared when any part of it can be in reach: test its centre against the
+            # region grown by half a cell diagonal (the region is already dilated by one cell of
+            # edge `reach`, which covers it while cell <= reach).
+            return keys[~region.contains(centres)]
+
+        self.unoccluded = keep(self.unoccluded)
+        self.occluded = keep(self.occluded)
+        self.flagged = np.setdiff1d(self.unoccluded, self.occluded, assume_unique=True)
+        return n0 - len(self.flagged)
+
+
+def _look_at(eye: np.ndarray, target: np.ndarray, up_hint: np.ndarray) -> np.ndarray:
+    """(4, 4) world_from_camera, OpenCV axes, camera z towards target."""
+    z = target - eye
+    z = z / np.linalg.norm(z)
+    x = np.cross(z, up_hint)
+    if np.linalg.norm(x) < 1e-6:
+        x = np.cross(z, np.array([1.0, 0.0, 0.0]))
+    x = x / np.linalg.norm(x)
+    y = np.cross(z, x)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, eye
+    return T
+
+
+@dataclass
+class _ValidationCamera:
+    intr: Intrinsics
+    world_from_camera: np.ndarray | None = None
+    depth: np.ndarray | None = None  # (H, W) float32, the stored ping-pong buffer
+    points: np.ndarray | None = None  # (H, W, 3) float32 world
+
+
+@dataclass
+class CacheValidator:
+    """Cache-validation cameras (section 3.3).
+
+    overhead : a camera above the real mesh's bounding box looking down (world up = -y, DESIGN.md),
+    placed at the first mesh and re-placed when the box grows; follower : the user's camera at
+    reduced resolution. On every real-mesh change each camera raycasts the new mesh from its stored
+    pose and compares with its stored depth (ping-pong); pixels differing by more than
+    `threshold` metres (or gaining/losing a surface) give the changed world points (old and new).
+    """
+
+    threshold: float = 0.02
+    overhead_size: int = 128
+    follower_scale: float = 0.125
+    overhead: _ValidationCamera | None = None
+    follower: _ValidationCamera | None = None
+    bbox: np.ndarray | None = field(default=None)
+
+    def _place_overhead(self, lo: np.ndarray, hi: np.ndarray) -> _ValidationCamera:
+        c = (lo + hi) / 2.0
+        ext = float(np.max(hi - lo)) * 0.5 + 0.05
+        fov_half = np.deg2rad(35.0)
+        dist = ext / np.tan(fov_half) + (hi[1] - lo[1]) * 0.5
+        eye = c + np.array([0.0, -dist, 0.0])  # up = -y
+        s = self.overhead_size
+        f = (s / 2.0) / np.tan(fov_half)
+        intr = Intrinsics(f, f, (s - 1) / 2.0, (s - 1) / 2.0, s, s)
+        return _ValidationCamera(intr, _look_at(eye, c, np.array([0.0, 0.0, 1.0])))
+
+    def validate(self, render, bounds: tuple[np.ndarray, np.ndarray] | None,
+                 intr: Intrinsics, world_from_camera: np.ndarray) -> np.ndarray:
+        """Compare the stored depth maps with the new mesh.
+
+        render : callable (Intrinsics, world_from_camera) -> dict(depth, points) raycasting the
+        new real mesh; bounds : (lo (3,), hi (3,)) of the new mesh or None (no mesh);
+        intr, world_from_camera : the user camera. Returns changed world points (P, 3) float32."""
+        changed = []
+        cams = []  # (camera, compare with its stored depth)
+        if bounds is not None:
+            lo, hi = (np.asarray(b, np.float64) for b in bounds)
+            grown = self.bbox is not None and (np.any(lo < self.bbox[0] - 0.1) or np.any(hi > self.bbox[1] + 0.1))
+            if self.overhead is None or grown:
+                # a new overhead view has nothing to compare with: it only stores (the follower
+                # still compares, and it sees all surfaces on the first mesh).
+                self.overhead = self._place_overhead(lo, hi)
+                self.bbox = np.stack([lo, hi])
+                cams.append((self.overhead, False))
+            else:
+                cams.append((self.overhead, True))
+        if self.follower is None:
+            self.follower = _ValidationCamera(intr.scaled(self.follower_scale))
+        if self.follower.world_from_camera is None:
+            self.follower.world_from_camera = np.asarray(world_from_camera, np.float64).copy()
+        cams.append((self.follower, True))
+        for cam, compare in cams:
+            r = render(cam.intr, cam.world_from_camera)
+            d_new = r["depth"]
+            p_new = r["points"]
+            if compare:
+                if cam.depth is None:  # first mesh: every surface is new
+                    diff = d_new > 0
+                else:
+                    diff = np.abs(d_new - cam.depth) > self.threshold
+                    diff |= (d_new > 0) != (cam.depth > 0)
+                    changed.append(cam.points[diff & (cam.depth > 0)])
+                changed.append(p_new[diff & (d_new > 0)])
+            cam.depth = d_new
+            cam.points = p_new
+        # the follower moves on to the user's current pose for the next comparison
+        f = self.follower
+        f.world_from_camera = np.asarray(world_from_camera, np.float64).copy()
+        r = render(f.intr, f.world_from_camera)
+        f.depth, f.points = r["depth"], r["points"]
+        return np.concatenate(changed).astype(np.float32) if changed else np.zeros((0, 3), np.float32)

@@ -1,0 +1,365 @@
+"""The radiance-transfer sampler (paper sections 3.1-3.3): per-sample SH transfer vectors
+T_real (real occluders only) and T_full (real + virtual), 16 float32 each.
+
+Per frame (`RadianceTransferSampler.process`):
+1. selection: regular grid every n-th pixel + adaptive dense pixels (core.sampling);
+2. interleaving: frame f traces direction subset f mod k (core.directions.interleaved_subsets);
+3. fusion: the other k-1 subsets come from k image-space caches by reprojection (core.caches),
+   rejected entries are re-traced;
+4. world-space visibility-state cache: flagged real points take the closed-form unoccluded T_real
+   without real rays (virtual rays are still traced when a virtual object is within reach);
+5. projection: T_i = (1/π) Σ_k V_k max(0, n·ω_k) Y_i(ω_k) (4π/N) (DESIGN.md section 2).
+Validation cameras raycast the real mesh when its version changes; changed regions clear world
+flags and cache entries, effective from the next frame.
+
+Timings in `TransferResult.ms`: selection, fusion (cache reprojection + lookup), trace (visibility
+rays), projection (visibility -> SH transfer), cache (cache and world-flag updates), validation,
+total (all of it: the `rt` stage of DESIGN.md section 5).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from core import sh
+from core.caches import ChangeRegion, CacheValidator, ImageCache, WorldVisibilityCache
+from core.config import MethodConfig, VisibilityConfig, get_method
+from core.directions import fibonacci_sphere, interleaved_subsets
+from core.frames import Intrinsics, check_shape
+from core.sampling import Samples, grid_pixels, select_samples
+from core.visibility import VisibilityTester, offset_origins, primary_raycast
+
+
+@dataclass
+class VirtualBuffers:
+    """Virtual-content G-buffer for one frame (DESIGN.md section 6).
+
+    depth : (H, W) float32 camera z metres (0 = no virtual); normals : (H, W, 3) float32 world
+    unit; mask : (H, W) bool virtual visible in front of the real surface; material_id :
+    optional (H, W) int32."""
+
+    depth: np.ndarray
+    normals: np.ndarray
+    mask: np.ndarray
+    material_id: np.ndarray | None = None
+
+    @staticmethod
+    def empty(height: int, width: int) -> VirtualBuffers:
+        return VirtualBuffers(
+            np.zeros((height, width), np.float32),
+            np.zeros((height, width, 3), np.float32),
+            np.zeros((height, width), bool),
+        )
+
+    @staticmethod
+    def from_meshes(virtual_meshes, intr: Intrinsics, world_from_camera: np.ndarray,
+                    real_depth: np.ndarray | None = None) -> VirtualBuffers:
+        """Primary-ray G-buffer of the virtual meshes with Embree (core's stand-in for the GL
+        readback). real_depth : (H, W) float32 camera z (0 = none) for the mask test."""
+        r = primary_raycast([m for m in virtual_meshes if getattr(m, "visible", True)], intr, world_from_camera)
+        mask = r["valid"].copy()
+        if real_depth is not None:
+            rd = np.asarray(real_depth, np.float32)
+            mask &= (rd <= 0) | (r["depth"] < rd)
+        mid = np.where(r["valid"], r["geometry_ids"] + 1, 0).astype(np.int32)
+        return VirtualBuffers(r["depth"], r["normals"], mask, mid)
+
+
+@dataclass
+class TransferResult:
+    """Sampler output for one frame (docs/INTERFACES.md).
+
+    pixels (M, 2) int32 (x, y); is_virtual (M,) bool; points, normals (M, 3) float32 world;
+    T_real, T_full (M, 16) float32; spacing n; grid_shape (Hg, Wg); grid_T_real, grid_T_full
+    (Hg, Wg, 16) float32; grid_valid (Hg, Wg) bool; dense_pixels (D, 2) int32; dense_T_real,
+    dense_T_full (D, 16) float32; rays_traced int; ms dict; stats dict (counters)."""
+
+    pixels: np.ndarray
+    is_virtual: np.ndarray
+    points: np.ndarray
+    normals: np.ndarray
+    T_real: np.ndarray
+    T_full: np.ndarray
+    spacing: int
+    grid_shape: tuple[int, int]
+    grid_T_real: np.ndarray
+    grid_T_full: np.ndarray
+    grid_valid: np.ndarray
+    dense_pixels: np.ndarray
+    dense_T_real: np.ndarray
+    dense_T_full: np.ndarray
+    rays_traced: int
+    ms: dict = field(default_factory=dict)
+    stats: dict = field(default_factory=dict)
+
+
+def transfer_from_visibility(normals: np.ndarray, dirs: np.ndarray, blocked: np.ndarray | None) -> np.ndarray:
+    """T_i = (1/π) Σ_k (1 - blocked_k) max(0, n·ω_k) Y_i(ω_k) (4π/N).
+
+    normals : (M, 3) float32 unit; dirs : (N, 3) float32; blocked : (M, N) bool or None (none
+    blocked). Returns (M, 16) float32."""
+    N = len(dirs)
+    Y = sh.basis(dirs.astype(np.float32))  # (N, 16)
+    cos = np.maximum(normals.astype(np.float32) @ dirs.T.astype(np.float32), 0.0)
+    if blocked is not None:
+        cos = np.where(blocked, 0.0, cos).astype(np.float32)
+    return ((cos @ Y) * np.float32(4.0 / N)).astype(np.float32)
+
+
+def brute_force_transfer(
+    points: np.ndarray, normals: np.ndarray, tester: VisibilityTester, dirs: np.ndarray,
+    max_length: float, voxel_size: float, vis: VisibilityConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Reference: every direction with n·ω > 0 traced for every point, one direction at a time.
+    points, normals : (M, 3) float32 world; dirs : (N, 3). Returns (T_real, T_full) (M, 16) f32."""
+    m = len(points)
+    Y = sh.basis(dirs.astype(np.float32))
+    Tr = np.zeros((m, 16), np.float32)
+    Tf = np.zeros((m, 16), np.float32)
+    org = offset_origins(points, normals, voxel_size, vis)
+    for k, d in enumerate(dirs):
+        c = normals @ d
+        idx = np.flatnonzero(c > 0)
+        if len(idx) == 0:
+            continue
+        br, bv = tester.test(org[idx], np.broadcast_to(d, (len(idx), 3)), max_length)
+        w = c[idx] * np.float32(4.0 / len(dirs))
+        Tr[idx] += np.where(br, 0.0, w)[:, None] * Y[k]
+        Tf[idx] += np.where(br | bv, 0.0, w)[:, None] * Y[k]
+    return Tr, Tf
+
+
+class RadianceTransferSampler:
+    """Stateful per-frame sampler (see module docstring).
+
+    method : MethodConfig or preset name; vis : VisibilityConfig; voxel_size : metres (scales the
+    self-intersection offset and the world-cache cells); tester_mode : VisibilityTester mode."""
+
+    def __init__(self, method: MethodConfig | str, vis: VisibilityConfig | None = None,
+                 voxel_size: float = 0.0075, tester_mode: str = "split"):
+        self.method = get_method(method)
+        self.vis = vis or VisibilityConfig()
+        self.voxel_size = float(voxel_size)
+        self.tester = VisibilityTester(self.vis, mode=tester_mode)
+        self.dirs = fibonacci_sphere(self.method.rays)
+        self.k = self.method.interleave
+        self.subsets = interleaved_subsets(self.method.rays, self.k)
+        self.caches = [ImageCache(s) for s in self.subsets] if self.k > 1 else []
+        self.world = (
+            WorldVisibilityCache(self.voxel_size, self.vis.world_cache_cell, self.vis.unoccluded_fraction)
+            if self.method.world_cache else None
+        )
+        self.validator = CacheValidator(threshold=self.vis.cache_depth_threshold)
+        self._virtual_version = 0
+        self._virtual_bounds = np.zeros((0, 2, 3), np.float32)
+        self._pending_change: tuple[ChangeRegion, int] | None = None
+        self._last_frame: int | None = None
+
+    def reset(self) -> None:
+        self.__init__(self.method, self.vis, self.voxel_size, self.tester.mode)
+
+    # ------------------------------------------------------------------
+    def process(
+        self,
+        frame_index: int,
+        intrinsics: Intrinsics,
+        world_from_camera: np.ndarray,
+        real,
+        virtual: VirtualBuffers | None,
+        real_mesh,
+        virtual_meshes,
+        tsdf=None,
+        real_mesh_version: int | None = None,
+    ) -> TransferResult:
+        """One frame. real : RaycastMaps-like (depth, points, normals, valid); virtual :
+        VirtualBuffers or None (no virtual content); real_mesh : Open3D mesh or None (no mesh yet:
+        nothing real blocks); virtual_meshes : list of core.scene.VirtualMesh; tsdf : TSDFView for
+        the "tsdf" backend; real_mesh_version : the reconstruction's mesh_version (without it the
+        mesh object's identity and size decide when to rebuild)."""
+        t_all = time.perf_counter()
+        ms: dict[str, float] = {}
+        stats: dict[str, int] = {}
+        m = self.method
+        L = float(m.max_ray_length)
+        intr = intrinsics
+        T_wc = np.asarray(world_from_camera, np.float64)
+        check_shape("world_from_camera", T_wc, (4, 4))
+        h, w = intr.height, intr.width
+        if virtual is None:
+            virtual = VirtualBuffers.empty(h, w)
+
+        # scenes --------------------------------------------------------
+        rebuilt = self.tester.set_real_mesh(real_mesh, real_mesh_version)
+        old_bounds = self.tester.virtual_bounds.copy()
+        old_vid = id(self.tester._virt)
+        self.tester.set_virtual_meshes(virtual_meshes)
+        if id(self.tester._virt) != old_vid:
+            self._virtual_version += 1
+            self._virtual_bounds = np.concatenate([old_bounds, self.tester.virtual_bounds])
+        if tsdf is not None:
+            self.tester.set_tsdf(tsdf)
+        # changes seen in an earlier frame take effect now
+        if self._pending_change is not None:
+            region, seen = self._pending_change
+            for c in self.caches:
+                if c.frame < seen:  # entries filled from the change frame on saw the new mesh
+                    stats["cache_invalidated"] = stats.get("cache_invalidated", 0) + c.invalidate(region)
+            if self.world is not None:
+                stats["world_cleared"] = self.world.clear(region)
+            self._pending_change = None
+
+        # 1. selection ---------------------------------------------------
+        t = time.perf_counter()
+        s: Samples = select_samples(m.spacing, m.adaptive, m.dense_dilate, intr, T_wc, real, virtual, self.dirs, L)
+        ms["selection"] = (time.perf_counter() - t) * 1e3
+        M, N = len(s), len(self.dirs)
+        front = (s.normals @ self.dirs.T) > 0  # (M, N)
+        Br = np.zeros((M, N), bool)
+        Bv = np.zeros((M, N), bool)
+        resolved = ~front  # directions not needed count as resolved (never traced)
+        flagged = np.zeros(M, bool)
+        if self.world is not None:
+            flagged = self.world.lookup(s.points) & ~s.is_virtual
+        near_v = self.tester.near_virtual(s.points, L + self.voxel_size * self.vis.normal_offset_voxels)
+        stats["samples"] = M
+        stats["dense"] = len(s.dense_index)
+        stats["world_flagged"] = int(flagged.sum())
+
+        # 3. fusion from the other caches --------------------------------
+        t = time.perf_counter()
+        cur = frame_index % self.k
+        if self.caches:
+            for ci, c in enumerate(self.caches):
+                if ci == cur or not c.filled:
+                    continue
+                if c.virtual_version != self._virtual_version:
+                    c.invalidate_near_boxes(np.concatenate([c.virtual_bounds, self._virtual_bounds]), L)
+                    c.virtual_version = self._virtual_version
+                e = c.lookup(s.points, s.is_virtual, self.vis.cache_depth_threshold)
+                acc = np.flatnonzero(e >= 0)
+                if len(acc) == 0:
+                    continue
+                ea = e[acc]
+                cols = c.subset
+                sub_front = front[np.ix_(acc, cols)]
+                ok = sub_front & c.resolved[ea]
+                Br[np.ix_(acc, cols)] = np.where(ok, c.blocked_real[ea], False)
+                Bv[np.ix_(acc, cols)] = np.where(ok, c.blocked_virtual[ea], False)
+                resolved[np.ix_(acc, cols)] |= ok
+                stats[f"cache{ci}_accepted"] = len(acc)
+        ms["fusion"] = (time.perf_counter() - t) * 1e3
+
+        # 2. + re-trace: the current subset and everything rejected ------
+        t = time.perf_counter()
+        need = ~resolved
+        need_real = need & ~flagged[:, None]
+        need_virt = need & near_v[:, None]
+        org = offset_origins(s.points, s.normals, self.voxel_size, self.vis)
+        rays = 0
+        si, ki = np.nonzero(need_real)
+        if len(si) and self.tester.has_real:
+            br, _ = self.tester.test(org[si], self.dirs[ki], L, real=True, virtual=False)
+            Br[si, ki] = br
+            rays += len(si)
+        si, ki = np.nonzero(need_virt)
+        if len(si) and self.tester.has_virtual:
+            _, bv = self.tester.test(org[si], self.dirs[ki], L, real=False, virtual=True)
+            Bv[si, ki] = bv
+            rays += len(si)
+        Br[flagged] = False
+        ms["trace"] = (time.perf_counter() - t) * 1e3
+
+        # 5. projection ---------------------------------------------------
+        t = time.perf_counter()
+        T_real = transfer_from_visibility(s.normals, self.dirs, Br)
+        T_full = transfer_from_visibility(s.normals, self.dirs, Br | Bv)
+        if flagged.any():
+            closed = sh.unoccluded_transfer(s.normals[flagged]).astype(np.float32)
+            # flagged: closed form minus what virtual occluders block (discrete sum)
+            fv = transfer_from_visibility(s.normals[flagged], self.dirs, ~Bv[flagged])
+            T_real[flagged] = closed
+            T_full[flagged] = closed - fv
+        ms["projection"] = (time.perf_counter() - t) * 1e3
+
+        # cache updates ---------------------------------------------------
+        t = time.perf_counter()
+        if self.caches:
+            cols = self.subsets[cur]
+            self.caches[cur].fill(
+                frame_index, intr, T_wc, s.index_image, s.spacing, s.grid_index, s.depth, s.points,
+                s.is_virtual, Br[:, cols], Bv[:, cols], front[:, cols], self._virtual_version,
+                self.tester.virtual_bounds,
+            )
+        if self.world is not None and self.tester.has_real:  # nothing to learn without a mesh
+            real_s = ~s.is_virtual & ~flagged
+            nf = front[real_s].sum(axis=1)
+            frac = np.where(nf > 0, (Br[real_s] & front[real_s]).sum(axis=1) / np.maximum(nf, 1), 0.0)
+            self.world.update(s.points[real_s], frac.astype(np.float32))
+        ms["cache"] = (time.perf_counter() - t) * 1e3
+
+        # validation cameras (effective from the next frame) --------------
+        t = time.perf_counter()
+        if rebuilt:
+            changed = self._validate(intr, T_wc)
+            if len(changed):
+                self._pending_change = (ChangeRegion.from_points(changed, L + self.voxel_size * 2), frame_index)
+            stats["changed_points"] = len(changed)
+        ms["validation"] = (time.perf_counter() - t) * 1e3
+
+        res = self._assemble(s, T_real, T_full, rays, h, w)
+        ms["total"] = (time.perf_counter() - t_all) * 1e3
+        res.ms = ms
+        res.stats = stats
+        self._last_frame = frame_index
+        return res
+
+    def _validate(self, intr: Intrinsics, T_wc: np.ndarray) -> np.ndarray:
+        sc = self.tester._real.scene
+        v, _ = self.tester._real_arrays
+        bounds = (v.min(axis=0), v.max(axis=0)) if len(v) else None
+
+        def render(ci, pose):
+            return primary_raycast(sc, ci, pose)
+
+        return self.validator.validate(render, bounds, intr, T_wc)
+
+    def _assemble(self, s: Samples, T_real, T_full, rays, h, w) -> TransferResult:
+        n = s.spacing
+        hg, wg = s.grid_index.shape
+        gi = s.grid_index
+        gv = gi >= 0
+        gT_r = np.zeros((hg, wg, 16), np.float32)
+        gT_f = np.zeros((hg, wg, 16), np.float32)
+        gT_r[gv] = T_real[gi[gv]]
+        gT_f[gv] = T_full[gi[gv]]
+        di = s.dense_index
+        return TransferResult(
+            pixels=s.pixels,
+            is_virtual=s.is_virtual,
+            points=s.points,
+            normals=s.normals,
+            T_real=T_real,
+            T_full=T_full,
+            spacing=n,
+            grid_shape=(hg, wg),
+            grid_T_real=gT_r,
+            grid_T_full=gT_f,
+            grid_valid=gv,
+            dense_pixels=s.pixels[di] if len(di) else np.zeros((0, 2), np.int32),
+            dense_T_real=T_real[di] if len(di) else np.zeros((0, 16), np.float32),
+            dense_T_full=T_full[di] if len(di) else np.zeros((0, 16), np.float32),
+            rays_traced=int(rays),
+        )
+
+
+__all__ = [
+    "VirtualBuffers",
+    "TransferResult",
+    "RadianceTransferSampler",
+    "transfer_from_visibility",
+    "brute_force_transfer",
+    "grid_pixels",
+]
