@@ -223,7 +223,10 @@ class FileRecording(FrameSource):
     def _check_depth_scale(self) -> None:
         """Warn when the first frame's median valid depth is implausible, naming a likely scale."""
         e = self._entries[0]
-        raw, is_int = self._read_raw_depth(e)
+        try:
+            raw, is_int = self._read_raw_depth(e)
+        except FrameError:
+            return  # reported when that frame is read
         if not is_int:
             return  # float depth files are metres already
         v = raw[(raw > 0) & (raw != DEPTH_SATURATED)].astype(np.float64)
@@ -604,7 +607,9 @@ def read_native(path: Path, intrinsics=None, depth_scale: float | None = None) -
     gt_p = path / "groundtruth.txt"
     if gt_p.is_file():
         gt_t, gt_T = read_tum_trajectory(gt_p)
-        for e, T in zip(entries, poses_at(gt_t, gt_T, np.array([e.timestamp for e in entries])), strict=True):
+        for e, T in zip(
+            entries, poses_at(gt_t, gt_T, np.array([e.timestamp for e in entries])), strict=True
+        ):
             e.pose = T
     light_p = path / "light.json"
     if light_p.is_file():
@@ -695,7 +700,10 @@ class RecordingWriter:
         _atomic_write(self.path / "meta.json", (json.dumps(m, indent=2) + "\n").encode(), durable)
         self._index = open(self.path / "frames.txt", "a", encoding="utf-8")
         self._gt = None
-        self._light: dict[str, list] = {}
+        self._light: list[str] = []  # '"index":[[r,g,b],...]' per frame with a light
+        self._light_head = (
+            '{"convention":' + json.dumps(LIGHT_CONVENTION) + ',"frame":"world","frames":{'
+        )
         self.count = 0
         self.clipped = 0
         self._last_t: float | None = None
@@ -724,12 +732,13 @@ class RecordingWriter:
             )
         i = self.count
         stem = f"{i:06d}"
-        ok, color_png = cv2.imencode(".png", cv2.cvtColor(frame.color, cv2.COLOR_RGB2BGR))
+        fast = [cv2.IMWRITE_PNG_COMPRESSION, 1]  # 2x faster than 3, ~2 % larger on camera images
+        ok, color_png = cv2.imencode(".png", cv2.cvtColor(frame.color, cv2.COLOR_RGB2BGR), fast)
         d = sanitize_depth(frame.depth) * np.float32(self.depth_scale)
         too_far = d > DEPTH_SATURATED - 1
         self.clipped += int(too_far.sum())
         d[too_far] = 0.0
-        ok2, depth_png = cv2.imencode(".png", np.round(d).astype(np.uint16))
+        ok2, depth_png = cv2.imencode(".png", np.round(d).astype(np.uint16), fast)
         if not (ok and ok2):
             raise FrameError(f"{self.path}: frame {i}: PNG encoding failed")
         _atomic_write(self.path / "color" / f"{stem}.png", color_png.tobytes(), self.durable)
@@ -751,11 +760,11 @@ class RecordingWriter:
             L = np.asarray(frame.light, dtype=np.float64)
             if L.shape != (16, 3) or not np.all(np.isfinite(L)):
                 raise FrameError(f"{self.path}: frame {frame.index}: light must be finite (16, 3)")
-            self._light[str(i)] = [[float(c) for c in row] for row in L]
-            doc = {"convention": LIGHT_CONVENTION, "frame": "world", "frames": self._light}
+            self._light.append(f'"{i}":' + json.dumps([[float(c) for c in row] for row in L]))
+            doc = self._light_head + ",".join(self._light) + "}}"
             _atomic_write(
                 self.path / "light.json",
-                json.dumps(doc, separators=(",", ":")).encode(),
+                doc.encode(),
                 self.durable,
             )
         if self.durable:

@@ -243,6 +243,16 @@ def test_corrupt_image_names_file_and_frame(native):
         rec[3]
 
 
+def test_corrupt_first_frame_still_opens(native):
+    """The depth-scale check reads frame 0 at open; a corrupt frame 0 is reported when read."""
+    path, _ = native
+    (path / "depth" / "000000.png").write_bytes(b"\x89PNG broken")
+    rec = open_recording(path)
+    assert rec[1].index == 1
+    with pytest.raises(FrameError, match=r"frame 0.*depth/000000\.png"):
+        rec[0]
+
+
 def test_missing_files_skipped_with_one_counting_warning(native):
     path, _ = native
     (path / "depth" / "000001.png").unlink()
