@@ -154,3 +154,176 @@ def test_auto_method_and_pipeline_step():
     best = FRONT[_best_under(60.0)]
     assert (pipe.method.spacing, pipe.method.interleave) == (best.spacing, best.interleave)
     assert pipe.method.adaptive and pipe.method.rays == 81
+
+
+# ---------------------------------------------------------------------------------------------
+# the evaluation on fakes (fast; the real --quick run is below)
+
+
+class _FakeSource:
+    """A still grey room lit from a direction that moves with the sequence; light-switch turns the
+    light off for the middle third."""
+
+    def __init__(self, name, albedo, frames, size, seed):
+        from core import sh as shm
+        from core.frames import Intrinsics
+
+        w, h = size
+        self.intrinsics = Intrinsics(w * 0.8, w * 0.8, (w - 1) / 2, (h - 1) / 2, w, h)
+        self.frames_ = []
+        yy, xx = np.mgrid[0:h, 0:w]
+        base = (60 + 120 * xx / w + 40 * yy / h).astype(np.uint8)
+        for i in range(frames):
+            a = 0.3 * i if name in ("light-move", "both-move") else 0.0
+            light = np.zeros((16, 3))
+            light[0] = 0.3 / 0.282095
+            if not (name == "light-switch" and frames // 3 <= i < 2 * frames // 3):
+                light += shm.directional_light([np.sin(a), -1.0, np.cos(a)], 2.0)
+            self.frames_.append(
+                dict(index=i, color=np.repeat(base[..., None], 3, axis=2), light=light)
+            )
+
+    def __len__(self):
+        return len(self.frames_)
+
+    def __iter__(self):
+        from types import SimpleNamespace
+
+        for f in self.frames_:
+            yield SimpleNamespace(**f)
+
+
+class _FakePipeline:
+    """Renders a virtual square with a shadow whose edge is quantised to the method's spacing n;
+    the light estimate is the truth scaled and lagging k // 2 frames behind (k = interleave)."""
+
+    def __init__(self, cfg, intrinsics, ctx=None):
+        from core.config import get_method
+
+        self.method = get_method(cfg.method)
+        self.hist = []
+
+    def set_method(self, m):
+        from core.config import get_method
+
+        self.method = get_method(m)
+
+    def step(self, frame):
+        from types import SimpleNamespace
+
+        from core import sh as shm
+
+        n, k = self.method.spacing, self.method.interleave
+        self.hist.append(frame.light)
+        est = 0.8 * self.hist[max(0, len(self.hist) - 1 - k // 2)]
+        cam = frame.color
+        h, w = cam.shape[:2]
+        ar = cam.copy()
+        vm = np.zeros((h, w), bool)
+        vm[h // 3 : h // 2, w // 3 : w // 2] = True
+        ar[vm] = 200
+        edge = (w // 2 + 10) // n * n  # blockier with larger n
+        ar[h // 2 : h // 2 + 10, w // 3 : max(edge, w // 3 + 1)] //= 2
+        rays = (
+            int(h * w / n**2 * 81 / k)
+            if self.method.adaptive is False
+            else int((h * w / n**2 + 200) * 81 / k)
+        )
+        light = SimpleNamespace(
+            sh=est, dominant_direction=shm.dominant_direction(est), fallback=False
+        )
+        ms = {"rt": rays / 1e4, "light": 1.0, "total": rays / 1e4 + 5.0}
+        return SimpleNamespace(
+            ar_image=ar,
+            camera_image=cam,
+            virtual_mask=vm,
+            light=light,
+            transfer=SimpleNamespace(rays_traced=rays),
+            ms=ms,
+        )
+
+
+def _check_report(out, res, methods):
+    from app.evaluation import PLOTS
+
+    for f in ("report.md", "results.json", *PLOTS):
+        assert (out / f).is_file() and (out / f).stat().st_size > 0, f
+    pm = res["methods"]
+    assert set(methods) <= set(pm)
+    assert pm["RM"]["msad"] == 0 and pm["RM"]["q_region"] == 100.0 and pm["RM"]["q_whole"] == 100.0
+    for m in methods:
+        assert 0 <= pm[m]["q_region"] <= 100 and 0 <= pm[m]["q_whole"] <= 100
+        assert pm[m]["q_region"] <= pm[m]["q_whole"] + 1e-9  # the region is where errors are
+        assert pm[m]["rays"] > 0
+        assert -1 <= pm[m]["dot_static_mean"] <= 1
+        assert np.isfinite(pm[m]["envmap_error"]) and pm[m]["envmap_error"] >= 0
+        assert 0 <= pm[m]["flip_frac"] <= 1 and 0 <= pm[m]["flip_mean"] <= 1
+        if m.startswith("ART"):
+            assert pm[m]["rays"] < pm["RM"]["rays"], m
+    assert pm["RM"]["flip_mean"] == 0
+    text = (out / "report.md").read_text()
+    for m in methods:
+        assert f"| {m} |" in text
+    assert "203.5" in text and "0.949" in text  # the paper's numbers beside ours
+
+
+def test_run_eval_on_fakes_writes_report_and_resumes(tmp_path):
+    from app.evaluation import PRESET_ORDER, run_eval
+
+    kw = dict(
+        quick=True, progress=False, source_factory=_FakeSource, pipeline_factory=_FakePipeline
+    )
+    res = run_eval(tmp_path, **kw)
+    _check_report(tmp_path, res, PRESET_ORDER)
+    pm = res["methods"]
+    assert pm["REG8"]["msad"] > 0 and pm["REG8"]["q_region"] < 100
+    assert "auto" in pm and "budget_ms" in res["auto"]
+    # frames to follow: the fake estimate lags k // 2 frames behind each switch
+    assert pm["RM"]["frames_to_follow"] == [[0, 0]]
+    assert pm["ART4"]["frames_to_follow"] == [[2, 2]]
+    # the cache: a second run computes nothing (the fake pipeline would count steps)
+    cached = sorted(p.name for p in (tmp_path / "cache").glob("*.npz"))
+    assert len(cached) == 3 * 7
+    calls = []
+
+    class Counting(_FakePipeline):
+        def step(self, frame):
+            calls.append(1)
+            return super().step(frame)
+
+    res2 = run_eval(tmp_path, **{**kw, "pipeline_factory": Counting})
+    assert not calls
+    assert res2["methods"]["ART4"]["msad"] == pm["ART4"]["msad"]
+
+
+def test_run_eval_bad_input(tmp_path):
+    from app.evaluation import run_eval
+
+    with pytest.raises(ValueError):
+        run_eval(tmp_path, methods=("ART4",), quick=True, progress=False)
+    with pytest.raises(Exception, match="unknown method"):
+        run_eval(tmp_path, methods=("RM", "NOPE"), quick=True, progress=False)
+
+
+def test_write_readme_between_markers(tmp_path):
+    from app.evaluation import README_BEGIN, README_END, run_eval, write_readme
+
+    res = run_eval(
+        tmp_path / "e",
+        quick=True,
+        progress=False,
+        source_factory=_FakeSource,
+        pipeline_factory=_FakePipeline,
+        auto=False,
+        report=False,
+    )
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# x\n\nbefore\n{README_BEGIN}\nold table\n{README_END}\nafter\n")
+    write_readme(res, readme)
+    write_readme(res, readme)  # idempotent
+    t = readme.read_text()
+    assert "old table" not in t and t.startswith("# x\n\nbefore\n") and t.endswith("after\n")
+    assert t.count("| ART4 |") == 3 and t.count(README_BEGIN) == 1
+    readme.write_text("no markers")
+    with pytest.raises(ValueError):
+        write_readme(res, readme)
