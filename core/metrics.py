@@ -11,7 +11,7 @@ images. Every function is vectorised over pixels; loops run over frames at most.
   either AR image differs from the camera image).
 - `flip_map`, `flip_stats`: NVIDIA FLIP (LDR) mean error and fraction of pixels above a threshold.
 - `dot_stats`: dominant-direction dot product against ground truth, mean and std.
-- `equirect_directions`, `envmap`, `envmap_error`: DESIGN.md section 2's environment-map error.
+- `envmap`, `envmap_error`: DESIGN.md section 2's environment-map error (core.envmap's).
 - `sh_relative_change`, `image_change`: frame-to-frame flicker of the light and of the AR image.
 - `light_switches`, `frames_to_follow`: how many frames the estimate needs after a switch.
 """
@@ -188,43 +188,14 @@ def dot_stats(est_dirs: np.ndarray, true_dirs: np.ndarray) -> tuple[float, float
     return float(d.mean()), float(d.std())
 
 
-def equirect_directions(width: int, height: int, up: np.ndarray | None = None) -> np.ndarray:
-    """Unit directions (height, width, 3) float64 at equirectangular pixel centres: row 0 looks
-    towards `up` (default world -y, DESIGN.md section 2), column u at azimuth 2π (u + 0.5) / width
-    around it."""
-    if width < 1 or height < 1:
-        raise ValueError(f"envmap size must be positive, got {width}x{height}")
-    up = np.array([0.0, -1.0, 0.0]) if up is None else np.asarray(up, dtype=np.float64)
-    un = np.linalg.norm(up)
-    if un < TOL.unit_norm_min:
-        raise ValueError("up must be a non-zero vector")
-    up = up / un
-    # orthonormal frame (a, b, up)
-    helper = np.array([1.0, 0.0, 0.0]) if abs(up[0]) < 0.9 else np.array([0.0, 0.0, 1.0])
-    a = np.cross(up, helper)
-    a /= np.linalg.norm(a)
-    b = np.cross(up, a)
-    theta = np.pi * (np.arange(height) + 0.5) / height  # polar angle from up
-    phi = 2 * np.pi * (np.arange(width) + 0.5) / width
-    st, ct = np.sin(theta)[:, None, None], np.cos(theta)[:, None, None]
-    cp, sp = np.cos(phi)[None, :, None], np.sin(phi)[None, :, None]
-    return st * (cp * a + sp * b) + ct * up
+def envmap(sh: np.ndarray, width: int = ENVMAP_SIZE[0], height: int = ENVMAP_SIZE[1], up=None):
+    """Equirectangular radiance map (height, width, 3) float32 of SH light (16, 3): the project's
+    one environment map, `core.envmap.equirect` (row 0 looks at `up`, default world -y)."""
+    from core.envmap import equirect
 
-
-def envmap(
-    sh: np.ndarray,
-    width: int = ENVMAP_SIZE[0],
-    height: int = ENVMAP_SIZE[1],
-    up=None,
-    dtype=np.float32,
-):
-    """Equirectangular radiance map (height, width, 3) `dtype` (float32 default) of SH light
-    (16, 3), negative radiance (ringing of the truncated expansion) clipped to 0 as a display
-    would."""
     sh = np.asarray(sh, dtype=np.float64)
     check_shape("sh", sh, (16, 3))
-    d = equirect_directions(width, height, up)
-    return np.maximum(shm.evaluate(sh, d), 0.0).astype(dtype)
+    return equirect(sh, width, height, up)
 
 
 def envmap_error(
@@ -235,15 +206,12 @@ def envmap_error(
     up: np.ndarray | None = None,
 ) -> float:
     """DESIGN.md section 2: both environment maps normalised to unit mean (over pixels and
-    channels), then the mean absolute pixel difference. Scale-free (the global albedo x light
-    scale is unobservable). A map with zero mean (no light) is left at zero, so an estimate of no
-    light against any true light scores 1.0."""
-    e = envmap(est_sh, width, height, up, np.float64)
-    t = envmap(true_sh, width, height, up, np.float64)
-    me, mt = e.mean(), t.mean()
-    e = e / me if me > TOL.eval_sh_norm_floor else np.zeros_like(e)
-    t = t / mt if mt > TOL.eval_sh_norm_floor else np.zeros_like(t)
-    return float(np.abs(e - t).mean())
+    channels), then the mean absolute pixel difference (`core.envmap.env_error` on
+    `core.envmap.equirect` maps). Scale-free (the global albedo x light scale is unobservable);
+    nan when a map's mean is not positive (an estimate of no light has no normalisation)."""
+    from core.envmap import env_error
+
+    return env_error(envmap(est_sh, width, height, up), envmap(true_sh, width, height, up))
 
 
 def envmap_errors(est_seq: np.ndarray, true_seq: np.ndarray, **kw) -> np.ndarray:

@@ -152,32 +152,21 @@ def test_dot_stats(rng):
         M.dot_stats(d, d[:5])
 
 
-def test_equirect_directions_unit_and_up():
-    d = M.equirect_directions(16, 8)
-    assert d.shape == (8, 16, 3)
-    np.testing.assert_allclose(np.linalg.norm(d, axis=2), 1, atol=1e-12)
-    assert (d[0, :, 1] < -0.9).all() and (d[-1, :, 1] > 0.9).all()  # row 0 looks at world -y
-    up = np.array([0.0, 0.0, 1.0])
-    assert (M.equirect_directions(16, 8, up)[0] @ up > 0.9).all()
-    with pytest.raises(ValueError):
-        M.equirect_directions(0, 8)
-
-
 def test_envmap_matches_sh_evaluation(rng):
+    from core.envmap import equirect_directions
+
     L = _random_light(rng)[0]
-    d = M.equirect_directions(32, 16)
-    np.testing.assert_allclose(
-        M.envmap(L, 32, 16), np.maximum(shm.evaluate(L, d), 0), rtol=1e-5, atol=1e-6
-    )
+    d = equirect_directions(32, 16).astype(np.float64)
+    np.testing.assert_allclose(M.envmap(L, 32, 16), shm.evaluate(L, d), rtol=1e-5, atol=1e-5)
 
 
 def test_envmap_error_properties(rng):
     L1, L2 = _random_light(rng, 2)
     assert M.envmap_error(L1, L1) == 0.0
-    assert M.envmap_error(L1, 3.7 * L1) == pytest.approx(0.0, abs=1e-12)  # scale-free
+    assert M.envmap_error(L1, 3.7 * L1) == pytest.approx(0.0, abs=1e-6)  # scale-free (float32 maps)
     assert M.envmap_error(L1, L2) == pytest.approx(M.envmap_error(L2, L1))
     assert M.envmap_error(L1, L2) > 0.05
-    assert M.envmap_error(np.zeros((16, 3)), L1) == pytest.approx(1.0)
+    assert np.isnan(M.envmap_error(np.zeros((16, 3)), L1))  # no light: no normalisation
 
     # a bigger rotation about "up" gives a bigger error
     def R(a):
@@ -198,7 +187,7 @@ def test_envmap_error_matches_quadrature_reference(rng):
     dirs = fibonacci_sphere(4000).astype(np.float64)
 
     def ref(a, b):
-        ea, eb = np.maximum(shm.evaluate(a, dirs), 0), np.maximum(shm.evaluate(b, dirs), 0)
+        ea, eb = shm.evaluate(a, dirs), shm.evaluate(b, dirs)
         return np.abs(ea / ea.mean() - eb / eb.mean()).mean()
 
     near = shm.rotate(
