@@ -327,3 +327,35 @@ def test_write_readme_between_markers(tmp_path):
     readme.write_text("no markers")
     with pytest.raises(ValueError):
         write_readme(res, readme)
+
+
+def test_sweep_on_fakes(tmp_path):
+    """benchmarks/bench_sweep.py: points, a Pareto front auto can load, the plot, auto's run."""
+    import importlib.util
+
+    from app.auto_preset import load_front
+    from core.config import ROOT
+
+    spec = importlib.util.spec_from_file_location(
+        "bench_sweep", ROOT / "benchmarks" / "bench_sweep.py"
+    )
+    bs = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bs)
+    res = bs.run_sweep(
+        tmp_path,
+        "cam-move",
+        "uniform",
+        6,
+        (160, 120),
+        bs.QUICK,
+        None,
+        progress=False,
+        source_factory=_FakeSource,
+        pipeline_factory=_FakePipeline,
+    )
+    assert len(res["points"]) == len(bs.sweep_methods(bs.QUICK))
+    assert (tmp_path / "pareto.png").stat().st_size > 0
+    front = load_front(tmp_path / "front.json")
+    assert [p.frame_ms for p in front] == sorted(p.frame_ms for p in front)
+    assert all(0 <= p["quality"] <= 100 for p in res["points"])
+    assert res["auto"]["points_used"] and res["auto"]["budget_ms"] > 0
