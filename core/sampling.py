@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
 from core.frames import Intrinsics, check_shape
 from core.tolerances import TOL
@@ -226,7 +227,18 @@ def select_samples(
             pts[vy, vx], nrm[vy, vx], dirs, max_length, intr, world_from_camera,
             real_only_depth, pts, dense_dilate + max(spacing, SEGMENT_SPACING) // 2,
         )
-        dense |= hits & valid & ~isv
+        cand = hits & valid & ~isv
+        if cand.any() and len(vy):
+            # the dilation can reach far along grazing surfaces: keep real pixels within ray reach
+            # of a coarse virtual sample (+ half the coarse sample spacing in world units)
+            cyx = np.nonzero(cand)
+            zmax = float(dep[vy, vx].max())
+            slack = 0.5 * max(spacing, SEGMENT_SPACING) * zmax / min(intr.fx, intr.fy)
+            dist, _ = cKDTree(pts[vy, vx]).query(pts[cyx], distance_upper_bound=max_length + slack)
+            keep = np.isfinite(dist)
+            cand[:] = False
+            cand[cyx[0][keep], cyx[1][keep]] = True
+        dense |= cand
     dense &= valid
     sel = (sel | dense) & valid
     flat = np.flatnonzero(sel.reshape(-1))

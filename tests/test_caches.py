@@ -1,0 +1,118 @@
+"""core.caches: image-cache reprojection lookup (exact for a static camera, depth-test rejection),
+change regions, world-space visibility-state flags (voxel and block cells), validation cameras."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from core.caches import CacheValidator, ChangeRegion, ImageCache, WorldVisibilityCache
+from core.directions import fibonacci_sphere
+from core.sampling import select_samples
+from core.transfer import VirtualBuffers
+from core.visibility import primary_raycast
+from tests.test_visibility import make_intr, make_maps, make_pose, make_real_mesh, make_virtual
+
+L = 0.10
+
+
+def _filled_cache(pose, w=80, h=60):
+    intr = make_intr(w, h)
+    maps = make_maps(make_real_mesh(), intr, pose)
+    vb = VirtualBuffers.from_meshes([make_virtual()], intr, pose, maps.depth)
+    s = select_samples(4, True, 2, intr, pose, maps, vb, fibonacci_sphere(81), L)
+    c = ImageCache(np.arange(20, dtype=np.int32))
+    rng = np.random.default_rng(0)
+    flags = rng.random((len(s), 20)) < 0.3
+    c.fill(0, intr, pose, s.index_image, 4, s.grid_index, s.depth, s.points, s.is_virtual,
+           flags, ~flags, np.ones_like(flags), 0, np.zeros((0, 2, 3), np.float32))
+    return c, s, intr, maps
+
+
+def test_static_lookup_is_exact():
+    pose = make_pose()
+    c, s, _, _ = _filled_cache(pose)
+    e = c.lookup(s.points, s.is_virtual, 0.02)
+    assert np.array_equal(e, np.arange(len(s)))
+
+
+def test_depth_test_rejects_changed_surface_and_type():
+    pose = make_pose()
+    c, s, _, _ = _filled_cache(pose)
+    moved = s.points + (s.points - pose[:3, 3]) * 0.05  # 5 % further along the view ray: > 2 cm
+    assert (c.lookup(moved, s.is_virtual, 0.02) < 0).all()
+    assert (c.lookup(s.points, ~s.is_virtual, 0.02) < 0).all()
+    assert (ImageCache(np.arange(3)).lookup(s.points, s.is_virtual, 0.02) < 0).all()
+
+
+def test_moved_camera_finds_nearest_entries():
+    c, s, intr, _ = _filled_cache(make_pose())
+    pose2 = make_pose(eye=(0.02, 0.0, 0.0))
+    maps2 = make_maps(make_real_mesh(), intr, pose2)
+    s2 = select_samples(4, False, 2, intr, pose2, maps2, None, fibonacci_sphere(81), L)
+    e = c.lookup(s2.points, s2.is_virtual, 0.02)
+    ok = e >= 0
+    assert ok.mean() > 0.6
+    # accepted entries are near the query points (nearest entry within a couple of grid cells)
+    d = np.linalg.norm(c.points[e[ok]] - s2.points[ok], axis=1)
+    assert np.median(d) < 0.03
+
+
+def test_change_region_and_invalidation():
+    c, s, _, _ = _filled_cache(make_pose())
+    centre = np.array([[0.0, 0.6, 1.5]], np.float32)
+    reg = ChangeRegion.from_points(centre, L)
+    inside = np.linalg.norm(s.points - centre, axis=1) <= L
+    assert reg.contains(s.points)[inside].all()
+    n = c.invalidate(reg)
+    assert n >= inside.sum() > 0
+    e = c.lookup(s.points, s.is_virtual, 0.02)
+    assert (e[inside] < 0).all()
+    assert len(ChangeRegion.from_points(np.full((2, 3), np.nan), L)) == 0
+
+
+@pytest.mark.parametrize("cell", ["voxel", "block"])
+def test_world_cache_flags(cell):
+    wc = WorldVisibilityCache(0.0075, cell, 0.05)
+    p = np.array([[0.0, 0.6, 1.0], [1.0, 0.6, 1.0], [np.nan, 0, 0]], np.float32)
+    assert not wc.lookup(p).any()
+    wc.update(p[:2], np.array([0.0, 0.5], np.float32))
+    assert wc.lookup(p).tolist() == [True, False, False]
+    # an occluded observation in the same cell removes the flag for good
+    wc.update(p[:1] + 0.001, np.array([0.2], np.float32))
+    assert not wc.lookup(p[:1]).any()
+    wc.update(np.array([[0.0, 0.6, 1.3]], np.float32), np.array([0.04], np.float32))
+    assert wc.lookup(np.array([[0.0, 0.6, 1.3]], np.float32)).all()
+    cleared = wc.clear(ChangeRegion.from_points(np.array([[0.0, 0.62, 1.3]]), L))
+    assert cleared == 1 and len(wc) == 0
+    with pytest.raises(ValueError):
+        WorldVisibilityCache(0.0075, "pixel")
+
+
+def test_validator_sees_an_inserted_object():
+    intr = make_intr(160, 120)
+    pose = make_pose()
+    val = CacheValidator(threshold=0.02)
+    before = make_real_mesh()
+
+    def render_of(mesh):
+        return lambda ci, T: primary_raycast(mesh, ci, T)
+
+    def bounds(m):
+        v = m.vertex.positions.numpy()
+        return v.min(0), v.max(0)
+
+    first = val.validate(render_of(before), bounds(before), intr, pose)
+    assert len(first) > 0  # first mesh: all its visible surface is new
+    again = val.validate(render_of(before), bounds(before), intr, pose)
+    assert len(again) == 0
+    new_box = ((0.1, 0.1, 0.1), (0.3, 0.55, 1.5))
+    after = make_real_mesh(extra=[new_box])
+    ch = val.validate(render_of(after), bounds(after), intr, pose)
+    assert len(ch) > 0
+    dist = np.linalg.norm(np.maximum(np.abs(ch - np.array(new_box[1])) - 0.05, 0), axis=1)
+    # new surface points lie on the box; the old ones are the floor it now hides (behind it)
+    assert np.mean(dist < 0.02) > 0.5
+    assert ChangeRegion.from_points(ch, L).contains(np.array([new_box[1]])).all()
+    # a far-away point is not in the change region
+    assert not ChangeRegion.from_points(ch, L).contains(np.array([[-0.8, 0.6, 1.2]])).any()
