@@ -26,11 +26,15 @@ def record(
     Ctrl-C (KeyboardInterrupt) ends the recording cleanly: every frame written so far is listed.
     The source is not closed (its owner closes it).
     """
-    if frames is not None and (not isinstance(frames, int) or isinstance(frames, bool) or frames < 1):
+    if frames is not None and (
+        not isinstance(frames, int) or isinstance(frames, bool) or frames < 1
+    ):
         raise ValueError(f"frames must be a positive int or None (until stopped), got {frames!r}")
     out_dir = Path(out_dir)
     if (out_dir / "frames.txt").exists():
-        raise FileExistsError(f"{out_dir}: already holds a recording (frames.txt exists); choose a new folder")
+        raise FileExistsError(
+            f"{out_dir}: already holds a recording (frames.txt exists); choose a new folder"
+        )
     sensor = getattr(sensor_source, "sensor", None) or getattr(sensor_source, "format", "unknown")
     meta = sensor_source.recording_meta() if hasattr(sensor_source, "recording_meta") else {}
     bar = _progress(frames, out_dir) if progress else None
@@ -39,7 +43,11 @@ def record(
         for frame in sensor_source.frames(count=frames):
             if writer is None:
                 writer = RecordingWriter(
-                    out_dir, frame.intrinsics, depth_scale=depth_scale, sensor=str(sensor), meta=meta
+                    out_dir,
+                    frame.intrinsics,
+                    depth_scale=depth_scale,
+                    sensor=str(sensor),
+                    meta=meta,
                 )
             writer.write(frame)
             if bar is not None:
@@ -59,4 +67,6 @@ def _progress(total: int | None, out_dir: Path):
         from tqdm import tqdm
     except ImportError:  # pragma: no cover - tqdm is a dependency
         return None
-    return tqdm(total=total, unit="frame", desc=f"recording {out_dir}", file=sys.stderr, dynamic_ncols=True)
+    return tqdm(
+        total=total, unit="frame", desc=f"recording {out_dir}", file=sys.stderr, dynamic_ncols=True
+    )

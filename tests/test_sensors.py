@@ -130,19 +130,26 @@ def test_auto_collects_every_reason(monkeypatch):
     def failing(name):
         def f(**opts):
             raise SensorError(f"{name}: reason {name}")
+
         return f
 
     monkeypatch.setattr(sensors, "_opener", failing)
     with pytest.raises(SensorError) as ei:
         open_sensor("auto")
-    assert str(ei.value) == "auto: no sensor could be opened: openni: reason openni | depthai: reason depthai | realsense: reason realsense"
+    assert (
+        str(ei.value)
+        == "auto: no sensor could be opened: openni: reason openni | depthai: reason depthai | realsense: reason realsense"
+    )
 
 
 def test_settings_files_load_and_match_defaults():
     """config/sensors/*.toml parse, have only known keys and equal the dataclass defaults (one
     source of truth for a reader of either)."""
-    for cls, name in ((ni_mod.OpenNISettings, "openni"), (dai_mod.DepthAISettings, "depthai"),
-                      (rs_mod.RealSenseSettings, "realsense")):
+    for cls, name in (
+        (ni_mod.OpenNISettings, "openni"),
+        (dai_mod.DepthAISettings, "depthai"),
+        (rs_mod.RealSenseSettings, "realsense"),
+    ):
         assert load_settings(cls, name) == cls()
     s = load_settings(ni_mod.OpenNISettings, "openni", {"width": 320, "height": 240})
     assert (s.width, s.height) == (320, 240)
@@ -156,7 +163,11 @@ def test_settings_files_load_and_match_defaults():
 
 
 def test_openni_intrinsics_from_fov_round_trip():
-    for fx, fy, w, h in ((525.0, 525.0, 640, 480), (570.3, 570.3, 640, 480), (260.0, 255.0, 320, 240)):
+    for fx, fy, w, h in (
+        (525.0, 525.0, 640, 480),
+        (570.3, 570.3, 640, 480),
+        (260.0, 255.0, 320, 240),
+    ):
         hfov, vfov = 2 * math.atan(w / 2 / fx), 2 * math.atan(h / 2 / fy)
         K = ni_mod.intrinsics_from_fov(hfov, vfov, w, h)
         assert K.fx == pytest.approx(fx, rel=FOV_RTOL) and K.fy == pytest.approx(fy, rel=FOV_RTOL)
@@ -167,7 +178,9 @@ def test_openni_fov_spans_the_image_edges():
     """Property: a ray at +-hfov/2 lands on the outer edge of the edge pixels (u = -0.5, W - 0.5)."""
     hfov, vfov, w, h = math.radians(58.5), math.radians(45.6), 640, 480
     K = ni_mod.intrinsics_from_fov(hfov, vfov, w, h)
-    pts = np.array([[math.tan(hfov / 2), 0, 1], [-math.tan(hfov / 2), 0, 1], [0, math.tan(vfov / 2), 1]])
+    pts = np.array(
+        [[math.tan(hfov / 2), 0, 1], [-math.tan(hfov / 2), 0, 1], [0, math.tan(vfov / 2), 1]]
+    )
     uv, _ = project(pts, K)
     np.testing.assert_allclose(uv[:, 0], [w - 0.5, -0.5, K.cx], atol=1e-9)
     np.testing.assert_allclose(uv[2, 1], h - 0.5, atol=1e-9)
@@ -317,13 +330,19 @@ class FakeStream:
         return self.frames.pop(0)
 
 
-def make_fake_openni(n=40, w=8, h=6, modes=None, registration=True, color_lag_us=0, camera=True, devices=1):
+def make_fake_openni(
+    n=40, w=8, h=6, modes=None, registration=True, color_lag_us=0, camera=True, devices=1
+):
     """A fake `openni2` module: constants, initialize, Device, wait_for_any_stream."""
     log: list = []
     ni = SimpleNamespace(
-        SENSOR_DEPTH="SENSOR_DEPTH", SENSOR_COLOR="SENSOR_COLOR",
-        PIXEL_FORMAT_DEPTH_1_MM="DEPTH_1_MM", PIXEL_FORMAT_DEPTH_100_UM="DEPTH_100_UM",
-        PIXEL_FORMAT_RGB888="RGB888", IMAGE_REGISTRATION_DEPTH_TO_COLOR="DEPTH_TO_COLOR", log=log,
+        SENSOR_DEPTH="SENSOR_DEPTH",
+        SENSOR_COLOR="SENSOR_COLOR",
+        PIXEL_FORMAT_DEPTH_1_MM="DEPTH_1_MM",
+        PIXEL_FORMAT_DEPTH_100_UM="DEPTH_100_UM",
+        PIXEL_FORMAT_RGB888="RGB888",
+        IMAGE_REGISTRATION_DEPTH_TO_COLOR="DEPTH_TO_COLOR",
+        log=log,
     )
     depth_frames, color_frames = [], []
     for i in range(n):
@@ -337,9 +356,14 @@ def make_fake_openni(n=40, w=8, h=6, modes=None, registration=True, color_lag_us
     ni.depth = FakeStream("depth", depth_frames, log)
     ni.color = FakeStream("color", color_frames, log, camera=cam)
     ni.camera = cam
-    Mode = lambda x, y, fps, pf: SimpleNamespace(resolutionX=x, resolutionY=y, fps=fps, pixelFormat=pf)  # noqa: E731
-    modes = modes or {"SENSOR_DEPTH": [Mode(w, h, 30, "DEPTH_1_MM"), Mode(320, 240, 30, "DEPTH_1_MM")],
-                      "SENSOR_COLOR": [Mode(w, h, 30, "RGB888"), Mode(w, h, 30, "YUV422")]}
+
+    def Mode(x, y, fps, pf):
+        return SimpleNamespace(resolutionX=x, resolutionY=y, fps=fps, pixelFormat=pf)
+
+    modes = modes or {
+        "SENSOR_DEPTH": [Mode(w, h, 30, "DEPTH_1_MM"), Mode(320, 240, 30, "DEPTH_1_MM")],
+        "SENSOR_COLOR": [Mode(w, h, 30, "RGB888"), Mode(w, h, 30, "YUV422")],
+    }
 
     class Device:
         @staticmethod
@@ -412,7 +436,11 @@ def test_openni_source_configures_registration_sync_and_locks(ni_lib, tmp_path):
     assert src.locks["exposure"].startswith("locked")
     # intrinsics from the colour stream's FOV at the configured size
     K = src.intrinsics
-    assert K.fx == pytest.approx(4 / math.tan(1.0226 / 2)) and K.cx == 3.5 and (K.width, K.height) == (8, 6)
+    assert (
+        K.fx == pytest.approx(4 / math.tan(1.0226 / 2))
+        and K.cx == 3.5
+        and (K.width, K.height) == (8, 6)
+    )
     with pytest.raises(TypeError):
         len(src)
     with pytest.raises(TypeError):
@@ -456,9 +484,13 @@ def test_openni_pairs_lagging_colour(ni_lib):
 
 
 def test_openni_errors(ni_lib):
-    with pytest.raises(SensorError, match=r"openni: no OpenNI2 device found .*enumerate_uris.*check the USB cable"):
+    with pytest.raises(
+        SensorError, match=r"openni: no OpenNI2 device found .*enumerate_uris.*check the USB cable"
+    ):
         ni_mod.OpenNISensor(_ni_settings(ni_lib), openni2=make_fake_openni(devices=0))
-    with pytest.raises(SensorError, match=r"depth mode 8x6@60 not offered .*offers 320x240@30, 8x6@30"):
+    with pytest.raises(
+        SensorError, match=r"depth mode 8x6@60 not offered .*offers 320x240@30, 8x6@30"
+    ):
         ni_mod.OpenNISensor(_ni_settings(ni_lib, fps=60), openni2=make_fake_openni())
     ni = make_fake_openni(registration=False)
     with pytest.raises(SensorError, match="cannot register depth to colour"):
@@ -482,8 +514,12 @@ def test_openni_no_library(tmp_path, monkeypatch):
     monkeypatch.setattr(ni_mod, "KNOWN_LIB_DIRS", (str(tmp_path / "nowhere"),))
     monkeypatch.delenv("OPENNI2_REDIST", raising=False)
     monkeypatch.delenv("OPENNI2_REDIST64", raising=False)
-    with pytest.raises(SensorError, match=r"openni: libOpenNI2 not found \(looked for .*nowhere\).*libopenni2-0"):
-        ni_mod.OpenNISensor(load_settings(ni_mod.OpenNISettings, "openni"), openni2=make_fake_openni())
+    with pytest.raises(
+        SensorError, match=r"openni: libOpenNI2 not found \(looked for .*nowhere\).*libopenni2-0"
+    ):
+        ni_mod.OpenNISensor(
+            load_settings(ni_mod.OpenNISettings, "openni"), openni2=make_fake_openni()
+        )
 
 
 # =============================================================================================
@@ -597,8 +633,10 @@ def make_fake_dai(n=50, w=8, h=6, devices=1, K=((500.0, 0, 3.5), (0, 501.0, 2.5)
             bgr[..., 0] = i
             t = 10.0 + i / 30.0
             exp = 0.008 + 0.001 * i  # auto exposure drifting during the warm-up
-            return {"rgb": FakeImg(bgr, t, exposure_s=exp, iso=400 + i),
-                    "depth": FakeImg(np.full((h, w), 1500 + i, np.uint16), t + 0.001)}
+            return {
+                "rgb": FakeImg(bgr, t, exposure_s=exp, iso=400 + i),
+                "depth": FakeImg(np.full((h, w), 1500 + i, np.uint16), t + 0.001),
+            }
 
     class Calib:
         def getCameraIntrinsics(self, socket, w_, h_):
@@ -645,7 +683,12 @@ def make_fake_dai(n=50, w=8, h=6, devices=1, K=((500.0, 0, 3.5), (0, 501.0, 2.5)
     cams: dict = {}
     queue, control_q = Queue(), InputQueue()
     dai = SimpleNamespace(
-        Device=Device, Pipeline=Pipeline, CameraControl=Control, log=log, cams=cams, control_q=control_q,
+        Device=Device,
+        Pipeline=Pipeline,
+        CameraControl=Control,
+        log=log,
+        cams=cams,
+        control_q=control_q,
         CameraBoardSocket=SimpleNamespace(CAM_A="CAM_A", CAM_B="CAM_B", CAM_C="CAM_C"),
         ImgFrame=SimpleNamespace(Type=SimpleNamespace(NV12="NV12")),
         node=SimpleNamespace(Camera=Camera, StereoDepth=StereoDepth, Sync=Sync),
@@ -671,7 +714,11 @@ def test_depthai_pipeline_alignment_sync_and_intrinsics():
     assert ("requestOutput", "CAM_B", (640, 400), None, 30.0) in log
     assert ("stereo.setDepthAlign", "CAM_A") in log and ("stereo.setOutputSize", 8, 6) in log
     assert ("stereo.setLeftRightCheck", True) in log
-    assert ("link", "CAM_A:(8, 6)", "sync.rgb") in log and ("link", "stereo.depth", "sync.depth") in log
+    assert ("link", "CAM_A:(8, 6)", "sync.rgb") in log and (
+        "link",
+        "stereo.depth",
+        "sync.depth",
+    ) in log
     assert ("sync.threshold", timedelta(seconds=0.015)) in log
     assert ("setManualFocus", 130) in dai.cams["CAM_A"].initialControl.calls
     assert log.index(("start",)) < log.index(("get", timedelta(seconds=3.0)))
@@ -684,7 +731,10 @@ def test_depthai_exposure_locked_at_settled_values_and_frames_converted():
     src = dai_mod.DepthAISensor(_dai_settings(), dai=dai)
     # the lock carries the last warm-up frame's exposure (frame 3: 11 ms, ISO 403) and temperature
     (ctl,) = dai.control_q.sent
-    assert ("setManualExposure", 11000, 403) in ctl.calls and ("setManualWhiteBalance", 4500) in ctl.calls
+    assert ("setManualExposure", 11000, 403) in ctl.calls and (
+        "setManualWhiteBalance",
+        4500,
+    ) in ctl.calls
     assert "11000 us ISO 403" in src.locks["exposure"]
     f = src.read()  # 4 warm-up + 2 settle frames dropped -> group 6
     assert f.color[0, 0].tolist() == [210, 0, 6]  # BGR -> RGB
@@ -698,7 +748,9 @@ def test_depthai_exposure_locked_at_settled_values_and_frames_converted():
 
 def test_depthai_manual_exposure_from_settings():
     dai = make_fake_dai()
-    src = dai_mod.DepthAISensor(_dai_settings(exposure_us=20000, iso=800, white_balance_k=5000), dai=dai)
+    src = dai_mod.DepthAISensor(
+        _dai_settings(exposure_us=20000, iso=800, white_balance_k=5000), dai=dai
+    )
     calls = dai.cams["CAM_A"].initialControl.calls
     assert ("setManualExposure", 20000, 800) in calls and ("setManualWhiteBalance", 5000) in calls
     assert dai.control_q.sent == []  # nothing left to lock at run time
@@ -706,7 +758,10 @@ def test_depthai_manual_exposure_from_settings():
 
 
 def test_depthai_errors():
-    with pytest.raises(SensorError, match=r"depthai: no OAK device found \(looked for devices via dai.Device.getAllAvailableDevices"):
+    with pytest.raises(
+        SensorError,
+        match=r"depthai: no OAK device found \(looked for devices via dai.Device.getAllAvailableDevices",
+    ):
         dai_mod.DepthAISensor(_dai_settings(), dai=make_fake_dai(devices=0))
     with pytest.raises(SensorError, match="device 'nope'"):
         dai_mod.DepthAISensor(_dai_settings(device="nope"), dai=make_fake_dai())
@@ -733,7 +788,9 @@ def test_depthai_conversions_reject_bad_frames():
 # =============================================================================================
 
 
-def make_fake_o3d(n=10, w=8, h=6, devices=1, color_format="RGB8", depth_scale=1000.0, support=True, init_ok=True):
+def make_fake_o3d(
+    n=10, w=8, h=6, devices=1, color_format="RGB8", depth_scale=1000.0, support=True, init_ok=True
+):
     log: list = []
 
     class Config:
@@ -766,8 +823,11 @@ def make_fake_o3d(n=10, w=8, h=6, devices=1, color_format="RGB8", depth_scale=10
 
         def get_metadata(self):
             K = np.array([[610.0, 0, 3.5], [0, 611.0, 2.5], [0, 0, 1]])
-            return SimpleNamespace(intrinsics=SimpleNamespace(intrinsic_matrix=K, width=w, height=h),
-                                   depth_scale=depth_scale, color_format=color_format)
+            return SimpleNamespace(
+                intrinsics=SimpleNamespace(intrinsic_matrix=K, width=w, height=h),
+                depth_scale=depth_scale,
+                color_format=color_format,
+            )
 
         def capture_frame(self, wait, align):
             log.append(("capture", wait, align))
@@ -795,11 +855,20 @@ def make_fake_o3d(n=10, w=8, h=6, devices=1, color_format="RGB8", depth_scale=10
 
 def test_realsense_aligned_capture_and_conversion():
     o3d = make_fake_o3d()
-    s = load_settings(rs_mod.RealSenseSettings, "realsense", {"width": 8, "height": 6, "depth_width": 0, "depth_height": 0})
+    s = load_settings(
+        rs_mod.RealSenseSettings,
+        "realsense",
+        {"width": 8, "height": 6, "depth_width": 0, "depth_height": 0},
+    )
     src = rs_mod.RealSenseSensor(s, o3d=o3d)
     cfg = next(e[1] for e in o3d.log if e[0] == "config")
-    assert cfg == {"color_format": "RS2_FORMAT_RGB8", "color_resolution": "8,6", "depth_format": "RS2_FORMAT_Z16",
-                   "depth_resolution": "8,6", "fps": "30"}
+    assert cfg == {
+        "color_format": "RS2_FORMAT_RGB8",
+        "color_resolution": "8,6",
+        "depth_format": "RS2_FORMAT_Z16",
+        "depth_resolution": "8,6",
+        "fps": "30",
+    }
     K = src.intrinsics
     assert (K.fx, K.fy, K.cx, K.cy) == (610.0, 611.0, 3.5, 2.5)
     f0, f1 = src.frames(count=2)
@@ -815,7 +884,9 @@ def test_realsense_aligned_capture_and_conversion():
 
 def test_realsense_bgr_and_depth_scale():
     o3d = make_fake_o3d(color_format="BGR8", depth_scale=4000.0)
-    src = rs_mod.RealSenseSensor(load_settings(rs_mod.RealSenseSettings, "realsense", {"width": 8, "height": 6}), o3d=o3d)
+    src = rs_mod.RealSenseSensor(
+        load_settings(rs_mod.RealSenseSettings, "realsense", {"width": 8, "height": 6}), o3d=o3d
+    )
     f = src.read()
     assert f.color[0, 0].tolist() == [0, 0, 220]  # BGR8 swapped to RGB
     np.testing.assert_allclose(f.depth, 800 / 4000.0, atol=DEPTH_ATOL_M)
@@ -826,7 +897,9 @@ def test_realsense_errors():
     s = load_settings(rs_mod.RealSenseSettings, "realsense", {"width": 8, "height": 6})
     with pytest.raises(SensorError, match="built without RealSense support"):
         rs_mod.RealSenseSensor(s, o3d=make_fake_o3d(support=False))
-    with pytest.raises(SensorError, match=r"realsense: no RealSense camera found \(looked for cameras via open3d"):
+    with pytest.raises(
+        SensorError, match=r"realsense: no RealSense camera found \(looked for cameras via open3d"
+    ):
         rs_mod.RealSenseSensor(s, o3d=make_fake_o3d(devices=0))
     with pytest.raises(SensorError, match="rejected 8x6@30"):
         rs_mod.RealSenseSensor(s, o3d=make_fake_o3d(init_ok=False))
@@ -927,6 +1000,7 @@ def test_record_writes_native_recording(tmp_path):
 def test_record_until_interrupted_and_stream_end(tmp_path):
     n = record(FakeLive(n=50, interrupt_at=3), tmp_path / "a", progress=False)
     assert n == 3 and len(open_recording(tmp_path / "a")) == 3
+
     # a source that closes itself at its end: frames() stops (no error) after the last frame
     class Ending(FakeLive):
         def _grab(self):
@@ -952,3 +1026,10 @@ def test_record_from_a_recording(tmp_path):
     rec = open_recording(tmp_path / "a")
     assert record(rec, tmp_path / "b", progress=False) == 3
     assert len(open_recording(tmp_path / "b")) == 3
+
+
+def test_record_device_error_mid_session_keeps_written_frames(tmp_path):
+    with pytest.raises(SensorError, match="no frame within"):
+        record(FakeLive(n=50, fail_at=4), tmp_path / "m", progress=False)
+    rec = open_recording(tmp_path / "m")
+    assert len(rec) == 4 and rec[3].color[1, 1, 0] == 3

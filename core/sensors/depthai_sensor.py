@@ -27,14 +27,30 @@ from datetime import timedelta
 import numpy as np
 
 from core.frames import Intrinsics
-from core.sensors.live import LiveSource, RawFrame, SensorError, check_intrinsics, load_settings, require
+from core.sensors.live import (
+    LiveSource,
+    RawFrame,
+    SensorError,
+    check_intrinsics,
+    load_settings,
+    require,
+)
 
 BACKEND = "depthai"
 HINT = (
-    "check the USB3 cable, the udev rule (SUBSYSTEM==\"usb\", ATTRS{idVendor}==\"03e7\", MODE=\"0666\"), "
+    'check the USB3 cable, the udev rule (SUBSYSTEM=="usb", ATTRS{idVendor}=="03e7", MODE="0666"), '
     "and that the device is not in use by another program"
 )
-PRESETS = ("DEFAULT", "FAST_ACCURACY", "FAST_DENSITY", "HIGH_DETAIL", "ROBOTICS", "DENSITY", "ACCURACY", "FACE")
+PRESETS = (
+    "DEFAULT",
+    "FAST_ACCURACY",
+    "FAST_DENSITY",
+    "HIGH_DETAIL",
+    "ROBOTICS",
+    "DENSITY",
+    "ACCURACY",
+    "FACE",
+)
 
 
 @dataclass(frozen=True)
@@ -81,17 +97,38 @@ class DepthAISettings:
 
     def validate(self, src: str) -> None:
         require(self.width > 0 and self.height > 0, src, "width/height", "must be > 0 pixels")
-        require(self.mono_width > 0 and self.mono_height > 0, src, "mono_width/mono_height", "must be > 0")
+        require(
+            self.mono_width > 0 and self.mono_height > 0,
+            src,
+            "mono_width/mono_height",
+            "must be > 0",
+        )
         require(self.fps > 0, src, "fps", f"must be > 0, got {self.fps}")
-        require(self.preset in PRESETS, src, "preset", f"must be one of {', '.join(PRESETS)}, got {self.preset!r}")
+        require(
+            self.preset in PRESETS,
+            src,
+            "preset",
+            f"must be one of {', '.join(PRESETS)}, got {self.preset!r}",
+        )
         require(self.exposure_us >= 0 and self.iso >= 0, src, "exposure_us/iso", "must be >= 0")
         require(
-            (self.exposure_us > 0) == (self.iso > 0), src, "exposure_us/iso",
+            (self.exposure_us > 0) == (self.iso > 0),
+            src,
+            "exposure_us/iso",
             "must be given together (both > 0) or both 0",
         )
-        require(self.white_balance_k == 0 or 1000 <= self.white_balance_k <= 12000, src,
-                "white_balance_k", "must be 0 or 1000..12000 kelvin")
-        require(self.warmup_frames >= 0 and self.settle_frames >= 0, src, "warmup_frames", "must be >= 0")
+        require(
+            self.white_balance_k == 0 or 1000 <= self.white_balance_k <= 12000,
+            src,
+            "white_balance_k",
+            "must be 0 or 1000..12000 kelvin",
+        )
+        require(
+            self.warmup_frames >= 0 and self.settle_frames >= 0,
+            src,
+            "warmup_frames",
+            "must be >= 0",
+        )
         require(self.sync_threshold > 0, src, "sync_threshold", "must be > 0 seconds")
         require(self.timeout > 0, src, "timeout", "must be > 0 seconds")
 
@@ -114,7 +151,9 @@ def color_from_imgframe(img) -> np.ndarray:
     """dai.ImgFrame -> (H, W, 3) uint8 sRGB, RGB order (getCvFrame converts any type to BGR)."""
     bgr = np.asarray(img.getCvFrame())
     if bgr.ndim != 3 or bgr.shape[2] != 3 or bgr.dtype != np.uint8:
-        raise SensorError(f"{BACKEND}: colour frame must be (H, W, 3) uint8 BGR, got {bgr.shape} {bgr.dtype}")
+        raise SensorError(
+            f"{BACKEND}: colour frame must be (H, W, 3) uint8 BGR, got {bgr.shape} {bgr.dtype}"
+        )
     return np.ascontiguousarray(bgr[:, :, ::-1])
 
 
@@ -122,7 +161,9 @@ def depth_from_imgframe(img) -> np.ndarray:
     """dai.ImgFrame of the StereoDepth `depth` output (uint16 millimetres) -> (H, W) float32 m."""
     raw = np.asarray(img.getFrame())
     if raw.ndim != 2 or raw.dtype != np.uint16:
-        raise SensorError(f"{BACKEND}: depth frame must be (H, W) uint16 mm, got {raw.shape} {raw.dtype}")
+        raise SensorError(
+            f"{BACKEND}: depth frame must be (H, W) uint16 mm, got {raw.shape} {raw.dtype}"
+        )
     return raw.astype(np.float32) * np.float32(1e-3)
 
 
@@ -153,7 +194,9 @@ def _import_depthai():
     try:
         import depthai
     except ImportError as e:
-        raise SensorError(f"{BACKEND}: the depthai package is not installed ({e}); pip install depthai") from None
+        raise SensorError(
+            f"{BACKEND}: the depthai package is not installed ({e}); pip install depthai"
+        ) from None
     return depthai
 
 
@@ -175,7 +218,9 @@ class DepthAISensor(LiveSource):
         try:
             found = list(dai.Device.getAllAvailableDevices())
         except Exception as e:
-            raise SensorError(f"{BACKEND}: device search failed ({' '.join(str(e).split())}); {HINT}") from None
+            raise SensorError(
+                f"{BACKEND}: device search failed ({' '.join(str(e).split())}); {HINT}"
+            ) from None
         if s.device:
             found = [d for d in found if s.device in (_id(d), getattr(d, "name", ""))]
         if not found:
@@ -231,7 +276,9 @@ class DepthAISensor(LiveSource):
                     ctl.setManualFocus(int(lens))
                     self.locks["focus"] = f"fixed at calibrated lens position {int(lens)}"
             except Exception as e:
-                self.locks["focus"] = f"auto (no calibrated lens position: {' '.join(str(e).split())})"
+                self.locks["focus"] = (
+                    f"auto (no calibrated lens position: {' '.join(str(e).split())})"
+                )
         if s.exposure_us > 0:
             ctl.setManualExposure(int(s.exposure_us), int(s.iso))
         if s.white_balance_k > 0:
@@ -273,7 +320,9 @@ class DepthAISensor(LiveSource):
         elif m.get("color_temperature_k"):
             ctl.setManualWhiteBalance(int(m["color_temperature_k"]))
             send = True
-            self.locks["white_balance"] = f"manual {int(m['color_temperature_k'])} K (settled auto value)"
+            self.locks["white_balance"] = (
+                f"manual {int(m['color_temperature_k'])} K (settled auto value)"
+            )
         else:
             ctl.setAutoWhiteBalanceLock(True)
             send = True

@@ -11,7 +11,6 @@ reports it.
 from __future__ import annotations
 
 import dataclasses
-import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -176,10 +175,14 @@ class LiveSource(FrameSource):
 
     def __repr__(self) -> str:
         state = "closed" if self._closed else "open"
-        return f"<{type(self).__name__} {self.sensor} {self.device_name!r} {state} read={self._count}>"
+        return (
+            f"<{type(self).__name__} {self.sensor} {self.device_name!r} {state} read={self._count}>"
+        )
 
 
-def load_settings(cls, name: str, overrides: dict | None = None, user_file: str | Path | None = None):
+def load_settings(
+    cls, name: str, overrides: dict | None = None, user_file: str | Path | None = None
+):
     """Settings dataclass `cls` from config/sensors/<name>.toml, then `user_file`, then `overrides`
     (keyword options of open_sensor). Unknown keys and wrong types raise ConfigError naming the key
     and where it came from; then `validate(src)` of the dataclass runs."""
@@ -200,11 +203,6 @@ def require(ok: bool, src: str, key: str, why: str) -> None:
     """ConfigError naming the settings key when `ok` is False."""
     if not ok:
         raise ConfigError(f"{src}: key '{key}' {why}")
-
-
-def wait_deadline(timeout: float) -> float:
-    """Monotonic time `timeout` seconds from now."""
-    return time.monotonic() + float(timeout)
 
 
 def check_intrinsics(intr: Intrinsics, backend: str) -> Intrinsics:

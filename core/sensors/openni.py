@@ -26,7 +26,14 @@ from pathlib import Path
 import numpy as np
 
 from core.frames import Intrinsics
-from core.sensors.live import LiveSource, RawFrame, SensorError, check_intrinsics, load_settings, require
+from core.sensors.live import (
+    LiveSource,
+    RawFrame,
+    SensorError,
+    check_intrinsics,
+    load_settings,
+    require,
+)
 
 BACKEND = "openni"
 LIB_NAME = "libOpenNI2.so"
@@ -105,7 +112,9 @@ def intrinsics_from_fov(hfov: float, vfov: float, width: int, height: int) -> In
         )
     fx = (width / 2.0) / math.tan(hfov / 2.0)
     fy = (height / 2.0) / math.tan(vfov / 2.0)
-    return check_intrinsics(Intrinsics(fx, fy, (width - 1) / 2.0, (height - 1) / 2.0, width, height), BACKEND)
+    return check_intrinsics(
+        Intrinsics(fx, fy, (width - 1) / 2.0, (height - 1) / 2.0, width, height), BACKEND
+    )
 
 
 def depth_scale_of(pixel_format, openni2) -> float:
@@ -114,10 +123,14 @@ def depth_scale_of(pixel_format, openni2) -> float:
         return 1e-3
     if pixel_format == openni2.PIXEL_FORMAT_DEPTH_100_UM:
         return 1e-4
-    raise SensorError(f"{BACKEND}: unsupported depth pixel format {pixel_format!r} (want DEPTH_1_MM)")
+    raise SensorError(
+        f"{BACKEND}: unsupported depth pixel format {pixel_format!r} (want DEPTH_1_MM)"
+    )
 
 
-def _plane(buf, height: int, width: int, stride_bytes: int, itemsize: int, channels: int) -> np.ndarray:
+def _plane(
+    buf, height: int, width: int, stride_bytes: int, itemsize: int, channels: int
+) -> np.ndarray:
     """(H, W[, C]) view of a row-strided buffer (ctypes array or bytes), copied."""
     a = np.frombuffer(buf, dtype=np.uint8 if itemsize == 1 else np.uint16)
     row = stride_bytes // itemsize if stride_bytes else width * channels
@@ -222,7 +235,9 @@ class OpenNISensor(LiveSource):
 
     sensor = BACKEND
 
-    def __init__(self, settings: OpenNISettings | None = None, openni2=None, cache_dir: Path | None = None):
+    def __init__(
+        self, settings: OpenNISettings | None = None, openni2=None, cache_dir: Path | None = None
+    ):
         super().__init__(settings or load_settings(OpenNISettings, BACKEND))
         s: OpenNISettings = self.settings
         self._ni = ni = openni2 or _import_openni2()
@@ -236,7 +251,9 @@ class OpenNISensor(LiveSource):
             ni.initialize(lib_dir)
         except Exception as e:  # the bindings raise InitializationError with a multi-line text
             why = " ".join(str(e).split())
-            raise SensorError(f"{BACKEND}: OpenNI2 could not be loaded from {lib_dir} ({why}); {HINT}") from None
+            raise SensorError(
+                f"{BACKEND}: OpenNI2 could not be loaded from {lib_dir} ({why}); {HINT}"
+            ) from None
         self.library_dir = lib_dir
         try:
             uris = list(ni.Device.enumerate_uris()) if not s.uri else [s.uri]
@@ -268,7 +285,12 @@ class OpenNISensor(LiveSource):
         modes = list(info.videoModes)
         for pf in pixel_formats:
             for m in modes:
-                if (m.resolutionX, m.resolutionY, m.fps, m.pixelFormat) == (s.width, s.height, s.fps, pf):
+                if (m.resolutionX, m.resolutionY, m.fps, m.pixelFormat) == (
+                    s.width,
+                    s.height,
+                    s.fps,
+                    pf,
+                ):
                     return m
         have = ", ".join(sorted({f"{m.resolutionX}x{m.resolutionY}@{m.fps}" for m in modes}))
         raise SensorError(
@@ -287,7 +309,9 @@ class OpenNISensor(LiveSource):
         self._color = dev.create_color_stream()
         if self._depth is None or self._color is None:
             raise SensorError(f"{BACKEND}: {self.device_name} lacks a depth or a colour stream")
-        dmode = self._pick_mode(ni.SENSOR_DEPTH, (ni.PIXEL_FORMAT_DEPTH_1_MM, ni.PIXEL_FORMAT_DEPTH_100_UM), "depth")
+        dmode = self._pick_mode(
+            ni.SENSOR_DEPTH, (ni.PIXEL_FORMAT_DEPTH_1_MM, ni.PIXEL_FORMAT_DEPTH_100_UM), "depth"
+        )
         cmode = self._pick_mode(ni.SENSOR_COLOR, (ni.PIXEL_FORMAT_RGB888,), "colour")
         self._depth.set_video_mode(dmode)
         self._color.set_video_mode(cmode)
@@ -309,7 +333,9 @@ class OpenNISensor(LiveSource):
             try:
                 dev.set_depth_color_sync_enabled(True)
             except Exception:
-                self.notes.append("depth/colour frame sync not supported; pairing by timestamp only")
+                self.notes.append(
+                    "depth/colour frame sync not supported; pairing by timestamp only"
+                )
         self._depth.start()
         self._color.start()
         # registered depth lives in the colour camera: the colour stream's field of view
@@ -326,11 +352,15 @@ class OpenNISensor(LiveSource):
         s: OpenNISettings = self.settings
         cam = getattr(self._color, "camera", None)
         if cam is None:
-            self.locks["exposure"] = "not supported by the device (no camera settings on the colour stream)"
+            self.locks["exposure"] = (
+                "not supported by the device (no camera settings on the colour stream)"
+            )
             self.locks["white_balance"] = "not supported by the device"
             return
         if s.lock_white_balance:
-            self.locks["white_balance"] = _try(lambda: cam.set_auto_white_balance(False), "locked (auto off after warm-up)")
+            self.locks["white_balance"] = _try(
+                lambda: cam.set_auto_white_balance(False), "locked (auto off after warm-up)"
+            )
         else:
             self.locks["white_balance"] = "auto (lock_white_balance = false)"
         if s.lock_exposure:

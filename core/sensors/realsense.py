@@ -19,7 +19,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from core.frames import Intrinsics
-from core.sensors.live import LiveSource, RawFrame, SensorError, check_intrinsics, load_settings, require
+from core.sensors.live import (
+    LiveSource,
+    RawFrame,
+    SensorError,
+    check_intrinsics,
+    load_settings,
+    require,
+)
 
 BACKEND = "realsense"
 HINT = "check the USB3 cable and the librealsense udev rules (99-realsense-libusb.rules)"
@@ -48,10 +55,19 @@ class RealSenseSettings:
 
     def validate(self, src: str) -> None:
         require(self.width > 0 and self.height > 0, src, "width/height", "must be > 0 pixels")
-        require(self.depth_width >= 0 and self.depth_height >= 0, src, "depth_width/depth_height", "must be >= 0")
+        require(
+            self.depth_width >= 0 and self.depth_height >= 0,
+            src,
+            "depth_width/depth_height",
+            "must be >= 0",
+        )
         require(self.fps > 0, src, "fps", f"must be > 0, got {self.fps}")
-        require(self.color_format in COLOR_FORMATS, src, "color_format",
-                f"must be one of {', '.join(COLOR_FORMATS)}, got {self.color_format!r}")
+        require(
+            self.color_format in COLOR_FORMATS,
+            src,
+            "color_format",
+            f"must be one of {', '.join(COLOR_FORMATS)}, got {self.color_format!r}",
+        )
 
 
 def sensor_config_map(s: RealSenseSettings) -> dict[str, str]:
@@ -91,7 +107,9 @@ def depth_from_image(depth, depth_scale: float) -> np.ndarray:
     """Open3D depth tensor/array (H, W) or (H, W, 1) uint16 raw units -> (H, W) float32 metres,
     metres = raw / depth_scale (depth_scale in raw units per metre, e.g. 1000)."""
     if not (np.isfinite(depth_scale) and depth_scale > 0):
-        raise SensorError(f"{BACKEND}: device reports depth_scale {depth_scale!r} (units per metre)")
+        raise SensorError(
+            f"{BACKEND}: device reports depth_scale {depth_scale!r} (units per metre)"
+        )
     a = _to_numpy(depth)
     if a.ndim == 3 and a.shape[2] == 1:
         a = a[:, :, 0]
@@ -105,13 +123,17 @@ def color_from_image(color, color_format: str) -> np.ndarray:
     without the RS2_FORMAT_ prefix) -> (H, W, 3) uint8 sRGB, RGB order."""
     a = _to_numpy(color)
     if a.ndim != 3 or a.shape[2] not in (3, 4) or a.dtype != np.uint8:
-        raise SensorError(f"{BACKEND}: colour image must be (H, W, 3|4) uint8, got {a.shape} {a.dtype}")
+        raise SensorError(
+            f"{BACKEND}: colour image must be (H, W, 3|4) uint8, got {a.shape} {a.dtype}"
+        )
     fmt = color_format.upper().removeprefix("RS2_FORMAT_")
     a = a[:, :, :3]
     if fmt.startswith("BGR"):
         a = a[:, :, ::-1]
     elif not fmt.startswith("RGB"):
-        raise SensorError(f"{BACKEND}: unsupported colour format {color_format!r} (want RGB8 or BGR8)")
+        raise SensorError(
+            f"{BACKEND}: unsupported colour format {color_format!r} (want RGB8 or BGR8)"
+        )
     return np.ascontiguousarray(a)
 
 
@@ -169,7 +191,9 @@ class RealSenseSensor(LiveSource):
             try:
                 devices = list(RS.enumerate_devices())
             except Exception as e:
-                raise SensorError(f"{BACKEND}: device enumeration failed ({' '.join(str(e).split())}); {HINT}") from None
+                raise SensorError(
+                    f"{BACKEND}: device enumeration failed ({' '.join(str(e).split())}); {HINT}"
+                ) from None
         if s.serial:
             devices = [d for d in devices if str(d.serial) == s.serial]
         if not devices:
@@ -213,8 +237,12 @@ class RealSenseSensor(LiveSource):
                 f"{BACKEND}: device streams colour at {self._intrinsics.width}x{self._intrinsics.height}, "
                 f"not the configured {s.width}x{s.height}"
             )
-        self.locks["exposure"] = "not locked: Open3D's RealSenseSensor exposes no camera controls; exposure not recorded"
-        self.locks["white_balance"] = "not locked: Open3D's RealSenseSensor exposes no camera controls"
+        self.locks["exposure"] = (
+            "not locked: Open3D's RealSenseSensor exposes no camera controls; exposure not recorded"
+        )
+        self.locks["white_balance"] = (
+            "not locked: Open3D's RealSenseSensor exposes no camera controls"
+        )
 
     def _grab(self) -> RawFrame:
         im = self._rs.capture_frame(True, True)
