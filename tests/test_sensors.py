@@ -1033,3 +1033,16 @@ def test_record_device_error_mid_session_keeps_written_frames(tmp_path):
         record(FakeLive(n=50, fail_at=4), tmp_path / "m", progress=False)
     rec = open_recording(tmp_path / "m")
     assert len(rec) == 4 and rec[3].color[1, 1, 0] == 3
+
+
+def test_live_source_stuck_clock_is_an_error():
+    class Stuck(FakeLive):
+        def _grab(self):
+            raw = super()._grab()
+            raw.timestamp = 7.0
+            return raw
+
+    src = Stuck(n=100)
+    assert src.read().timestamp == 7.0
+    with pytest.raises(SensorError, match="without an increasing timestamp"):
+        src.read()

@@ -23,6 +23,8 @@ from core.frames import Intrinsics, RGBDFrame, sanitize_depth
 from core.recordings import FrameSource
 from core.tolerances import TOL
 
+#: frames in a row with a non-increasing (or non-finite) timestamp before read() gives up.
+MAX_CONSECUTIVE_DROPS = 30
 #: folder of the per-sensor settings files.
 SENSOR_CONFIG_DIR = CONFIG_DIR / "sensors"
 
@@ -66,7 +68,8 @@ class LiveSource(FrameSource):
     - `timestamps` holds the timestamps of the frames delivered so far ((n,) float64 s).
     - `intrinsics` is known once the constructor returns (it opens the device).
     - `frame.index` counts delivered frames 0, 1, 2, ...; timestamps strictly increase (a frame
-      whose timestamp does not increase is dropped and counted in `dropped`).
+      whose timestamp does not increase is dropped and counted in `dropped`; more than
+      MAX_CONSECUTIVE_DROPS in a row is a SensorError).
     - `live` is True (recordings have no such attribute: use `getattr(src, "live", False)`).
     - `sensor` names the backend; `settings` is the resolved settings dataclass; `locks` says per
       camera control ("exposure", "white_balance") what was done ("locked ...", "not supported ...").
@@ -119,13 +122,18 @@ class LiveSource(FrameSource):
         """The next frame (see the class docstring)."""
         if self._closed:
             raise SensorError(f"{self.sensor}: the sensor is closed")
-        while True:
+        for _ in range(MAX_CONSECUTIVE_DROPS + 1):
             raw = self._grab()
             t = float(raw.timestamp)
-            if self._ts and not t > self._ts[-1]:
-                self.dropped += 1
-                continue
-            break
+            if np.isfinite(t) and not (self._ts and t <= self._ts[-1]):
+                break
+            self.dropped += 1
+        else:
+            last = self._ts[-1] if self._ts else None
+            raise SensorError(
+                f"{self.sensor}: {MAX_CONSECUTIVE_DROPS + 1} frames in a row without an increasing "
+                f"timestamp (last good {last!r}, got {t!r}); the device clock is not usable"
+            )
         depth = sanitize_depth(raw.depth)
         depth[(depth < TOL.depth_min_valid) | (depth > TOL.depth_max_valid)] = 0.0
         frame = RGBDFrame(
