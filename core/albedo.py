@@ -93,7 +93,10 @@ class AlbedoClusters:
             for _ in range(self.max_clusters):
                 if self.n >= self.max_clusters:
                     break
-                free = labels < 0 if self.n else np.ones(m, dtype=bool)
+                if self.n:
+                    free = self._nearest(ch)[1] > self.radius
+                else:
+                    free = np.ones(m, dtype=bool)
                 if free.sum() < need:
                     break
                 c = self._seed(ch[free], need)

@@ -1,0 +1,668 @@
+"""Probeless SH light estimation (Gruber et al. 2012 / 2014, section 3.1), numpy.
+
+Observation model per real sample j of albedo cluster k and channel c:
+
+    colour_jc ≈ g · a_kc · (T_j · l_c)
+
+colour : linear RGB, g : camera gain of the frame, a : per-cluster albedo, T_j : (16,) transfer,
+l : (16, 3) SH light (DESIGN.md section 2). The estimator solves l and a jointly by alternating
+least squares (ALS) on per-cluster normal equations that are accumulated over frames in world
+space with exponential forgetting (the light is fixed in the world while the camera moves):
+
+    A_k = Σ w T Tᵀ (16, 16),  b_k = Σ w (colour / g) T (16, 3),  n_k = Σ w,  Σ w n (normals),
+
+all float64. With albedos fixed, l_c solves (Σ_k a_kc² A_k + ridge) l_c = Σ_k a_kc b_kc; with l
+fixed, a_kc = (l_cᵀ b_kc + μ p_kc) / (l_cᵀ A_k l_c + μ) (p: the albedo prior). Robustness: Huber
+IRLS weights per sample on the relative residual. Global scale: the mean albedo (weighted by how
+much of each cluster has been seen) is cfg.mean_albedo per channel (grey world).
+
+Safeguards where albedo and light cannot be separated: a cluster whose normals span a narrow cone
+(1 - |mean normal| < cfg.min_spread) only fits its own albedo (it explains nothing about the light)
+unless it was once seen with a wide cone, in which case it keeps that trusted albedo; the number
+of SH bands is chosen from the information the visible normals carry (per-band normalised
+eigenvalues of the within-cluster transfer scatter, so normals that only separate albedos count
+for nothing); before there is enough evidence a neutral ambient fallback is returned and flagged.
+
+Camera response: a per-frame gain from the recorded exposure, or estimated as the robust ratio of
+the frame to the accumulated model (dead band against random walk; a sudden large ratio is read
+as a light change, not as exposure). Light changes: the median relative prediction error of the
+new frame against the accumulated model; `change_confirm` frames above threshold reset the memory
+(albedos and clusters are kept), so the estimate follows a light switch within a few frames.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from core import sh as shm
+from core.albedo import AlbedoClusters
+from core.config import LightConfig
+from core.tolerances import TOL
+
+_LUM = shm.LUMINANCE
+_BAND_SLICES = [slice(0, 1), slice(1, 4), slice(4, 9), slice(9, 16)]
+#: Â_l/π per band used to normalise band information (band 3 uses band 2's: Â_3 = 0).
+_BAND_REF = np.array([1.0, 2.0 / 3.0, 0.25, 0.25]) ** 2 / (4.0 * np.pi)
+#: Y_0, the constant SH basis value.
+_Y0 = 0.282095
+
+
+@dataclass
+class LightEstimate:
+    """One frame's light.
+
+    sh : (16, 3) float64 world SH radiance coefficients (DESIGN.md section 2).
+    dominant_direction : (3,) float64 unit towards the light (zeros when band 1 is zero).
+    dominant_color : (3,) float64 per-channel radiance of the matching directional light.
+    bands : SH bands used this frame (1..4). fallback : True when the neutral fallback is output.
+    gain : camera gain of this frame (1 = the reference exposure).
+    diagnostics : samples_in, samples_used, rejected (per reason), residual, prediction_error,
+        condition_number, band_info, bands, gain, gain_source, clusters, albedo, change_detected,
+        reset, memory_frames, fallback_reason, lost, ms.
+    """
+
+    sh: np.ndarray
+    dominant_direction: np.ndarray
+    dominant_color: np.ndarray
+    bands: int
+    fallback: bool
+    gain: float
+    diagnostics: dict = field(default_factory=dict)
+
+    @property
+    def intensity(self) -> float:
+        """Luminance of the dominant light's radiance."""
+        return float(self.dominant_color @ _LUM)
+
+
+class _Stats:
+    """Per-cluster sufficient statistics (float64)."""
+
+    def __init__(self, k: int):
+        self.A = np.zeros((k, 16, 16))
+        self.b = np.zeros((k, 16, 3))
+        self.n = np.zeros(k)
+        self.nsum = np.zeros((k, 3))
+        self.tsum = np.zeros((k, 16))
+        self.s = np.zeros((k, 3))
+
+    def scaled_add(self, lam: float, other: _Stats) -> _Stats:
+        s = _Stats(0)
+        s.A = lam * self.A + other.A
+        s.b = lam * self.b + other.b
+        s.n = lam * self.n + other.n
+        s.nsum = lam * self.nsum + other.nsum
+        s.tsum = lam * self.tsum + other.tsum
+        s.s = lam * self.s + other.s
+        return s
+
+    def clear(self) -> None:
+        self.A[:] = 0
+        self.b[:] = 0
+        self.n[:] = 0
+        self.nsum[:] = 0
+        self.tsum[:] = 0
+        self.s[:] = 0
+
+
+def frame_stats(
+    colour: np.ndarray, T: np.ndarray, normals: np.ndarray, labels: np.ndarray, w: np.ndarray, k: int
+) -> _Stats:
+    """Per-cluster statistics of one frame. colour (m, 3) float64 gain-corrected, T (m, 16)
+    float64, normals (m, 3), labels (m,) in [0, k), w (m,) weights."""
+    s = _Stats(k)
+    if len(labels) == 0:
+        return s
+    for c in np.unique(labels):
+        idx = np.flatnonzero(labels == c)
+        Tk, wk = T[idx], w[idx]
+        wT = Tk * wk[:, None]
+        s.A[c] = Tk.T @ wT
+        s.b[c] = wT.T @ colour[idx]
+        s.n[c] = wk.sum()
+        s.nsum[c] = wk @ normals[idx]
+        s.tsum[c] = wk @ Tk
+        s.s[c] = wk @ (colour[idx] ** 2)
+    return s
+
+
+def band_information(stats: _Stats, active: np.ndarray) -> np.ndarray:
+    """(4,) normalised information per band: the mean eigenvalue (each clipped to 1) of band l's
+    block of the pooled within-cluster transfer scatter, after the lower bands are eliminated
+    (Schur complement), relative to normals covering the whole sphere uniformly (= 1). Band 0 is
+    1 when there are samples. Within-cluster: the part of the data a free per-cluster albedo
+    absorbs (each cluster's mean transfer) carries no light information."""
+    n_tot = stats.n[active].sum()
+    info = np.zeros(4)
+    if n_tot <= 0:
+        return info
+    info[0] = 1.0
+    S = np.zeros((16, 16))
+    for k in np.flatnonzero(active):
+        if stats.n[k] <= 0:
+            continue
+        S += stats.A[k] - np.outer(stats.tsum[k], stats.tsum[k]) / stats.n[k]
+    S = 0.5 * (S + S.T)
+    lo = 1
+    for band in (1, 2, 3):
+        sl = _BAND_SLICES[band]
+        Sll = S[sl, sl]
+        if band > 1:
+            P = S[lo : sl.start, lo : sl.start]
+            C = S[lo : sl.start, sl]
+            Sll = Sll - C.T @ np.linalg.pinv(P, rcond=1e-10, hermitian=True) @ C
+        ev = np.linalg.eigvalsh(0.5 * (Sll + Sll.T))
+        ref = n_tot * _BAND_REF[band]
+        info[band] = float(np.mean(np.clip(ev / ref, 0.0, 1.0)))
+    return info
+
+
+class LightEstimator:
+    """Temporal probeless SH light estimator (see the module docstring).
+
+    `update(frame_index, colour_linear (M,3) float32, T_real (M,16), points (M,3), normals (M,3),
+    camera_centre (3,), exposure=None, cluster_hint=None, lost=False) -> LightEstimate`.
+    """
+
+    def __init__(self, cfg: LightConfig | None = None):
+        self.cfg = cfg or LightConfig()
+        self.cfg.validate("LightEstimator")
+        K = self.cfg.albedo_clusters
+        self.clusters = AlbedoClusters(
+            K,
+            radius=self.cfg.cluster_radius,
+            min_fraction=self.cfg.cluster_min_fraction,
+            min_count=self.cfg.min_samples,
+        )
+        self.hist = _Stats(K)
+        self.albedo = np.full((K, 3), self.cfg.mean_albedo)
+        self.albedo_init = np.full((K, 3), self.cfg.mean_albedo)
+        self.trusted = np.zeros(K, dtype=bool)
+        self.seen = np.zeros(K)  # samples ever seen per cluster (normalisation weights)
+        self.l = np.zeros((16, 3))
+        self.has_model = False
+        self.gain = 1.0
+        self.exposure_ref: float | None = None
+        self.err_level: float | None = None
+        self.frames_since_reset = 0
+        self.memory = 0.0
+        self.pending: list[tuple] = []
+        self.last: LightEstimate | None = None
+        self.frames = 0
+
+    # ------------------------------------------------------------------ public
+    def reset(self) -> None:
+        """Forget everything (clusters and albedos included)."""
+        self.__init__(self.cfg)
+
+    def update(
+        self,
+        frame_index: int,
+        colour_linear: np.ndarray,
+        T_real: np.ndarray,
+        points: np.ndarray,
+        normals: np.ndarray,
+        camera_centre: np.ndarray,
+        exposure: float | None = None,
+        cluster_hint: np.ndarray | None = None,
+        lost: bool = False,
+    ) -> LightEstimate:
+        t0 = time.perf_counter()
+        cfg = self.cfg
+        colour, T, P, N, cc, hint = _check_inputs(
+            colour_linear, T_real, points, normals, camera_centre, cluster_hint
+        )
+        m_in = len(colour)
+        diag: dict = {
+            "frame": int(frame_index),
+            "samples_in": m_in,
+            "lost": bool(lost),
+            "change_detected": False,
+            "reset": False,
+        }
+        self.frames += 1
+        if lost:
+            diag["rejected"] = {"lost": m_in}
+            return self._output(diag, t0, samples_used=0, reason="tracking lost (frame not used)")
+
+        keep, rejected = self._filter(colour, T, P, N, cc, hint)
+        diag["rejected"] = rejected
+        c = colour[keep].astype(np.float64)
+        T = T[keep].astype(np.float64)
+        N = N[keep].astype(np.float64)
+        N /= np.linalg.norm(N, axis=1, keepdims=True)
+        hint = None if hint is None else hint[keep].astype(np.float64)
+
+        # camera gain -----------------------------------------------------------------
+        g, gain_source, gain_jump = self._gain(c, T, hint, exposure)
+        c = c / g
+        key = c if hint is None else np.where(np.all(hint > 0, axis=1, keepdims=True), hint, c)
+        labels = self.clusters.assign(key, update=True) if len(c) else np.zeros(0, np.int64)
+        ok = labels >= 0
+        diag["unclustered"] = int((~ok).sum())
+        c, T, N, labels = c[ok], T[ok], N[ok], labels[ok]
+        m = len(c)
+        self._init_new_clusters(c, T, labels)
+
+        if m == 0:
+            self.gain = g
+            return self._output(diag, t0, samples_used=0, reason="no valid samples", g=g,
+                                gain_source=gain_source)
+
+        # light-change detection against the accumulated model --------------------------
+        pred_err = self._prediction_error(c, T, labels) if self.has_model else None
+        diag["prediction_error"] = pred_err
+        if pred_err is not None:
+            lvl = max(self.err_level if self.err_level is not None else 0.0, 1e-12)
+            suspect = gain_jump or (
+                self.err_level is not None
+                and pred_err > max(cfg.change_abs, cfg.change_ratio * lvl)
+            )
+            if suspect:
+                self.pending.append((c, T, N, labels))
+                if len(self.pending) < cfg.change_confirm:
+                    diag["change_suspected"] = True
+                    self.gain = g
+                    return self._output(diag, t0, samples_used=0, reason=None, g=g,
+                                        gain_source=gain_source, hold=True)
+                diag["change_detected"] = diag["reset"] = True
+                frames = self.pending
+                self.pending = []
+                self._reset_memory()
+                for fr in frames[:-1]:
+                    self._accumulate(*fr)
+                c, T, N, labels = frames[-1]
+            else:
+                self.pending = []
+                self.err_level = (
+                    pred_err if self.err_level is None else 0.8 * self.err_level + 0.2 * pred_err
+                )
+        self.gain = g
+        resid, cond, info, bands = self._accumulate(c, T, N, labels)
+        self.frames_since_reset += 1
+        if pred_err is not None and self.err_level is None:
+            self.err_level = pred_err
+        diag.update(residual=resid, condition_number=cond, band_info=info.tolist())
+        reason = None
+        n_eff = float(self.hist.n.sum())
+        if n_eff < cfg.min_samples:
+            reason = f"not enough evidence ({n_eff:.0f} < {cfg.min_samples} weighted samples)"
+        return self._output(diag, t0, samples_used=m, reason=reason, g=g,
+                            gain_source=gain_source, bands=bands)
+
+    # ------------------------------------------------------------------ internals
+    def _filter(self, colour, T, P, N, cc, hint):
+        cfg = self.cfg
+        finite = (
+            np.isfinite(colour).all(1)
+            & np.isfinite(T).all(1)
+            & np.isfinite(P).all(1)
+            & np.isfinite(N).all(1)
+        )
+        with np.errstate(invalid="ignore", over="ignore"):
+            nn = np.linalg.norm(np.where(finite[:, None], N, 0.0), axis=1)
+            good_n = finite & (nn > TOL.unit_norm_min)
+            sat = finite & (colour > cfg.saturation).any(1)
+            lum = np.where(finite[:, None], colour, 0.0) @ _LUM.astype(np.float32)
+            black = finite & ~sat & ((lum < cfg.black_level) | (colour < 0).any(1))
+            v = cc[None, :] - np.where(finite[:, None], P, 0.0)
+            vn = np.linalg.norm(v, axis=1)
+            cosv = np.einsum("ij,ij->i", np.where(good_n[:, None], N, 0.0), v) / np.maximum(
+                nn * vn, 1e-30
+            )
+        grazing = good_n & ~sat & ~black & ((cosv < cfg.min_view_cosine) | (vn <= 0))
+        keep = good_n & ~sat & ~black & ~grazing
+        if hint is not None:
+            # a non-finite hint row only loses its hint (the observed colour is used instead)
+            bad = ~np.isfinite(hint).all(1)
+            hint[bad] = -1.0
+        rejected = {
+            "nonfinite": int((~finite).sum()),
+            "zero_normal": int((finite & ~good_n).sum()),
+            "saturated": int(sat.sum()),
+            "black": int(black.sum()),
+            "grazing": int(grazing.sum()),
+        }
+        return keep, rejected
+
+    def _predict(self, T, labels):
+        """(m, 3) predicted gain-corrected colour a_k ⊙ (T · l)."""
+        return self.albedo[labels] * (T @ self.l)
+
+    def _gain(self, c, T, hint, exposure):
+        cfg = self.cfg
+        prev = self.gain
+        if cfg.gain_mode == "fixed":
+            return 1.0, "fixed", False
+        if exposure is not None and np.isfinite(exposure) and exposure > 0:
+            if self.exposure_ref is None:
+                self.exposure_ref = float(exposure)
+            return float(exposure) / self.exposure_ref, "exposure", False
+        if cfg.gain_mode == "exposure":
+            return prev, "held", False
+        if not self.has_model or self.frames_since_reset < cfg.gain_warmup or len(c) == 0:
+            return prev, "held", False
+        labels = self.clusters.assign(c if hint is None else hint, update=False)
+        ok = labels >= 0
+        ok[ok] = self.hist.n[labels[ok]] > 0
+        if ok.sum() < cfg.min_samples:
+            return prev, "held", False
+        pred = self._predict(T[ok], labels[ok]) @ _LUM
+        obs = c[ok] @ _LUM
+        good = pred > 1e-3 * max(float(np.median(np.abs(pred))), 1e-300)
+        if good.sum() < cfg.min_samples:
+            return prev, "held", False
+        r = obs[good] / pred[good]
+        g0 = float(np.median(r))
+        if not np.isfinite(g0) or g0 <= 0:
+            return prev, "held", False
+        inl = np.abs(r / g0 - 1.0) < 0.2
+        pg, og = pred[good][inl], obs[good][inl]
+        g1 = float(og @ pg / max(pg @ pg, 1e-300)) if inl.any() else g0
+        if not np.isfinite(g1) or g1 <= 0:
+            return prev, "held", False
+        step = abs(np.log(g1 / prev))
+        if step > cfg.gain_max_step:
+            return prev, "held (jump: light change?)", True
+        if step < cfg.gain_deadband:
+            return prev, "auto (dead band)", False
+        return g1, "auto", False
+
+    def _init_new_clusters(self, c, T, labels):
+        """Albedo initial guess for clusters first seen this frame: the least-squares albedo under
+        the current light when there is one, else the brightness ratio (grey world)."""
+        if len(labels) == 0:
+            return
+        present = np.unique(labels)
+        new = present[self.seen[present] == 0]
+        cnt = np.bincount(labels, minlength=self.cfg.albedo_clusters).astype(np.float64)
+        self.seen += cnt
+        if len(new) == 0:
+            return
+        mean_all = c.mean(axis=0)
+        for k in new:
+            sel = labels == k
+            guess = None
+            if self.has_model:
+                irr = T[sel] @ self.l
+                d = (irr * irr).sum(0)
+                if np.all(d > 0):
+                    guess = (irr * c[sel]).sum(0) / d
+            if guess is None or not np.all(np.isfinite(guess)) or np.any(guess <= 0):
+                guess = self.cfg.mean_albedo * c[sel].mean(0) / np.maximum(mean_all, 1e-300)
+            self.albedo[k] = guess
+            self.albedo_init[k] = guess
+
+    def _prediction_error(self, c, T, labels):
+        ok = self.hist.n[labels] > 0
+        if ok.sum() < self.cfg.min_samples:
+            return None
+        pred = self._predict(T[ok], labels[ok]) @ _LUM
+        obs = c[ok] @ _LUM
+        floor = 1e-3 * max(float(np.median(obs)), 1e-300)
+        r = np.abs(obs - pred) / np.maximum(np.abs(pred), floor)
+        e = float(np.median(r))
+        return e if np.isfinite(e) else None
+
+    def _reset_memory(self):
+        self.hist.clear()
+        self.has_model = False
+        self.err_level = None
+        self.frames_since_reset = 0
+        self.memory = 0.0
+
+    def _accumulate(self, c, T, N, labels):
+        """IRLS over this frame on top of the decayed history, then commit. Returns (residual,
+        condition number, band info, bands)."""
+        cfg = self.cfg
+        K = cfg.albedo_clusters
+        lam = cfg.forgetting
+        w = np.ones(len(c))
+        lum_obs = c @ _LUM
+        floor = 1e-3 * max(float(np.median(lum_obs)), 1e-300)
+        info = np.zeros(4)
+        bands = 1
+        cond = float("nan")
+        for it in range(cfg.irls_iterations + 1):
+            if it > 0 or self.has_model:
+                pred = self._predict(T, labels) @ _LUM
+                r = np.abs(lum_obs - pred) / np.maximum(np.abs(pred), floor)
+                w = np.where(r > cfg.huber_delta, cfg.huber_delta / np.maximum(r, 1e-300), 1.0)
+            fs = frame_stats(c, T, N, labels, w, K)
+            tot = self.hist.scaled_add(lam, fs)
+            active = (tot.n > 0) & (self.seen > 0)
+            info = band_information(tot, active)
+            bands = 1
+            for b in range(1, cfg.bands):
+                if info[b] >= cfg.band_min_info:
+                    bands = b + 1
+                else:
+                    break
+            cond = self._solve(tot, active, bands)
+        self.hist = tot
+        self.memory = lam * self.memory + 1.0
+        pred = self._predict(T, labels) @ _LUM
+        resid = float(np.median(np.abs(lum_obs - pred) / np.maximum(np.abs(pred), floor)))
+        return resid, cond, info, bands
+
+    def _solve(self, st: _Stats, active: np.ndarray, bands: int) -> float:
+        """ALS on the accumulated statistics; updates self.l, self.albedo. Returns the condition
+        number of the light step's (regularised) normal matrix (luminance-weighted channel)."""
+        cfg = self.cfg
+        nb = bands * bands
+        ks = np.flatnonzero(active)
+        if len(ks) == 0 or st.n[ks].sum() <= 0:
+            return float("nan")
+        A = st.A[ks][:, :nb, :nb]  # (k, nb, nb)
+        b = st.b[ks][:, :nb, :]  # (k, nb, 3)
+        a = self.albedo[ks].copy()  # (k, 3)
+        l = self.l[:nb].copy()
+        spread = 1.0 - np.linalg.norm(st.nsum[ks], axis=1) / np.maximum(st.n[ks], 1e-300)
+        narrow = spread < cfg.min_spread
+        trusted = self.trusted[ks]
+        prior = np.where(trusted[:, None], self.albedo[ks], self.albedo_init[ks])
+        rho = np.where(narrow & trusted, 20.0, cfg.albedo_prior)
+        ridge_w = np.asarray(cfg.ridge, dtype=np.float64)[shm.BAND_OF[:nb]]
+        wts = np.maximum(self.seen[ks], 1.0)
+        cond = float("nan")
+        s_tot = np.ones(3)
+        joint = _joint_linear(A, b, st.s[ks], ridge_w, prior, rho, wts, cfg.mean_albedo)
+        if joint is not None:
+            l, a = joint
+        for it in range(cfg.als_iterations):
+            if True:
+                # light step: (Σ_k a_kc² A_k + ridge_c) l_c = Σ_k a_kc b_kc, channels batched
+                H = np.einsum("kc,kij->cij", a * a, A)
+                r = np.einsum("kc,kic->ci", a, b)
+                tr = np.trace(H, axis1=1, axis2=2) / nb
+                tr = np.where(tr > 0, tr, 1.0)
+                H = H + np.eye(nb)[None] * (ridge_w[None, :, None] * tr[:, None, None])
+                try:
+                    l = np.linalg.solve(H, r[..., None])[..., 0].T  # (nb, 3)
+                except np.linalg.LinAlgError:
+                    l = np.stack([np.linalg.lstsq(H[c], r[c], rcond=None)[0] for c in range(3)], 1)
+                if it == cfg.als_iterations - 1:
+                    Hl = np.tensordot(_LUM, H, axes=(0, 0))
+                    ev = np.linalg.eigvalsh(0.5 * (Hl + Hl.T))
+                    cond = float(ev[-1] / ev[0]) if ev[0] > 0 else float("inf")
+            # albedo step
+            d = np.einsum("ic,kij,jc->kc", l, A, l)
+            e = np.einsum("ic,kic->kc", l, b)
+            scale = max(float(np.mean(d)), 1e-300)
+            mu = rho[:, None] * d + 1e-9 * scale
+            a_new = (e + mu * prior) / (d + mu)
+            a = np.where(np.isfinite(a_new) & (a_new > 0), a_new, a)
+            # global scale: weighted mean albedo = cfg.mean_albedo per channel
+            mean = (wts @ a) / wts.sum()
+            s = np.where(mean > 0, cfg.mean_albedo / mean, 1.0)
+            a = a * s
+            prior = prior * s
+            l = l / s
+            s_tot = s_tot * s
+        if not np.all(np.isfinite(l)):
+            return cond
+        self.l[:] = 0.0
+        self.l[:nb] = l
+        self.albedo[ks] = a
+        # keep the other (unseen / inactive) clusters on the same scale
+        self.albedo_init[ks] = self.albedo_init[ks] * s_tot
+        inactive = np.setdiff1d(np.arange(cfg.albedo_clusters), ks)
+        self.albedo[inactive] *= s_tot
+        self.albedo_init[inactive] *= s_tot
+        self.trusted[ks] |= (~narrow) & (st.n[ks] >= cfg.min_samples)
+        self.has_model = True
+        return cond
+
+    def _output(self, diag, t0, samples_used, reason, g=None, gain_source="held", bands=None,
+                hold=False):
+        """Build the LightEstimate. hold: repeat the last output (a suspected light change is
+        waiting for confirmation)."""
+        g = self.gain if g is None else g
+        if hold and self.last is not None:
+            sh = self.last.sh.copy()
+            bands = self.last.bands
+            fallback = self.last.fallback
+            reason = "light change suspected: holding the last estimate" if fallback else None
+        elif reason is not None or not self.has_model:
+            fallback = True
+            sh = self._fallback_sh()
+            bands = 1
+            reason = reason or "no model yet"
+        else:
+            fallback = False
+            sh = self.l.copy()
+        if not np.all(np.isfinite(sh)):
+            sh = self._fallback_sh()
+            fallback = True
+            reason = "non-finite solution"
+        bands = int(bands or 1)
+        K = self.clusters.n
+        diag.update(
+            samples_used=int(samples_used),
+            bands=bands,
+            gain=float(g),
+            gain_source=gain_source,
+            clusters=int(K),
+            albedo=self.albedo[:K].tolist(),
+            memory_frames=float(self.memory),
+            fallback_reason=reason if fallback else None,
+        )
+        for key in ("residual", "condition_number", "band_info", "prediction_error"):
+            diag.setdefault(key, None)
+        est = LightEstimate(
+            sh=sh,
+            dominant_direction=shm.dominant_direction(sh),
+            dominant_color=shm.dominant_radiance(sh),
+            bands=bands,
+            fallback=bool(fallback),
+            gain=float(g),
+            diagnostics=diag,
+        )
+        diag["dominant_intensity"] = est.intensity
+        diag["ms"] = (time.perf_counter() - t0) * 1e3
+        self.last = est
+        return est
+
+    def _fallback_sh(self) -> np.ndarray:
+        """Neutral fallback: uniform ambient. Keeps the last light's mean brightness when there is
+        one, else the uniform radiance at which a surface of the mean albedo appears at the mean
+        observed colour (L = 1 when nothing was ever seen)."""
+        sh = np.zeros((16, 3))
+        if self.has_model and np.all(np.isfinite(self.l)):
+            sh[0] = np.maximum(self.l[0], 0.0)
+            return sh
+        st = self.hist
+        n0 = st.A[:, 0, 0].sum()
+        if n0 > 0 and np.all(np.isfinite(st.b[:, 0, :])):
+            # Σ w c T_0 / Σ w T_0² = l_0 * albedo under uniform light
+            l0 = st.b[:, 0, :].sum(0) / n0 / self.cfg.mean_albedo
+            if np.all(np.isfinite(l0)) and np.all(l0 >= 0):
+                sh[0] = l0
+                return sh
+        sh[0] = 1.0 / _Y0
+        return sh
+
+
+def _joint_linear(A, b, S, ridge_w, prior, rho, wts, mean_albedo):
+    """Closed-form joint light + albedo solve in the inverse-albedo parametrisation.
+
+    With r_k = 1 / a_k the model colour / a_k = T · l is linear in x = (l, r): per channel c,
+    minimise Σ_k [r_k² S_k - 2 r_k b_kᵀ l + lᵀ A_k l] + ridge(l) + Σ_k μ_k (r_k - 1/p_k)² subject to
+    Σ_k wts_k r_k = Σ_k wts_k / mean_albedo (fixes the global scale), a KKT system of size
+    nb + K + 1. The global optimum of the (irradiance-domain) least squares: no alternation
+    swamp where a large flat cluster and the light trade brightness. A (k, nb, nb), b (k, nb, 3),
+    S (k, 3) Σ w colour², prior (k, 3) albedo, rho (k,) prior weight relative to S_k. Returns
+    (l (nb, 3), a (k, 3)) or None when the system is degenerate."""
+    k, nb = A.shape[0], A.shape[1]
+    sigma = np.sqrt(np.maximum(S.sum(0), 0.0) / max(float(np.trace(A.sum(0))), 1e-300))
+    if not np.all(sigma > 0) or not np.all(np.isfinite(sigma)):
+        return None
+    Asum = A.sum(0)
+    tr = np.trace(Asum) / nb
+    if not tr > 0:
+        return None
+    R = np.diag(ridge_w * tr)
+    n = nb + k + 1
+    l = np.zeros((nb, 3))
+    a = np.zeros((k, 3))
+    h = wts.sum() / mean_albedo
+    for c in range(3):
+        bc = b[:, :, c] / sigma[c]  # (k, nb), colours scaled to unit RMS irradiance ratio
+        Sc = S[:, c] / sigma[c] ** 2
+        mu = rho * Sc + 1e-12 * max(float(Sc.max()), 1e-300)
+        r0 = sigma[c] / np.maximum(prior[:, c], 1e-300)  # prior on r in scaled units
+        K = np.zeros((n, n))
+        K[:nb, :nb] = Asum + R
+        K[:nb, nb : nb + k] = -bc.T
+        K[nb : nb + k, :nb] = -bc
+        K[nb : nb + k, nb : nb + k] = np.diag(Sc + mu)
+        K[nb : nb + k, -1] = 0.5 * wts
+        K[-1, nb : nb + k] = wts
+        rhs = np.zeros(n)
+        rhs[nb : nb + k] = mu * r0
+        rhs[-1] = h * sigma[c]
+        try:
+            x = np.linalg.solve(K, rhs)
+        except np.linalg.LinAlgError:
+            x = np.linalg.lstsq(K, rhs, rcond=None)[0]
+        r = x[nb : nb + k]
+        if not np.all(np.isfinite(x)) or np.any(r <= 0):
+            return None
+        # back to colour units: colour/sigma = (T·l_s)/r_s  ->  a = sigma / r_s ... l = l_s
+        a[:, c] = sigma[c] / r
+        l[:, c] = x[:nb]
+    mean = (wts @ a) / wts.sum()
+    s = mean_albedo / mean
+    return l / s, a * s
+
+
+def _check_inputs(colour, T, P, N, cc, hint):
+    """Shapes and dtypes at the public entry point; returns float arrays (no copies when float32).
+    Raises ValueError on wrong shapes or mismatched row counts."""
+    def arr(name, a, cols):
+        a = np.asarray(a)
+        if a.dtype.kind not in "fiu":
+            raise ValueError(f"{name}: expected a numeric array, got dtype {a.dtype}")
+        if a.ndim != 2 or a.shape[1] != cols:
+            raise ValueError(f"{name}: expected shape (M, {cols}), got {a.shape}")
+        return a if a.dtype.kind == "f" else a.astype(np.float32)
+
+    colour = arr("colour_linear", colour, 3)
+    T = arr("T_real", T, 16)
+    P = arr("points", P, 3)
+    N = arr("normals", N, 3)
+    m = len(colour)
+    for name, a in (("T_real", T), ("points", P), ("normals", N)):
+        if len(a) != m:
+            raise ValueError(f"{name}: {len(a)} rows but colour_linear has {m}")
+    cc = np.asarray(cc, dtype=np.float64).reshape(-1)
+    if cc.shape != (3,) or not np.all(np.isfinite(cc)):
+        raise ValueError(f"camera_centre: expected a finite (3,) vector, got {cc!r}")
+    if hint is not None:
+        hint = arr("cluster_hint", hint, 3).astype(np.float64)
+        if len(hint) != m:
+            raise ValueError(f"cluster_hint: {len(hint)} rows but colour_linear has {m}")
+    return colour, T, P, N, cc, hint
