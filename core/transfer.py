@@ -205,7 +205,8 @@ class RadianceTransferSampler:
         if self._pending_change is not None:
             region, seen = self._pending_change
             for c in self.caches:
-                if c.frame < seen:  # entries filled from the change frame on saw the new mesh
+                # the change frame itself still used the old world flags: its entries go too
+                if c.frame <= seen:
                     stats["cache_invalidated"] = stats.get("cache_invalidated", 0) + c.invalidate(region)
             if self.world is not None:
                 stats["world_cleared"] = self.world.clear(region)
