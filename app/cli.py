@@ -312,7 +312,7 @@ def main(argv: list[str] | None = None) -> int:
     from core.config import ConfigError
     from core.frames import FrameError
 
-    user_errors: tuple = (UserError, ConfigError, FrameError, FileNotFoundError)
+    user_errors: tuple = (UserError, ConfigError, FrameError, FileNotFoundError, FileExistsError)
     try:
         from core.sensors import SensorError
 

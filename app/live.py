@@ -56,7 +56,10 @@ def run_live(cfg: Config, sensor="auto", scene=None, args=None) -> int:
 
                 raise SensorError(f"{e}. To try the app without a camera: probeless live --sensor {SAMPLE}") from None
             raise
-    run_window(cfg, source, scene=scene or "shop", realtime=True, loop=True)
+    try:
+        run_window(cfg, source, scene=scene or "shop", realtime=True, loop=True)
+    finally:
+        source.close()
     return 0
 
 
