@@ -90,6 +90,8 @@ class AlbedoClusters:
             labels[near] = k[near]
         if update:
             need = max(self.min_count, int(np.ceil(self.min_fraction * m)))
+            if self.n == 0:
+                need = min(need, m)  # the first centre: whatever the frame has
             for _ in range(self.max_clusters):
                 if self.n >= self.max_clusters:
                     break

@@ -547,6 +547,7 @@ class LightEstimator:
             gain_source=gain_source,
             clusters=int(K),
             albedo=self.albedo[:K].tolist(),
+            albedo_weights=self.seen[:K].tolist(),
             memory_frames=float(self.memory),
             fallback_reason=reason if fallback else None,
         )
@@ -571,9 +572,6 @@ class LightEstimator:
         one, else the uniform radiance at which a surface of the mean albedo appears at the mean
         observed colour (L = 1 when nothing was ever seen)."""
         sh = np.zeros((16, 3))
-        if self.has_model and np.all(np.isfinite(self.l)):
-            sh[0] = np.maximum(self.l[0], 0.0)
-            return sh
         st = self.hist
         n0 = st.A[:, 0, 0].sum()
         if n0 > 0 and np.all(np.isfinite(st.b[:, 0, :])):
@@ -582,6 +580,9 @@ class LightEstimator:
             if np.all(np.isfinite(l0)) and np.all(l0 >= 0):
                 sh[0] = l0
                 return sh
+        if self.has_model and np.all(np.isfinite(self.l)):
+            sh[0] = np.maximum(self.l[0], 0.0)
+            return sh
         sh[0] = 1.0 / _Y0
         return sh
 

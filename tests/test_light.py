@@ -1,0 +1,256 @@
+"""LightEstimator: API, filters, accuracy on synthetic rooms (one and several albedos), clustering
+cost, camera gain, light switch, static stability."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from core import sh as shm
+from core.albedo import AlbedoClusters, chromaticity
+from core.config import ConfigError, LightConfig
+from core.light import LightEstimate, LightEstimator
+from core.light_synth import room_light, room_observations
+
+# a ceiling light up-right-front of the room plus ambient (up is -y)
+LIGHT_DIR = (0.6, -0.7, -0.4)
+#: dominant-direction targets (brief): one albedo, several albedos (joint solve).
+DOT_SINGLE = 0.95
+DOT_VARIED = 0.90
+#: clustering may cost at most this much dot product on one-albedo data (brief).
+CLUSTER_COST = 0.01
+
+
+def _light(coloured: bool = False) -> np.ndarray:
+    if coloured:
+        # warm key light, slightly cooler ambient (lit and shadowed sides differ by ~0.03 in
+        # chromaticity; a strongly coloured mix splits one albedo: see the module docstring)
+        l = shm.directional_light(np.array(LIGHT_DIR), np.array([1.65, 1.5, 1.35]))
+        l[0] += np.array([0.19, 0.2, 0.22]) / 0.282095
+        return l
+    return room_light(direction=LIGHT_DIR, radiance=(1.6, 1.5, 1.4), ambient=0.2)
+
+
+def _run(light, albedo, cfg=None, frames=5, n=3000, seed=1, **kw) -> LightEstimate:
+    est = LightEstimator(cfg or LightConfig())
+    rng = np.random.default_rng(seed)
+    e = None
+    for f in range(frames):
+        o = room_observations(n, light, albedo, rng, **kw)
+        e = est.update(f, o.colour, o.T, o.points, o.normals, o.camera_centre)
+    return e
+
+
+def _dot(e: LightEstimate, light) -> float:
+    return float(e.dominant_direction @ shm.dominant_direction(light))
+
+
+def test_smoke_and_contract():
+    l = _light()
+    e = _run(l, "uniform", frames=2)
+    assert isinstance(e, LightEstimate)
+    assert e.sh.shape == (16, 3) and e.sh.dtype == np.float64
+    assert e.dominant_direction.shape == (3,) and e.dominant_color.shape == (3,)
+    assert abs(np.linalg.norm(e.dominant_direction) - 1) < 1e-9
+    assert 1 <= e.bands <= 4 and not e.fallback
+    for k in ("samples_used", "residual", "condition_number", "bands", "gain", "clusters", "ms"):
+        assert k in e.diagnostics
+    assert np.allclose(e.dominant_color, shm.dominant_radiance(e.sh))
+
+
+def test_bad_input_raises():
+    est = LightEstimator()
+    c = np.zeros((5, 3), np.float32)
+    T = np.zeros((5, 16), np.float32)
+    P = np.zeros((5, 3), np.float32)
+    with pytest.raises(ValueError):
+        est.update(0, c, T[:, :9], P, P, np.zeros(3))
+    with pytest.raises(ValueError):
+        est.update(0, c, T[:4], P, P, np.zeros(3))
+    with pytest.raises(ValueError):
+        est.update(0, c, T, P, P, np.array([0.0, np.nan, 0.0]))
+    with pytest.raises(ValueError):
+        est.update(0, c.astype(str), T, P, P, np.zeros(3))
+    with pytest.raises(ConfigError):
+        LightEstimator(LightConfig(gain_mode="magic"))
+
+
+def test_single_albedo_accuracy():
+    l = _light()
+    e = _run(l, "uniform")
+    assert _dot(e, l) >= DOT_SINGLE
+    assert e.diagnostics["clusters"] == 1
+
+
+def test_several_albedos_joint_solve_beats_one_albedo():
+    l = _light()
+    joint = _run(l, "varied")
+    one = _run(l, "varied", LightConfig(albedo_clusters=1))
+    assert joint.diagnostics["clusters"] == 4
+    assert _dot(joint, l) >= DOT_VARIED
+    assert _dot(one, l) < DOT_VARIED  # assuming one albedo fails on this room
+    # recovered albedo ratios: table darker than floor, per channel
+    alb = np.array(joint.diagnostics["albedo"])
+    assert alb.shape == (4, 3) and np.all(alb > 0)
+    w = np.array(joint.diagnostics["albedo_weights"])
+    # global scale: the (seen-weighted) mean albedo is cfg.mean_albedo per channel (grey world)
+    assert np.abs(w @ alb / w.sum() - 0.5).max() < 1e-6
+
+
+@pytest.mark.parametrize("coloured", [False, True])
+def test_clustering_costs_little_on_one_albedo(coloured):
+    l = _light(coloured)
+    a = _run(l, "uniform", LightConfig(albedo_clusters=8))
+    b = _run(l, "uniform", LightConfig(albedo_clusters=1))
+    assert abs(_dot(a, l) - _dot(b, l)) <= CLUSTER_COST
+
+
+def test_occluded_transfer_accuracy():
+    l = _light()
+    e = _run(l, "uniform", occlusion=True, frames=3)
+    assert _dot(e, l) >= DOT_SINGLE
+
+
+def test_huber_rejects_speculars(rng):
+    l = _light()
+    est = LightEstimator()
+    for f in range(4):
+        o = room_observations(3000, l, "uniform", rng)
+        bad = rng.random(len(o.colour)) < 0.05  # 5 % highlights / misregistration
+        col = o.colour.copy()
+        col[bad] = np.minimum(col[bad] * 2.5 + 0.1, 0.9)
+        e = est.update(f, col, o.T, o.points, o.normals, o.camera_centre)
+    assert _dot(e, l) >= DOT_SINGLE
+
+
+def test_filters_counted(rng):
+    l = _light()
+    o = room_observations(2000, l, "uniform", rng)
+    col = o.colour.copy()
+    col[:10] = 0.99  # saturated
+    col[10:20] = 0.0  # black
+    N = o.normals.copy()
+    N[20:30] = -N[20:30]  # facing away from the camera -> view cosine < 0
+    e = LightEstimator().update(0, col, o.T, o.points, N, o.camera_centre)
+    r = e.diagnostics["rejected"]
+    assert r["saturated"] >= 10 and r["black"] >= 10 and r["grazing"] >= 10
+    assert e.diagnostics["samples_used"] <= 2000 - 30
+
+
+def test_lost_frame_not_used(rng):
+    l = _light()
+    est = LightEstimator()
+    o = room_observations(2000, l, "uniform", rng)
+    e1 = est.update(0, o.colour, o.T, o.points, o.normals, o.camera_centre)
+    o2 = room_observations(2000, l * 3.0, "uniform", rng)
+    e2 = est.update(1, o2.colour, o2.T, o2.points, o2.normals, o2.camera_centre, lost=True)
+    assert e2.diagnostics["lost"] and e2.diagnostics["samples_used"] == 0
+    assert e2.fallback  # flagged: no new evidence used ...
+    assert np.all(np.isfinite(e2.sh))
+    e3 = est.update(2, o.colour, o.T, o.points, o.normals, o.camera_centre)
+    assert np.allclose(e3.sh[[1, 2, 3]], e1.sh[[1, 2, 3]], rtol=0.05, atol=1e-3)
+
+
+def test_fallback_before_evidence():
+    l = _light()
+    o = room_observations(40, l, "uniform", np.random.default_rng(0))
+    e = LightEstimator().update(0, o.colour, o.T, o.points, o.normals, o.camera_centre)
+    assert e.fallback and e.diagnostics["fallback_reason"]
+    assert np.allclose(e.sh[1:], 0) and e.sh[0].min() > 0  # neutral uniform ambient
+    # ambient matches the mean brightness: a 0.5 albedo under it gives the mean colour
+    pred = 0.5 * shm.unoccluded_transfer(o.normals.astype(float)) @ e.sh
+    assert np.allclose(pred.mean(0), o.colour.mean(0), rtol=0.05)
+
+
+def test_exposure_ramp_reads_as_gain_not_light():
+    """Synthetic auto-exposure ramp: x1 -> x1.6 over 20 frames; the light stays put, the gain
+    follows the ramp."""
+    l = _light()
+    est = LightEstimator()
+    rng = np.random.default_rng(2)
+    sh_ref = None
+    for f in range(32):
+        gain = 1.0 if f < 8 else min(1.6, 1.0 + 0.03 * (f - 8))
+        o = room_observations(2500, l, "varied", rng)
+        e = est.update(f, np.clip(o.colour * gain, 0, 1), o.T, o.points, o.normals, o.camera_centre)
+        if f == 7:
+            sh_ref = e.sh.copy()
+        if f >= 8:
+            assert abs(e.gain / gain - 1) < 0.03, (f, e.gain, gain)
+            assert np.abs(e.sh - sh_ref).max() < 0.03 * np.abs(sh_ref).max()
+            assert not e.diagnostics["reset"]
+
+
+def test_recorded_exposure_is_used():
+    l = _light()
+    est = LightEstimator()
+    rng = np.random.default_rng(3)
+    for f in range(6):
+        g = 1.0 + 0.2 * f
+        o = room_observations(2000, l, "uniform", rng)
+        e = est.update(f, np.clip(o.colour * g, 0, 1), o.T, o.points, o.normals,
+                       o.camera_centre, exposure=10.0 * g)
+        assert e.diagnostics["gain_source"] == "exposure" and abs(e.gain - g) < 1e-9
+
+
+def test_light_switch_followed_within_frames():
+    l_on = _light()
+    l_off = room_light(direction=LIGHT_DIR, radiance=(0, 0, 0), ambient=0.2)
+    l_off = l_off + shm.directional_light(np.array([-0.5, -0.6, 0.6]), np.array([0.8, 0.8, 0.8]))
+    est = LightEstimator()
+    rng = np.random.default_rng(4)
+    follow = None
+    for f in range(30):
+        L = l_on if f < 15 else l_off
+        o = room_observations(2000, L, "varied", rng)
+        e = est.update(f, o.colour, o.T, o.points, o.normals, o.camera_centre)
+        if f >= 15 and follow is None and _dot(e, l_off) > 0.9:
+            follow = f - 15
+    assert follow is not None and follow <= 10
+
+
+def test_static_scene_no_flicker():
+    l = _light()
+    est = LightEstimator()
+    rng = np.random.default_rng(5)
+    dirs = []
+    for f in range(25):
+        o = room_observations(2000, l, "varied", rng)
+        e = est.update(f, o.colour, o.T, o.points, o.normals, o.camera_centre)
+        assert not e.diagnostics["reset"]
+        dirs.append(e.dominant_direction)
+    d = np.array(dirs[5:])
+    assert np.min(d @ d.mean(0) / np.linalg.norm(d.mean(0))) > 0.995
+
+
+def test_flat_wall_uses_fewer_bands(rng):
+    l = _light()
+    est = LightEstimator()
+    o = room_observations(3000, l, "uniform", rng, surfaces=("back",))
+    e = est.update(0, o.colour, o.T, o.points, o.normals, o.camera_centre)
+    assert e.bands == 1 and e.diagnostics["band_info"][1] < 1e-6
+    o = room_observations(3000, l, "uniform", rng)
+    e = LightEstimator().update(0, o.colour, o.T, o.points, o.normals, o.camera_centre)
+    assert e.bands >= 2
+
+
+def test_cluster_hint_used(rng):
+    l = _light()
+    o = room_observations(3000, l, "varied", rng)
+    e = LightEstimator().update(0, o.colour, o.T, o.points, o.normals, o.camera_centre,
+                                cluster_hint=o.albedo)
+    assert e.diagnostics["clusters"] == 4
+
+
+def test_albedo_clusters_shading_invariant(rng):
+    """One albedo under strongly varying shading and gain stays one cluster."""
+    base = np.array([0.6, 0.45, 0.3])
+    shade = rng.uniform(0.05, 1.0, (5000, 1))
+    ac = AlbedoClusters(8, radius=0.05, min_count=64)
+    lab = ac.assign(base * shade * (1 + 0.01 * rng.standard_normal((5000, 3))))
+    assert ac.n == 1 and np.all(lab == 0)
+    assert np.allclose(chromaticity(base[None])[0], ac.centres[0], atol=1e-3)
+    # a second albedo appears as a second, stable cluster
+    other = np.array([0.2, 0.3, 0.5]) * shade
+    lab2 = ac.assign(np.concatenate([base * shade, other]))
+    assert ac.n == 2 and np.all(lab2[:5000] == 0) and np.all(lab2[5000:] == 1)
