@@ -157,42 +157,41 @@ class Samples:
         return len(self.pixels)
 
 
-def composite_surface(intr: Intrinsics, world_from_camera: np.ndarray, real, virtual):
-    """Per-pixel visible surface: virtual where `virtual.mask`, else real.
+def surface_at(intr: Intrinsics, world_from_camera: np.ndarray, real, virtual, flat: np.ndarray):
+    """Visible surface at flat pixel indices: virtual where `virtual.mask`, else real.
 
     real : RaycastMaps-like (depth, points, normals, valid); virtual : VirtualBuffers-like (depth,
-    normals, mask) or None. Returns (points (H,W,3) f32 world, normals (H,W,3) f32, depth (H,W)
-    f32 camera z, is_virtual (H,W) bool, valid (H,W) bool). Invalid: non-finite point or depth,
-    normal shorter than TOL.unit_norm_min."""
+    normals, mask) or None; flat : (P,) int64 indices y*W + x. Returns (points (P,3) f32 world,
+    normals (P,3) f32 unit, depth (P,) f32 camera z, is_virtual (P,) bool, valid (P,) bool).
+    Invalid: no surface, non-finite point or depth, normal shorter than TOL.unit_norm_min."""
     h, w = intr.height, intr.width
     rd = np.asarray(real.depth, np.float32)
     check_shape("real.depth", rd, (h, w))
-    rp = np.asarray(real.points, np.float32)
-    rn = np.asarray(real.normals, np.float32)
-    rv = np.asarray(real.valid, bool) & (rd > 0)
-    vmask = np.zeros((h, w), bool)
-    if virtual is not None:
-        vmask = np.asarray(virtual.mask, bool) & (np.asarray(virtual.depth) > 0)
-    pts = rp.copy()
-    nrm = rn.copy()
+    rd = rd.reshape(-1)[flat]
+    pts = np.asarray(real.points, np.float32).reshape(-1, 3)[flat]
+    nrm = np.asarray(real.normals, np.float32).reshape(-1, 3)[flat]
+    ok = np.asarray(real.valid, bool).reshape(-1)[flat] & (rd > 0)
     dep = rd.copy()
-    if vmask.any():
-        vd = np.asarray(virtual.depth, np.float32)
+    isv = np.zeros(len(flat), bool)
+    if virtual is not None:
+        vd = np.asarray(virtual.depth, np.float32).reshape(-1)[flat]
+        isv = np.asarray(virtual.mask, bool).reshape(-1)[flat] & (vd > 0)
+    if isv.any():
         T = np.asarray(world_from_camera, np.float64).astype(np.float32)
-        ys, xs = np.nonzero(vmask)
-        z = vd[ys, xs]
+        ys, xs = np.divmod(flat[isv], w)
+        z = vd[isv]
         pc = np.stack([(xs - intr.cx) / intr.fx * z, (ys - intr.cy) / intr.fy * z, z], axis=1).astype(np.float32)
-        pts[ys, xs] = pc @ T[:3, :3].T + T[:3, 3]
-        nrm[ys, xs] = np.asarray(virtual.normals, np.float32)[ys, xs]
-        dep[ys, xs] = z
-    valid = (rv | vmask) & np.isfinite(pts).all(-1) & np.isfinite(nrm).all(-1) & np.isfinite(dep) & (dep > 0)
-    with np.errstate(invalid="ignore", over="ignore"):
-        nn = np.linalg.norm(np.where(valid[..., None], nrm, 0.0), axis=-1)
+        pts[isv] = pc @ T[:3, :3].T + T[:3, 3]
+        nrm[isv] = np.asarray(virtual.normals, np.float32).reshape(-1, 3)[flat[isv]]
+        dep[isv] = z
+    valid = (ok | isv) & np.isfinite(pts).all(-1) & np.isfinite(nrm).all(-1) & np.isfinite(dep) & (dep > 0)
+    nrm = np.where(valid[:, None], nrm, 0.0)
+    nn = np.sqrt((nrm * nrm).sum(-1))
     valid &= nn > TOL.unit_norm_min
-    nrm = np.where(valid[..., None], nrm / np.maximum(nn, TOL.unit_norm_min)[..., None], 0.0).astype(np.float32)
-    pts = np.where(valid[..., None], pts, 0.0).astype(np.float32)
+    nrm = np.where(valid[:, None], nrm / np.maximum(nn, TOL.unit_norm_min)[:, None], 0.0).astype(np.float32)
+    pts = np.where(valid[:, None], pts, 0.0).astype(np.float32)
     dep = np.where(valid, dep, 0.0).astype(np.float32)
-    return pts, nrm, dep, vmask & valid, valid
+    return pts, nrm, dep, isv & valid, valid
 
 
 def select_samples(
@@ -209,42 +208,51 @@ def select_samples(
     """Step 1: regular grid every `spacing` pixels + (adaptive) dense pixels; see module docstring.
     dirs : (N, 3) float32 world directions for the projected ray segments."""
     h, w = intr.height, intr.width
-    pts, nrm, dep, isv, valid = composite_surface(intr, world_from_camera, real, virtual)
     ys, xs = grid_pixels(h, w, spacing)
     sel = np.zeros((h, w), bool)
     sel[np.ix_(ys, xs)] = True
     dense = np.zeros((h, w), bool)
-    if adaptive and isv.any():
-        dense |= virtual_edge_mask(np.asarray(virtual.depth, np.float32), np.asarray(virtual.normals, np.float32), isv, dense_dilate)
+    vmask = None
+    if virtual is not None:
+        vmask = np.asarray(virtual.mask, bool) & (np.asarray(virtual.depth) > 0)
+    if adaptive and vmask is not None and vmask.any():
+        vdep = np.asarray(virtual.depth, np.float32)
+        dense |= virtual_edge_mask(vdep, np.asarray(virtual.normals, np.float32), vmask, dense_dilate)
         # coarse virtual samples for the ray segments
-        cy, cx = grid_pixels(h, w, max(spacing, SEGMENT_SPACING))
+        cs = max(spacing, SEGMENT_SPACING)
+        cy, cx = grid_pixels(h, w, cs)
         coarse = np.zeros((h, w), bool)
         coarse[np.ix_(cy, cx)] = True
-        coarse &= isv
-        vy, vx = np.nonzero(coarse)
-        real_only_depth = np.where(valid & ~isv, dep, 0.0).astype(np.float32)
-        hits = real_hit_mask(
-            pts[vy, vx], nrm[vy, vx], dirs, max_length, intr, world_from_camera,
-            real_only_depth, pts, dense_dilate + max(spacing, SEGMENT_SPACING) // 2,
-        )
-        cand = hits & valid & ~isv
-        if cand.any() and len(vy):
+        cflat = np.flatnonzero((coarse & vmask).reshape(-1))
+        cp, cn, cd, cv, cok = surface_at(intr, world_from_camera, real, virtual, cflat)
+        cp, cn, cd = cp[cok & cv], cn[cok & cv], cd[cok & cv]
+        rvalid = np.asarray(real.valid, bool) & ~vmask
+        real_only_depth = np.where(rvalid, np.asarray(real.depth, np.float32), 0.0).astype(np.float32)
+        rpts = np.asarray(real.points, np.float32)
+        cand = real_hit_mask(cp, cn, dirs, max_length, intr, world_from_camera, real_only_depth, rpts,
+                             dense_dilate + cs // 2) & rvalid
+        if cand.any() and len(cp):
             # the dilation can reach far along grazing surfaces: keep real pixels within ray reach
             # of a coarse virtual sample (+ half the coarse sample spacing in world units)
             cyx = np.nonzero(cand)
-            zmax = float(dep[vy, vx].max())
-            slack = 0.5 * max(spacing, SEGMENT_SPACING) * zmax / min(intr.fx, intr.fy)
-            dist, _ = cKDTree(pts[vy, vx]).query(pts[cyx], distance_upper_bound=max_length + slack)
+            slack = 0.5 * cs * float(cd.max()) / min(intr.fx, intr.fy)
+            q = rpts[cyx]
+            fin = np.isfinite(q).all(-1)
+            dist = np.full(len(q), np.inf)
+            dist[fin], _ = cKDTree(cp).query(q[fin], distance_upper_bound=max_length + slack)
             keep = np.isfinite(dist)
             cand[:] = False
             cand[cyx[0][keep], cyx[1][keep]] = True
+        else:
+            cand[:] = False
         dense |= cand
-    dense &= valid
-    sel = (sel | dense) & valid
-    flat = np.flatnonzero(sel.reshape(-1))
+    cflat = np.flatnonzero((sel | dense).reshape(-1))
+    pts, nrm, dep, isv, valid = surface_at(intr, world_from_camera, real, virtual, cflat)
+    flat = cflat[valid]
     index_image = np.full(h * w, -1, np.int32)
     index_image[flat] = np.arange(len(flat), dtype=np.int32)
     index_image = index_image.reshape(h, w)
+    dense &= index_image >= 0
     py, px = np.divmod(flat, w)
     pixels = np.stack([px, py], axis=1).astype(np.int32)
     grid_index = index_image[np.ix_(ys, xs)]
@@ -252,10 +260,10 @@ def select_samples(
     dense_index = index_image.reshape(-1)[dflat]
     return Samples(
         pixels=pixels,
-        is_virtual=isv.reshape(-1)[flat],
-        points=pts.reshape(-1, 3)[flat],
-        normals=nrm.reshape(-1, 3)[flat],
-        depth=dep.reshape(-1)[flat],
+        is_virtual=isv[valid],
+        points=pts[valid],
+        normals=nrm[valid],
+        depth=dep[valid],
         index_image=index_image,
         grid_index=grid_index,
         dense_index=dense_index.astype(np.int32),
