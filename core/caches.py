@@ -237,8 +237,8 @@ class WorldVisibilityCache:
             return
         k = self.keys(p[ok])
         occ = f[ok] > self.fraction
-        self.unoccluded = np.union1d(self.unoccluded, k[~occ])
-        self.occluded = np.union1d(self.occluded, k[occ])
+        self.unoccluded = _insert_sorted(self.unoccluded, k[~occ])
+        self.occluded = _insert_sorted(self.occluded, k[occ])
         self.flagged = np.setdiff1d(self.unoccluded, self.occluded, assume_unique=True)
 
     def clear(self, region: ChangeRegion) -> int:
@@ -262,6 +262,18 @@ class WorldVisibilityCache:
         self.occluded = keep(self.occluded)
         self.flagged = np.setdiff1d(self.unoccluded, self.occluded, assume_unique=True)
         return n0 - len(self.flagged)
+
+
+def _insert_sorted(keys: np.ndarray, new: np.ndarray) -> np.ndarray:
+    """Sorted unique union of `keys` (sorted unique) and `new`, cheap when most are known."""
+    if len(new) == 0:
+        return keys
+    if len(keys):
+        pos = np.minimum(np.searchsorted(keys, new), len(keys) - 1)
+        new = new[keys[pos] != new]
+        if len(new) == 0:
+            return keys
+    return np.union1d(keys, new)
 
 
 def _look_at(eye: np.ndarray, target: np.ndarray, up_hint: np.ndarray) -> np.ndarray:

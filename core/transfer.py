@@ -276,13 +276,14 @@ class RadianceTransferSampler:
         # 5. projection ---------------------------------------------------
         t = time.perf_counter()
         T_real = transfer_from_visibility(s.normals, self.dirs, Br)
-        T_full = transfer_from_visibility(s.normals, self.dirs, Br | Bv)
         if flagged.any():
-            closed = sh.unoccluded_transfer(s.normals[flagged]).astype(np.float32)
-            # flagged: closed form minus what virtual occluders block (discrete sum)
-            fv = transfer_from_visibility(s.normals[flagged], self.dirs, ~Bv[flagged])
-            T_real[flagged] = closed
-            T_full[flagged] = closed - fv
+            T_real[flagged] = sh.unoccluded_transfer(s.normals[flagged]).astype(np.float32)
+        T_full = T_real.copy()
+        # T_full = T_real minus what virtual occluders block among the rays real ones left open
+        vb_only = Bv & ~Br
+        rows = np.flatnonzero(vb_only.any(axis=1))
+        if len(rows):
+            T_full[rows] -= transfer_from_visibility(s.normals[rows], self.dirs, ~vb_only[rows])
         ms["projection"] = (time.perf_counter() - t) * 1e3
 
         # cache updates ---------------------------------------------------
