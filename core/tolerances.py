@@ -31,6 +31,17 @@ class Tolerances:
     #: renderer: joint-bilateral weight sum (of at most 1 per tap) below which a pixel's upsampled
     #: shading is "unknown" (no grid sample on the same surface nearby) and a fallback is used.
     render_upsample_weight_min: float = 1e-3
+    #: synthetic frames vs brute-force re-render (linear radiance): |mean error| bound. Sensor noise
+    #: is zero-mean; what remains is vertex interpolation and 1024- vs 1024-ray quadrature bias.
+    synth_shading_bias: float = 0.003
+    #: median |error| bound: colour noise std <= 0.0092 (median |N| = 0.67 std) plus half an sRGB
+    #: 8-bit step (<= 0.0045 linear at 0.8) plus quadrature noise of two ray sets (~0.002).
+    synth_shading_median: float = 0.01
+    #: a pixel is an outlier above this |error| (5 noise std + quantisation); contact lines where
+    #: interpolation crosses an occluder are the expected outliers.
+    synth_shading_outlier: float = 0.05
+    #: allowed fraction of outlier pixels (measured 0.2 % at 80x60).
+    synth_shading_outlier_frac: float = 0.01
 
 
 TOL = Tolerances()
