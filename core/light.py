@@ -153,8 +153,12 @@ def band_information(stats: _Stats, active: np.ndarray) -> np.ndarray:
         if band > 1:
             P = S[lo : sl.start, lo : sl.start]
             C = S[lo : sl.start, sl]
-            Sll = Sll - C.T @ np.linalg.pinv(P, rcond=1e-10, hermitian=True) @ C
-        ev = np.linalg.eigvalsh(0.5 * (Sll + Sll.T))
+            eps = max(1e-10 * float(np.trace(P)), 1e-12 * n_tot * _BAND_REF[band])
+            Sll = Sll - C.T @ np.linalg.solve(P + eps * np.eye(len(P)), C)
+        Sll = 0.5 * (Sll + Sll.T)
+        if not np.all(np.isfinite(Sll)):
+            break
+        ev = np.linalg.eigvalsh(Sll)
         ref = n_tot * _BAND_REF[band]
         info[band] = float(np.mean(np.clip(ev / ref, 0.0, 1.0)))
     return info
@@ -607,34 +611,32 @@ def _joint_linear(A, b, S, ridge_w, prior, rho, wts, mean_albedo):
         return None
     R = np.diag(ridge_w * tr)
     n = nb + k + 1
-    l = np.zeros((nb, 3))
-    a = np.zeros((k, 3))
     h = wts.sum() / mean_albedo
-    for c in range(3):
-        bc = b[:, :, c] / sigma[c]  # (k, nb), colours scaled to unit RMS irradiance ratio
-        Sc = S[:, c] / sigma[c] ** 2
-        mu = rho * Sc + 1e-12 * max(float(Sc.max()), 1e-300)
-        r0 = sigma[c] / np.maximum(prior[:, c], 1e-300)  # prior on r in scaled units
-        K = np.zeros((n, n))
-        K[:nb, :nb] = Asum + R
-        K[:nb, nb : nb + k] = -bc.T
-        K[nb : nb + k, :nb] = -bc
-        K[nb : nb + k, nb : nb + k] = np.diag(Sc + mu)
-        K[nb : nb + k, -1] = 0.5 * wts
-        K[-1, nb : nb + k] = wts
-        rhs = np.zeros(n)
-        rhs[nb : nb + k] = mu * r0
-        rhs[-1] = h * sigma[c]
-        try:
-            x = np.linalg.solve(K, rhs)
-        except np.linalg.LinAlgError:
-            x = np.linalg.lstsq(K, rhs, rcond=None)[0]
-        r = x[nb : nb + k]
-        if not np.all(np.isfinite(x)) or np.any(r <= 0):
-            return None
-        # back to colour units: colour/sigma = (T·l_s)/r_s  ->  a = sigma / r_s ... l = l_s
-        a[:, c] = sigma[c] / r
-        l[:, c] = x[:nb]
+    bc = np.moveaxis(b, 2, 0) / sigma[:, None, None]  # (3, k, nb), colours at unit RMS scale
+    Sc = S.T / sigma[:, None] ** 2  # (3, k)
+    mu = rho[None, :] * Sc + 1e-12 * np.maximum(Sc.max(axis=1, keepdims=True), 1e-300)
+    r0 = sigma[:, None] / np.maximum(prior.T, 1e-300)  # prior on r in scaled units
+    Kk = np.zeros((3, n, n))
+    Kk[:, :nb, :nb] = Asum + R
+    Kk[:, :nb, nb : nb + k] = -np.swapaxes(bc, 1, 2)
+    Kk[:, nb : nb + k, :nb] = -bc
+    idx = np.arange(nb, nb + k)
+    Kk[:, idx, idx] = Sc + mu
+    Kk[:, nb : nb + k, -1] = 0.5 * wts
+    Kk[:, -1, nb : nb + k] = wts
+    rhs = np.zeros((3, n))
+    rhs[:, nb : nb + k] = mu * r0
+    rhs[:, -1] = h * sigma
+    try:
+        x = np.linalg.solve(Kk, rhs[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        x = np.stack([np.linalg.lstsq(Kk[c], rhs[c], rcond=None)[0] for c in range(3)])
+    r = x[:, nb : nb + k]
+    if not np.all(np.isfinite(x)) or np.any(r <= 0):
+        return None
+    # back to colour units: colour / sigma = (T · l) / r_scaled, so a = sigma / r_scaled
+    a = (sigma[:, None] / r).T
+    l = x[:, :nb].T
     mean = (wts @ a) / wts.sum()
     s = mean_albedo / mean
     return l / s, a * s
