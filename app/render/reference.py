@@ -7,7 +7,8 @@ from its gbuffer() call. Functions on full-resolution (H, W, ...) float32 arrays
 Maths (DESIGN.md section 2):
   shading        S = sum_i T_i l_i per grid / dense sample (S_real from T_real, S_full from T_full)
   upsampling     for pixel p with visible surface (P_p, n_p) (camera frame; virtual G-buffer where
-                 virtual, else the real raycast) and grid samples s of the 4x4 window around it:
+                 virtual, else the real raycast) at grid coordinate f = (p - n//2) / n and the grid
+                 samples s of the 3x3 window around floor(f + 0.5):
                  w_s = tent(|x_p - x_s| / (n R)) tent(|y_p - y_s| / (n R))
                        * exp(-0.5 ((n_p . (P_s - P_p)) / sigma_z)^2 - 0.5 ((1 - n_p . n_s) / sigma_n)^2)
                  over valid samples with a surface; S_p = sum w S_s / sum w, known where
@@ -83,16 +84,16 @@ def upsample(
     P = np.stack([Px, Py, z], -1).astype(np.float32)
     px = np.arange(W)[None, :].repeat(H, 0)
     py = np.arange(H)[:, None].repeat(W, 1)
-    gx0 = np.floor((px - half) / n).astype(np.int64) - 1
-    gy0 = np.floor((py - half) / n).astype(np.int64) - 1
+    gx0 = np.floor((px - half) / n + 0.5).astype(np.int64) - 1
+    gy0 = np.floor((py - half) / n + 0.5).astype(np.int64) - 1
     acc_r = np.zeros((H, W, 3), np.float32)
     acc_f = np.zeros((H, W, 3), np.float32)
     wsum = np.zeros((H, W), np.float32)
     inv_sz = np.float32(1.0 / cfg.upsample_depth_sigma)
     inv_sn = np.float32(1.0 / cfg.upsample_normal_sigma)
     has = z > 0
-    for j in range(4):
-        for i in range(4):
+    for j in range(3):
+        for i in range(3):
             gx, gy = gx0 + i, gy0 + j
             inside = (gx >= 0) & (gy >= 0) & (gx < Wg) & (gy < Hg)
             gxc, gyc = np.clip(gx, 0, Wg - 1), np.clip(gy, 0, Hg - 1)

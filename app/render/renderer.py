@@ -32,7 +32,7 @@ from core.tolerances import TOL
 
 #: near / far clip planes of the virtual camera, metres.
 NEAR, FAR = 0.01, 100.0
-#: tent radius of the upsampling filter, grid cells (the 4x4 tap window covers it).
+#: tent radius of the upsampling filter, grid cells (the 3x3 tap window covers it).
 UPSAMPLE_RADIUS = 1.5
 
 _token = itertools.count(1)
@@ -156,7 +156,18 @@ class Renderer:
         t0 = time.perf_counter()
         P = Program
         self.p_gbuffer = P(ctx, "gbuffer", {"u_real_depth": 0, "u_albedo_texture": 1})
-        self.p_grid = P(ctx, "shade_grid", {"u_T_real": 0, "u_T_full": 1, "u_grid_valid": 2})
+        self.p_grid = P(
+            ctx,
+            "shade_grid",
+            {
+                "u_T_real": 0,
+                "u_T_full": 1,
+                "u_grid_valid": 2,
+                "u_virtual_geometry": 3,
+                "u_real_depth": 4,
+                "u_real_normal": 5,
+            },
+        )
         self.p_dense = P(ctx, "shade_dense")
         self.p_upsample = P(
             ctx,
@@ -164,11 +175,12 @@ class Renderer:
             {
                 "u_grid_real": 0,
                 "u_grid_full": 1,
-                "u_dense_real": 2,
-                "u_dense_full": 3,
-                "u_virtual_geometry": 4,
-                "u_real_depth": 5,
-                "u_real_normal": 6,
+                "u_grid_normal": 2,
+                "u_dense_real": 3,
+                "u_dense_full": 4,
+                "u_virtual_geometry": 5,
+                "u_real_depth": 6,
+                "u_real_normal": 7,
             },
         )
         self.p_real = P(ctx, "composite_real", {"u_camera": 0, "u_shade_real": 1, "u_shade_full": 2})
@@ -220,7 +232,7 @@ class Renderer:
         self.t_output = ctx.texture(size, 4, dtype="f1")
         self.t_output.filter = (moderngl.LINEAR, moderngl.LINEAR)
         self.fbo_output = ctx.framebuffer([self.t_output])
-        self._grid = None  # (shape, t_T_real, t_T_full, t_valid, fbo, t_grid_real, t_grid_full)
+        self._grid = None  # (shape, T_real, T_full, valid, S_real + z, S_full, normal, fbo)
         self._dense_vbo = None
         self._dense_vao = None
         self._meshes: dict[int, _MeshGPU] = {}
@@ -241,6 +253,7 @@ class Renderer:
         self.p_encode["u_exposure"] = float(c.exposure)
         self.p_dense["u_size"] = (float(self.width), float(self.height))
         self.p_upsample["u_size"] = (self.width, self.height)
+        self.p_grid["u_size"] = (self.width, self.height)
 
     def _tick(self, name: str, t0: float) -> float:
         if self.timing:
@@ -377,18 +390,17 @@ class Renderer:
             tr = ctx.texture_array((Wg, Hg, 4), 4, dtype="f4")
             tf = ctx.texture_array((Wg, Hg, 4), 4, dtype="f4")
             tv = ctx.texture((Wg, Hg), 1, dtype="f1", alignment=1)
-            gr = ctx.texture((Wg, Hg), 4, dtype="f4")
-            gf = ctx.texture((Wg, Hg), 4, dtype="f4")
-            for t in (tr, tf, tv, gr, gf):
+            outs = [ctx.texture((Wg, Hg), 4, dtype="f4") for _ in range(3)]
+            for t in (tr, tf, tv, *outs):
                 t.filter = (moderngl.NEAREST, moderngl.NEAREST)
-            fbo = ctx.framebuffer([gr, gf])
-            self._grid = ((Hg, Wg), tr, tf, tv, gr, gf, fbo)
-        _, tr, tf, tv, gr, gf, fbo = self._grid
+            fbo = ctx.framebuffer(outs)
+            self._grid = ((Hg, Wg), tr, tf, tv, *outs, fbo)
+        _, tr, tf, tv, gr, gf, gn, fbo = self._grid
         # layer k holds coefficients 4k..4k+3: (Hg, Wg, 16) -> (4, Hg, Wg, 4)
         tr.write(np.ascontiguousarray(T_real.reshape(Hg, Wg, 4, 4).transpose(2, 0, 1, 3)).tobytes())
         tf.write(np.ascontiguousarray(T_full.reshape(Hg, Wg, 4, 4).transpose(2, 0, 1, 3)).tobytes())
         tv.write(np.ascontiguousarray(valid.astype(np.uint8) * 255).tobytes())
-        return n, (Hg, Wg), tr, tf, tv, gr, gf, fbo
+        return n, (Hg, Wg), tr, tf, tv, (gr, gf, gn), fbo
 
     def _upload_dense(self, transfer) -> int:
         px = getattr(transfer, "dense_pixels", None)
@@ -448,18 +460,26 @@ class Renderer:
         t0 = time.perf_counter()
         self.t_camera.write(np.ascontiguousarray(camera_color).tobytes())
         self.t_real_normal.write(np.ascontiguousarray(normals).tobytes())
-        n, (Hg, Wg), tr, tf, tv, gr, gf, fbo_grid = self._upload_grid(transfer)
+        n, (Hg, Wg), tr, tf, tv, grid_maps, fbo_grid = self._upload_grid(transfer)
         D = self._upload_dense(transfer)
         t0 = self._tick("upload", t0)
         ctx.disable(moderngl.DEPTH_TEST | moderngl.CULL_FACE | moderngl.BLEND)
 
         # shading maps at the grid, and the dense samples at full resolution
+        intr = frame["intrinsics"]
+        camera_from_world3 = frame["camera_from_world"][:3, :3]
         light_bytes = np.ascontiguousarray(sh).tobytes()
-        self.p_grid.uniforms["u_light"].write(light_bytes)
+        pg = self.p_grid
+        pg.uniforms["u_light"].write(light_bytes)
+        pg["u_spacing"] = n
+        pg["u_camera_from_world"] = camera_from_world3
         fbo_grid.use()
         tr.use(0)
         tf.use(1)
         tv.use(2)
+        self.t_geometry.use(3)
+        self.t_real_depth.use(4)
+        self.t_real_normal.use(5)
         self._fullscreen["shade_grid"].render(moderngl.TRIANGLES, vertices=3)
         self.fbo_dense.use()
         self.fbo_dense.clear(0.0, 0.0, 0.0, 0.0)
@@ -470,19 +490,18 @@ class Renderer:
 
         # joint bilateral upsampling
         pu = self.p_upsample
-        intr = frame["intrinsics"]
         pu["u_spacing"] = n
         pu["u_grid_size"] = (Wg, Hg)
         pu["u_intrinsics"] = (intr.fx, intr.fy, intr.cx, intr.cy)
-        pu["u_camera_from_world"] = frame["camera_from_world"][:3, :3]
+        pu["u_camera_from_world"] = camera_from_world3
         self.fbo_up.use()
-        gr.use(0)
-        gf.use(1)
-        self.t_dense_real.use(2)
-        self.t_dense_full.use(3)
-        self.t_geometry.use(4)
-        self.t_real_depth.use(5)
-        self.t_real_normal.use(6)
+        for unit, t in enumerate(grid_maps):
+            t.use(unit)
+        self.t_dense_real.use(3)
+        self.t_dense_full.use(4)
+        self.t_geometry.use(5)
+        self.t_real_depth.use(6)
+        self.t_real_normal.use(7)
         self._fullscreen["upsample"].render(moderngl.TRIANGLES, vertices=3)
         t0 = self._tick("upsampling", t0)
 
