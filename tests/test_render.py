@@ -409,3 +409,28 @@ def test_other_sizes_and_spacing(gl_ctx):
     ref = render_reference(c.camera, gb, c.transfer, c.light, c.real, c.intr, c.world_from_camera, c.scene, cfg)
     assert_images_close("reference_101x77", out, ref, level=2, fraction=0.99, max_level=4)
     r.release()
+
+
+def test_real_shadow_removes_the_highlight(renderer, matte):
+    """vis: where real geometry blocks the light (T_full much below the unoccluded transfer), the
+    Blinn-Phong highlight fades with the diffuse shading."""
+    intr, scene, real, light = _sphere_scene((-1, -1, -1))
+    tr = _unoccluded_case(intr, scene, real)
+    cam = np.full((H, W, 3), 100, np.uint8)
+    peaks = []
+    for f in (1.0, 0.1):
+        t = Transfer(tr.spacing, tr.grid_T_real, (tr.grid_T_full * f).astype(np.float32), tr.grid_valid)
+        spec = []
+        for r in (renderer, matte):
+            gb = r.gbuffer(scene, intr, np.eye(4), real.depth)
+            spec.append(lum(r.render(cam, gb, t, light, real)))
+        peaks.append((spec[0] - spec[1])[gb.material_id == 1].max())
+    assert peaks[0] > 60 and peaks[1] < 0.5 * peaks[0], peaks
+
+
+def test_gbuffer_as_virtual_buffers(renderer, box_case):
+    pytest.importorskip("core.transfer")
+    c = box_case
+    gb = renderer.gbuffer(c.scene, c.intr, c.world_from_camera, c.real.depth)
+    vb = gb.to_virtual_buffers()
+    assert vb.depth is gb.depth and vb.mask is gb.mask and vb.material_id is gb.material_id

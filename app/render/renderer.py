@@ -57,6 +57,12 @@ class GBuffer:
     mask: np.ndarray
     token: int = 0
 
+    def to_virtual_buffers(self):
+        """The same arrays as a core.transfer.VirtualBuffers (the sampler's input type)."""
+        from core.transfer import VirtualBuffers
+
+        return VirtualBuffers(self.depth, self.normals, self.mask, self.material_id)
+
 
 def projection_matrix(intr: Intrinsics, near: float = NEAR, far: float = FAR) -> np.ndarray:
     """(4, 4) float64 clip_from_camera for OpenCV camera axes and pixel-centre-at-integer
