@@ -434,3 +434,18 @@ def test_gbuffer_as_virtual_buffers(renderer, box_case):
     gb = renderer.gbuffer(c.scene, c.intr, c.world_from_camera, c.real.depth)
     vb = gb.to_virtual_buffers()
     assert vb.depth is gb.depth and vb.mask is gb.mask and vb.material_id is gb.material_id
+
+
+def test_render_without_transfer(renderer, box_case):
+    """Before the first sampler result: real pixels unchanged, virtual ones unoccluded closed form
+    (matching the reference)."""
+    c = box_case
+    gb = renderer.gbuffer(c.scene, c.intr, c.world_from_camera, c.real.depth)
+    out = renderer.render(c.camera, gb, None, c.light, c.real)
+    assert not renderer.shading_maps()["known"].any()
+    ref = render_reference(c.camera, gb, None, c.light, c.real, c.intr, c.world_from_camera, c.scene,
+                           renderer.cfg)
+    e = edge_pixels(gb.mask, gb.normals, gb.material_id)
+    assert_images_close("no_transfer", out, ref, level=2, fraction=0.99, exclude=e, max_level=4)
+    d = np.abs(out.astype(int) - c.camera.astype(int)).max(-1)
+    assert d[~gb.mask & ~e].max() <= 1

@@ -193,6 +193,13 @@ def render_reference(
     `return_maps` also the dict of upsampled maps (real, full, known) like Renderer.shading_maps()."""
     cfg = cfg or RenderConfig()
     sh = np.asarray(light.sh, np.float32)
+    if transfer is None:  # no samples: shading unknown everywhere
+        h, w = camera_color.shape[:2]
+        z3 = np.zeros((h, w, 3), np.float32)
+        known = np.zeros((h, w), bool)
+        out = composite(camera_color, gbuffer, z3, z3, known, light, intrinsics, world_from_camera,
+                        scene, cfg)
+        return (out, {"real": z3, "full": z3, "known": known}) if return_maps else out
     gr = shade(transfer.grid_T_real, sh)
     gf = shade(transfer.grid_T_full, sh)
     valid = getattr(transfer, "grid_valid", None)

@@ -447,7 +447,8 @@ class Renderer:
 
         camera_color : (H, W, 3) uint8 sRGB camera image
         gbuffer : the GBuffer returned by this renderer's latest gbuffer() call
-        transfer : TransferResult (spacing, grid_T_real/grid_T_full (Hg, Wg, 16), grid_valid,
+        transfer : None (no samples yet: real pixels unchanged, virtual ones unoccluded) or a
+            TransferResult (spacing, grid_T_real/grid_T_full (Hg, Wg, 16), grid_valid,
             dense_pixels (D, 2) (x, y), dense_T_real/dense_T_full (D, 16))
         light : LightEstimate (sh (16, 3) linear RGB world, dominant_direction (3,),
             dominant_color (3,))
@@ -466,50 +467,56 @@ class Renderer:
         t0 = time.perf_counter()
         self.t_camera.write(np.ascontiguousarray(camera_color).tobytes())
         self.t_real_normal.write(np.ascontiguousarray(normals).tobytes())
-        n, (Hg, Wg), tr, tf, tv, grid_maps, fbo_grid = self._upload_grid(transfer)
-        D = self._upload_dense(transfer)
+        if transfer is not None:
+            n, (Hg, Wg), tr, tf, tv, grid_maps, fbo_grid = self._upload_grid(transfer)
+            D = self._upload_dense(transfer)
         t0 = self._tick("upload", t0)
         ctx.disable(moderngl.DEPTH_TEST | moderngl.CULL_FACE | moderngl.BLEND)
 
-        # shading maps at the grid, and the dense samples at full resolution
-        intr = frame["intrinsics"]
-        camera_from_world3 = frame["camera_from_world"][:3, :3]
         light_bytes = np.ascontiguousarray(sh).tobytes()
-        pg = self.p_grid
-        pg.uniforms["u_light"].write(light_bytes)
-        pg["u_spacing"] = n
-        pg["u_camera_from_world"] = camera_from_world3
-        fbo_grid.use()
-        tr.use(0)
-        tf.use(1)
-        tv.use(2)
-        self.t_geometry.use(3)
-        self.t_real_depth.use(4)
-        self.t_real_normal.use(5)
-        self._fullscreen["shade_grid"].render(moderngl.TRIANGLES, vertices=3)
-        self.fbo_dense.use()
-        self.fbo_dense.clear(0.0, 0.0, 0.0, 0.0)
-        if D:
-            self.p_dense.uniforms["u_light"].write(light_bytes)
-            self._dense_vao.render(moderngl.POINTS, vertices=D)
-        t0 = self._tick("shading", t0)
+        if transfer is None:  # no samples yet: shading unknown everywhere (ratio 1, unoccluded)
+            self.fbo_up.use()
+            self.fbo_up.clear(0.0, 0.0, 0.0, 0.0)
+            t0 = self._tick("upsampling", t0)
+        else:
+            # shading maps at the grid, and the dense samples at full resolution
+            intr = frame["intrinsics"]
+            camera_from_world3 = frame["camera_from_world"][:3, :3]
+            pg = self.p_grid
+            pg.uniforms["u_light"].write(light_bytes)
+            pg["u_spacing"] = n
+            pg["u_camera_from_world"] = camera_from_world3
+            fbo_grid.use()
+            tr.use(0)
+            tf.use(1)
+            tv.use(2)
+            self.t_geometry.use(3)
+            self.t_real_depth.use(4)
+            self.t_real_normal.use(5)
+            self._fullscreen["shade_grid"].render(moderngl.TRIANGLES, vertices=3)
+            self.fbo_dense.use()
+            self.fbo_dense.clear(0.0, 0.0, 0.0, 0.0)
+            if D:
+                self.p_dense.uniforms["u_light"].write(light_bytes)
+                self._dense_vao.render(moderngl.POINTS, vertices=D)
+            t0 = self._tick("shading", t0)
 
-        # joint bilateral upsampling
-        pu = self.p_upsample
-        pu["u_spacing"] = n
-        pu["u_grid_size"] = (Wg, Hg)
-        pu["u_intrinsics"] = (intr.fx, intr.fy, intr.cx, intr.cy)
-        pu["u_camera_from_world"] = camera_from_world3
-        self.fbo_up.use()
-        for unit, t in enumerate(grid_maps):
-            t.use(unit)
-        self.t_dense_real.use(3)
-        self.t_dense_full.use(4)
-        self.t_geometry.use(5)
-        self.t_real_depth.use(6)
-        self.t_real_normal.use(7)
-        self._fullscreen["upsample"].render(moderngl.TRIANGLES, vertices=3)
-        t0 = self._tick("upsampling", t0)
+            # joint bilateral upsampling
+            pu = self.p_upsample
+            pu["u_spacing"] = n
+            pu["u_grid_size"] = (Wg, Hg)
+            pu["u_intrinsics"] = (intr.fx, intr.fy, intr.cx, intr.cy)
+            pu["u_camera_from_world"] = camera_from_world3
+            self.fbo_up.use()
+            for unit, t in enumerate(grid_maps):
+                t.use(unit)
+            self.t_dense_real.use(3)
+            self.t_dense_full.use(4)
+            self.t_geometry.use(5)
+            self.t_real_depth.use(6)
+            self.t_real_normal.use(7)
+            self._fullscreen["upsample"].render(moderngl.TRIANGLES, vertices=3)
+            t0 = self._tick("upsampling", t0)
 
         # compositing: real pixels, then virtual meshes (multisampled)
         self.fbo_composite.use()
