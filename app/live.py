@@ -98,6 +98,7 @@ class LiveApp:
         quad = np.array([-1, -1, 1, -1, -1, 1, 1, 1], dtype="f4")
         self.vao = self.ctx.vertex_array(self.prog, [(self.ctx.buffer(quad), "2f", "in_pos")])
         self.tex = self.ctx.texture((w, h), 3)
+        self.fbo = None
         self.view = 0
         self.selected = 0
         self.recording = None
@@ -216,8 +217,8 @@ class LiveApp:
 
         path = Path(path or f"out/screenshots/probeless-{time.strftime('%Y%m%d-%H%M%S')}-{len(self.screenshots)}.png")
         path.parent.mkdir(parents=True, exist_ok=True)
-        w, h = self.glfw.get_framebuffer_size(self.window)
-        raw = self.ctx.screen.read(components=3)
+        w, h = self.fbo.size  # the frame shown in the window (moderngl cannot read ctx.screen)
+        raw = self.fbo.read(components=3)
         img = np.frombuffer(raw, np.uint8).reshape(h, w, 3)[::-1]
         cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
         self.screenshots.append(str(path))
@@ -274,11 +275,14 @@ class LiveApp:
         img = self.display_image(res)
         self.last_display = img
         self.tex.write(np.ascontiguousarray(img).tobytes())
-        self.ctx.screen.use()
         w, h = self.glfw.get_framebuffer_size(self.window)
+        if self.fbo is None or self.fbo.size != (w, h):
+            self.fbo = self.ctx.simple_framebuffer((w, h), components=3)
+        self.fbo.use()
         self.ctx.viewport = (0, 0, w, h)
         self.tex.use(0)
         self.vao.render(mode=5)  # TRIANGLE_STRIP
+        self.ctx.copy_framebuffer(self.ctx.screen, self.fbo)
         self.glfw.swap_buffers(self.window)
         self.glfw.poll_events()
         dt = time.perf_counter() - t0

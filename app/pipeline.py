@@ -127,14 +127,14 @@ class Pipeline:
         from core.transfer import VirtualBuffers
 
         h, w = self.intrinsics.height, self.intrinsics.width
+        if self.renderer is not None:  # GL G-buffer (render() needs its latest gbuffer())
+            self._gbuffer = self.renderer.gbuffer(self.scene or VirtualScene([]), self.intrinsics,
+                                                  tr.world_from_camera, tr.maps.depth)
+            return self._gbuffer.to_virtual_buffers()
         self._gbuffer = None
         if not self._visible_objects():
             return VirtualBuffers(np.zeros((h, w), np.float32), np.zeros((h, w, 3), np.float32),
                                   np.zeros((h, w), bool))
-        if self.renderer is not None:
-            gb = self.renderer.gbuffer(self.scene, self.intrinsics, tr.world_from_camera, tr.maps.depth)
-            self._gbuffer = gb
-            return VirtualBuffers(gb.depth, gb.normals, gb.mask, getattr(gb, "material_id", None))
         d, n, m, mid = raycast_virtual_buffers(self.scene, self.intrinsics, tr.world_from_camera,
                                                tr.maps.depth)
         return VirtualBuffers(d, n, m, mid)
