@@ -196,7 +196,15 @@ class WorldVisibilityCache:
     A cell is flagged when at least one full visibility vector was observed in it with blocked
     fraction <= `fraction` and none above; an observation above the fraction blocks the cell until
     a change clears it. Updates are visible from the next `lookup` (the next frame).
+
+    Storage: one sorted unique (K,) int64 array of cell keys that were observed and a (K,) uint8
+    state per key (bit 0: an unoccluded observation, bit 1: an occluded one; flagged = state 1).
+    Lookups are one `searchsorted`; updates touch only the new keys (np.insert of the few
+    unseen cells, no re-sort or set operation over all K keys).
     """
+
+    _UNOCC = np.uint8(1)
+    _OCC = np.uint8(2)
 
     def __init__(self, voxel_size: float, cell: str = "voxel", fraction: float = 0.05):
         if cell not in ("voxel", "block"):
@@ -204,26 +212,49 @@ class WorldVisibilityCache:
         self.cell_kind = cell
         self.cell = float(voxel_size) * (1 if cell == "voxel" else BLOCK_VOXELS)
         self.fraction = float(fraction)
-        self.unoccluded = np.zeros(0, np.int64)  # sorted keys with an unoccluded observation
-        self.occluded = np.zeros(0, np.int64)  # sorted keys with an occluded observation
-        self.flagged = np.zeros(0, np.int64)  # unoccluded minus occluded
+        self._keys = np.zeros(0, np.int64)  # sorted unique observed cell keys
+        self._state = np.zeros(0, np.uint8)  # per key: bit 0 unoccluded seen, bit 1 occluded seen
+        self._n_flagged = 0
 
     def __len__(self) -> int:
-        return len(self.flagged)
+        return self._n_flagged
+
+    @property
+    def flagged(self) -> np.ndarray:
+        """(F,) int64 sorted keys of the flagged cells."""
+        return self._keys[self._state == self._UNOCC]
+
+    @property
+    def unoccluded(self) -> np.ndarray:
+        """(U,) int64 sorted keys with an unoccluded observation."""
+        return self._keys[(self._state & self._UNOCC) != 0]
+
+    @property
+    def occluded(self) -> np.ndarray:
+        """(O,) int64 sorted keys with an occluded observation."""
+        return self._keys[(self._state & self._OCC) != 0]
 
     def keys(self, points: np.ndarray) -> np.ndarray:
         return _cell_keys(points, self.cell)
+
+    def _find(self, k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Positions of keys k in self._keys: (pos (P,) int64 clipped, found (P,) bool)."""
+        n = len(self._keys)
+        if n == 0:
+            return np.zeros(len(k), np.int64), np.zeros(len(k), bool)
+        pos = np.searchsorted(self._keys, k)
+        np.minimum(pos, n - 1, out=pos)
+        return pos, self._keys[pos] == k
 
     def lookup(self, points: np.ndarray) -> np.ndarray:
         """points : (M, 3) float32 world -> (M,) bool flagged (non-finite points: False)."""
         p = np.asarray(points, np.float32).reshape(-1, 3)
         out = np.zeros(len(p), bool)
-        if len(self.flagged) == 0 or len(p) == 0:
+        if self._n_flagged == 0 or len(p) == 0:
             return out
         ok = np.isfinite(p).all(axis=1)
-        k = self.keys(p[ok])
-        pos = np.minimum(np.searchsorted(self.flagged, k), len(self.flagged) - 1)
-        out[ok] = self.flagged[pos] == k
+        pos, found = self._find(self.keys(p[ok]))
+        out[ok] = found & (self._state[pos] == self._UNOCC)
         return out
 
     def update(self, points: np.ndarray, blocked_fraction: np.ndarray) -> None:
@@ -237,43 +268,48 @@ class WorldVisibilityCache:
             return
         k = self.keys(p[ok])
         occ = f[ok] > self.fraction
-        self.unoccluded = _insert_sorted(self.unoccluded, k[~occ])
-        self.occluded = _insert_sorted(self.occluded, k[occ])
-        self.flagged = np.setdiff1d(self.unoccluded, self.occluded, assume_unique=True)
+        new_keys, new_bits = [], []
+        for sel, bit in ((~occ, self._UNOCC), (occ, self._OCC)):
+            uk = np.unique(k[sel])
+            if len(uk) == 0:
+                continue
+            pos, found = self._find(uk)
+            self._state[pos[found]] |= bit
+            new_keys.append(uk[~found])
+            new_bits.append(np.full(int((~found).sum()), bit, np.uint8))
+        nk = np.concatenate(new_keys) if new_keys else np.zeros(0, np.int64)
+        if len(nk):
+            nb = np.concatenate(new_bits)
+            order = np.argsort(nk, kind="stable")
+            nk, nb = nk[order], nb[order]
+            first = np.r_[True, nk[1:] != nk[:-1]]
+            # a key new in both sets: OR its bits (duplicates are adjacent after the sort)
+            grp = np.cumsum(first) - 1
+            bits = np.zeros(int(first.sum()), np.uint8)
+            np.bitwise_or.at(bits, grp, nb)
+            nk = nk[first]
+            ins = np.searchsorted(self._keys, nk)
+            self._keys = np.insert(self._keys, ins, nk)
+            self._state = np.insert(self._state, ins, bits)
+        self._n_flagged = int(np.count_nonzero(self._state == self._UNOCC))
 
     def clear(self, region: ChangeRegion) -> int:
         """Forget all cells whose centre lies in `region` (both observation kinds: a changed
         surface is re-learnt). Returns the number of flags cleared."""
-        if len(region) == 0:
+        if len(region) == 0 or len(self._keys) == 0:
             return 0
-        n0 = len(self.flagged)
-
-        def keep(keys):
-            if len(keys) == 0:
-                return keys
-            c = np.stack([(keys >> 42) & 0x1FFFFF, (keys >> 21) & 0x1FFFFF, keys & 0x1FFFFF], 1) - (1 << 20)
-            centres = (c.astype(np.float64) + 0.5) * self.cell
-            # a cell is cleared when any part of it can be in reach: test its centre against the
-            # region grown by half a cell diagonal (the region is already dilated by one cell of
-            # edge `reach`, which covers it while cell <= reach).
-            return keys[~region.contains(centres)]
-
-        self.unoccluded = keep(self.unoccluded)
-        self.occluded = keep(self.occluded)
-        self.flagged = np.setdiff1d(self.unoccluded, self.occluded, assume_unique=True)
-        return n0 - len(self.flagged)
-
-
-def _insert_sorted(keys: np.ndarray, new: np.ndarray) -> np.ndarray:
-    """Sorted unique union of `keys` (sorted unique) and `new`, cheap when most are known."""
-    if len(new) == 0:
-        return keys
-    if len(keys):
-        pos = np.minimum(np.searchsorted(keys, new), len(keys) - 1)
-        new = new[keys[pos] != new]
-        if len(new) == 0:
-            return keys
-    return np.union1d(keys, new)
+        n0 = self._n_flagged
+        keys = self._keys
+        c = np.stack([(keys >> 42) & 0x1FFFFF, (keys >> 21) & 0x1FFFFF, keys & 0x1FFFFF], 1) - (1 << 20)
+        centres = (c.astype(np.float64) + 0.5) * self.cell
+        # a cell is cleared when any part of it can be in reach: test its centre against the
+        # region grown by half a cell diagonal (the region is already dilated by one cell of
+        # edge `reach`, which covers it while cell <= reach).
+        keep = ~region.contains(centres)
+        self._keys = keys[keep]
+        self._state = self._state[keep]
+        self._n_flagged = int(np.count_nonzero(self._state == self._UNOCC))
+        return n0 - self._n_flagged
 
 
 def _look_at(eye: np.ndarray, target: np.ndarray, up_hint: np.ndarray) -> np.ndarray:

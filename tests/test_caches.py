@@ -116,3 +116,31 @@ def test_validator_sees_an_inserted_object():
     assert ChangeRegion.from_points(ch, L).contains(np.array([new_box[1]])).all()
     # a far-away point is not in the change region
     assert not ChangeRegion.from_points(ch, L).contains(np.array([[-0.8, 0.6, 1.2]])).any()
+
+
+@pytest.mark.parametrize("cell", ["voxel", "block"])
+def test_world_cache_matches_set_reference(cell):
+    """The sorted-key store agrees with a plain Python-set reference over random updates/clears."""
+    rng = np.random.default_rng(1)
+    wc = WorldVisibilityCache(0.0075, cell, 0.05)
+    unocc, occ = set(), set()
+    for it in range(6):
+        p = (rng.random((400, 3)) * 0.3).astype(np.float32)
+        f = np.where(rng.random(400) < 0.7, 0.0, 0.5).astype(np.float32)
+        wc.update(p, f)
+        k = wc.keys(p)
+        unocc |= set(k[f <= 0.05].tolist())
+        occ |= set(k[f > 0.05].tolist())
+        if it == 3:
+            reg = ChangeRegion.from_points(np.array([[0.1, 0.1, 0.1]]), L)
+            wc.clear(reg)
+            ks = np.array(sorted(unocc | occ), np.int64)
+            c = np.stack([(ks >> 42) & 0x1FFFFF, (ks >> 21) & 0x1FFFFF, ks & 0x1FFFFF], 1) - (1 << 20)
+            gone = set(ks[reg.contains((c + 0.5) * wc.cell)].tolist())
+            unocc -= gone
+            occ -= gone
+        q = (rng.random((500, 3)) * 0.3).astype(np.float32)
+        ref = np.array([kk in unocc and kk not in occ for kk in wc.keys(q).tolist()])
+        assert np.array_equal(wc.lookup(q), ref)
+        assert len(wc) == len(unocc - occ)
+        assert np.array_equal(wc.flagged, np.array(sorted(unocc - occ), np.int64))
