@@ -1,0 +1,624 @@
+"""Camera tracking and TSDF fusion with Open3D's tensor API (frame-to-model, KinectFusion style).
+
+Per frame (`Reconstruction.process`): track the frame against the raycast of the model from the
+previous pose (`rgbd_odometry_multi_scale`, point-to-plane by default), integrate it into a
+`VoxelBlockGrid` (attrs tsdf, weight, color; blocks only where there is depth; the TSDF weight is
+capped so that scene changes show within a few frames), raycast the model from the new pose.
+
+Open3D 0.20 fixes applied here (measured, see tests/test_reconstruction.py):
+- Integration truncates the projected voxel position to a pixel (floor instead of round): the
+  intrinsics passed to `integrate` have cx, cy shifted by +0.5 px, so floor(u + 0.5) = round(u).
+  Measured on a plane tilted 17 deg at 160x120: raycast depth bias 0.10 voxel -> 0.00 voxel.
+- The CPU raycast places the hit where the nearest-voxel TSDF changes sign (0.5-1.6 voxel too far
+  on tilted planes). Each hit is refined: one Newton step from the trilinear TSDF value and gradient
+  at the hit (Open3D's `index` / `interp_ratio*` outputs, plain gathers), then `refine_steps`
+  more Newton steps along the pixel ray with `core.tsdf.trilinear_blocks` on the live buffers.
+  Measured mean error after refinement < 0.1 voxel at 0-38 deg tilt (0.5-1.2 voxel before).
+
+Raycast resolution: the model is raycast at `tracking_scale` (default 0.5: 320x240 for 640x480)
+and upsampled to the frame resolution (bilinear in depth along the full-resolution pixel rays
+where the 2x2 low-resolution neighbours are valid and within `_UPSAMPLE_DEPTH_JUMP` of each other,
+else nearest). The same low-resolution raycast is the target of the next frame's odometry, so
+tracking costs one raycast a frame.
+
+World frame: the first frame's camera (identity) unless poses are given.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import open3d as o3d
+import open3d.core as o3c
+
+from core.config import ReconstructionConfig
+from core.frames import FrameError, Intrinsics, RGBDFrame, srgb_to_linear
+from core.tsdf import OPEN3D_VOXEL_OFFSET, BlockLookup, TSDFView, trilinear_blocks
+
+# -- named thresholds (each with its reason) ------------------------------------------------------
+#: odometry fitness (fraction of source pixels with a correspondence) below this = failure; a
+#: frame that overlaps the model by less than a fifth cannot be trusted.
+MIN_FITNESS = 0.2
+#: odometry inlier RMSE above this = failure, metres (sensor noise at 3 m is ~1-2 cm).
+MAX_INLIER_RMSE = 0.03
+#: largest plausible camera motion between two frames (hand-held at 30 Hz), metres / radians.
+MAX_STEP_TRANSLATION = 0.15
+MAX_STEP_ROTATION = math.radians(20.0)
+#: a frame needs at least this fraction of valid depth pixels to be tracked or integrated.
+MIN_VALID_DEPTH_FRACTION = 0.02
+#: low-res depth neighbours further apart than this (in voxels) are an edge: nearest upsampling.
+_UPSAMPLE_DEPTH_JUMP = 4.0
+#: raycast only where the fused weight reaches this (1 = one observation).
+RAYCAST_WEIGHT_THRESHOLD = 1.0
+#: Newton steps whose slope along the ray is flatter than this (sdf metres per metre) are not
+#: taken (grazing rays: the step would be unbounded).
+_MIN_RAY_SLOPE = 0.05
+#: a refined hit may move at most this far from Open3D's hit, voxels (else the hit is kept).
+_MAX_REFINE_SHIFT = 4.0
+#: additional refinement steps with the numpy trilinear sampler after the free Newton step.
+REFINE_STEPS = 0
+#: half-pixel shift of the principal point handed to Open3D's integrate (see module docstring).
+INTEGRATE_PIXEL_SHIFT = 0.5
+
+_METHODS = {
+    "point_to_plane": o3d.t.pipelines.odometry.Method.PointToPlane,
+    "hybrid": o3d.t.pipelines.odometry.Method.Hybrid,
+    "intensity": o3d.t.pipelines.odometry.Method.Intensity,
+}
+
+
+class ReconstructionError(RuntimeError):
+    """A configuration the reconstruction cannot run with (e.g. CUDA asked for, not there)."""
+
+
+@dataclass
+class RaycastMaps:
+    """The model seen from a camera, at the frame's full resolution.
+
+    depth : (H, W) float32 metres, 0 = no surface.
+    points : (H, W, 3) float32 world metres (0 where not valid).
+    normals : (H, W, 3) float32 world, unit, facing the camera (0 where not valid).
+    valid : (H, W) bool.
+    colors : (H, W, 3) float32 linear RGB fused colour, or None.
+    """
+
+    depth: np.ndarray
+    points: np.ndarray
+    normals: np.ndarray
+    valid: np.ndarray
+    colors: np.ndarray | None = None
+
+
+@dataclass
+class TrackResult:
+    """state : "initial" | "tracking" | "lost" | "recovered".
+    world_from_camera : (4, 4) float64; for a lost frame the last good pose.
+    maps : raycast from world_from_camera.  ms : per-stage milliseconds.
+    info : diagnostics (fitness, inlier_rmse, reason of a failure, blocks, ...)."""
+
+    state: str
+    world_from_camera: np.ndarray
+    maps: RaycastMaps
+    ms: dict
+    info: dict = field(default_factory=dict)
+
+
+def resolve_device(name: str) -> o3c.Device:
+    """Open3D device for "CPU:0" / "CUDA:N"; CUDA that Open3D does not report is an error."""
+    kind = name.split(":")[0].upper()
+    if kind == "CUDA":
+        if not o3c.cuda.is_available():
+            raise ReconstructionError(
+                f"reconstruction.device = {name!r} but this Open3D build reports no CUDA device "
+                "(open3d.core.cuda.is_available() is False); use device = \"CPU:0\""
+            )
+        idx = int(name.split(":")[1]) if ":" in name else 0
+        if idx >= o3c.cuda.device_count():
+            raise ReconstructionError(
+                f"reconstruction.device = {name!r}: only {o3c.cuda.device_count()} CUDA device(s)"
+            )
+    elif kind != "CPU":
+        raise ReconstructionError(f"reconstruction.device must be CPU:0 or CUDA:N, got {name!r}")
+    return o3c.Device(name)
+
+
+def default_device() -> str:
+    """"CUDA:0" when Open3D reports CUDA, else "CPU:0"."""
+    return "CUDA:0" if o3c.cuda.is_available() else "CPU:0"
+
+
+def _k_tensor(intr: Intrinsics, shift: float = 0.0) -> o3c.Tensor:
+    K = intr.K.copy()
+    K[0, 2] += shift
+    K[1, 2] += shift
+    return o3c.Tensor(K, o3c.float64)
+
+
+def _is_rigid(T: np.ndarray) -> bool:
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        return False
+    R = T[:3, :3]
+    return bool(np.allclose(R @ R.T, np.eye(3), atol=1e-3) and abs(np.linalg.det(R) - 1) < 1e-3)
+
+
+def _rotation_angle(R: np.ndarray) -> float:
+    return float(math.acos(max(-1.0, min(1.0, (np.trace(R) - 1.0) / 2.0))))
+
+
+def downsample_depth(depth: np.ndarray, k: int, max_jump: float) -> np.ndarray:
+    """(H, W) float32 metres -> (H//k, W//k): mean of each k x k block when all its pixels are
+    valid and within `max_jump` metres of each other, else 0. Pixel-centre exact for
+    `Intrinsics.scaled(1/k)`."""
+    if k == 1:
+        return depth
+    h, w = depth.shape[0] // k * k, depth.shape[1] // k * k
+    b = depth[:h, :w].reshape(h // k, k, w // k, k)
+    mx = b.max(axis=(1, 3))
+    mn = b.min(axis=(1, 3))
+    ok = (mn > 0) & (mx - mn < max_jump)
+    return np.where(ok, b.mean(axis=(1, 3)), 0.0).astype(np.float32)
+
+
+def _ray_dirs(intr: Intrinsics) -> np.ndarray:
+    """(H, W, 3) float32 camera-frame ray directions with z = 1 through the pixel centres."""
+    u = (np.arange(intr.width, dtype=np.float32) - np.float32(intr.cx)) / np.float32(intr.fx)
+    v = (np.arange(intr.height, dtype=np.float32) - np.float32(intr.cy)) / np.float32(intr.fy)
+    d = np.empty((intr.height, intr.width, 3), np.float32)
+    d[..., 0] = u[None, :]
+    d[..., 1] = v[:, None]
+    d[..., 2] = 1.0
+    return d
+
+
+class Reconstruction:
+    """Frame-to-model tracking + TSDF fusion + raycast (see the module docstring)."""
+
+    def __init__(self, cfg: ReconstructionConfig, intrinsics: Intrinsics):
+        cfg.validate("ReconstructionConfig")
+        self.cfg = cfg
+        self.intrinsics = intrinsics.validate("Reconstruction intrinsics")
+        self.device = resolve_device(cfg.device)
+        self.trunc = cfg.trunc_voxels * cfg.voxel_size
+        self.method = _METHODS[cfg.odometry]
+        k = 1.0 / cfg.tracking_scale
+        self._down = int(round(k)) if abs(k - round(k)) < 1e-6 else 0  # 0: not an integer factor
+        self.intr_low = intrinsics.scaled(cfg.tracking_scale)
+        self._rays_full = _ray_dirs(intrinsics)
+        self._rays_low = _ray_dirs(self.intr_low)
+        self._K_low = _k_tensor(self.intr_low)
+        self._K_full = _k_tensor(intrinsics)
+        self._K_int = _k_tensor(intrinsics, INTEGRATE_PIXEL_SHIFT)
+        #: numpy refinement steps after the free Newton step (module constant REFINE_STEPS).
+        self.refine_steps = REFINE_STEPS
+        self.reset()
+
+    # -- state ------------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Empty model, no pose."""
+        c = self.cfg
+        self.vbg = o3d.t.geometry.VoxelBlockGrid(
+            ["tsdf", "weight", "color"],
+            [o3c.float32, o3c.float32, o3c.float32],
+            [[1], [1], [3]],
+            c.voxel_size,
+            c.block_resolution,
+            c.block_count,
+            self.device,
+        )
+        self.pose: np.ndarray | None = None  # last good world_from_camera
+        self._prev_pose: np.ndarray | None = None  # the good pose before it (motion model)
+        self._target = None  # low-res raycast (depth, colour) from self.pose: odometry target
+        self.frames = 0
+        self.integrated = 0
+        self.lost_frames = 0
+        self._mesh = None
+        self._mesh_wanted = False
+        self._mesh_frame = -1
+        self.mesh_version = 0
+        self.last_mesh_ms = 0.0
+        self.blocks_full = False
+
+    # -- helpers ----------------------------------------------------------------------------------
+    def _prep(self, frame: RGBDFrame) -> tuple[np.ndarray, np.ndarray]:
+        """Frame -> (depth (H,W) float32 m clipped to [depth_min, depth_max], colour float32 linear)."""
+        if frame.intrinsics.width != self.intrinsics.width or frame.intrinsics.height != self.intrinsics.height:
+            raise FrameError(
+                f"frame {frame.index}: {frame.intrinsics.width}x{frame.intrinsics.height} does not "
+                f"match the reconstruction's {self.intrinsics.width}x{self.intrinsics.height}"
+            )
+        d = np.asarray(frame.depth, np.float32)
+        d = np.where(np.isfinite(d) & (d >= self.cfg.depth_min) & (d <= self.cfg.depth_max), d, 0)
+        return d.astype(np.float32), srgb_to_linear(frame.color)
+
+    def _low(self, depth: np.ndarray, color: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self._down == 1:
+            return depth, color
+        w, h = self.intr_low.width, self.intr_low.height
+        if self._down:
+            dl = downsample_depth(depth, self._down, _UPSAMPLE_DEPTH_JUMP * self.cfg.voxel_size)
+            dl = dl[:h, :w]
+        else:
+            dl = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
+        cl = cv2.resize(color, (w, h), interpolation=cv2.INTER_AREA)
+        return np.ascontiguousarray(dl), np.ascontiguousarray(cl)
+
+    def _rgbd(self, depth: np.ndarray, color: np.ndarray):
+        return o3d.t.geometry.RGBDImage(
+            o3d.t.geometry.Image(o3c.Tensor(color).to(self.device)),
+            o3d.t.geometry.Image(o3c.Tensor(depth).to(self.device)),
+        )
+
+    # -- tracking ---------------------------------------------------------------------------------
+    def _odometry(self, src, init: np.ndarray, coarse: bool) -> tuple[np.ndarray | None, dict]:
+        """Odometry of `src` against the stored target; returns (target_from_source or None, info)."""
+        crit = o3d.t.pipelines.odometry.OdometryConvergenceCriteria
+        if coarse:
+            criteria = [crit(20), crit(20), crit(10)]
+            params = o3d.t.pipelines.odometry.OdometryLossParams(0.15, 0.1, 0.2)
+        else:
+            criteria = [crit(10), crit(6), crit(4)]
+            params = o3d.t.pipelines.odometry.OdometryLossParams(0.07, 0.05, 0.1)
+        tgt = self._rgbd(*self._target)
+        info: dict = {}
+        try:
+            res = o3d.t.pipelines.odometry.rgbd_odometry_multi_scale(
+                src,
+                tgt,
+                self._K_low,
+                o3c.Tensor(init, o3c.float64),
+                1.0,
+                self.cfg.depth_max,
+                criteria,
+                self.method,
+                params,
+            )
+        except Exception as e:  # Open3D raises on a singular system ("tracking failed")
+            info["reason"] = f"odometry error: {str(e).splitlines()[0][:120]}"
+            return None, info
+        T = res.transformation.cpu().numpy().astype(np.float64)
+        # Open3D's fitness counts inliers over all pixels: normalise by the valid ones
+        fit = float(res.fitness) / max(self._src_valid, 1e-6)
+        info["fitness"] = fit
+        info["inlier_rmse"] = float(res.inlier_rmse)
+        if not _is_rigid(T):
+            info["reason"] = "non-rigid or non-finite transform"
+            return None, info
+        if fit < MIN_FITNESS:
+            info["reason"] = f"fitness {fit:.3f} < {MIN_FITNESS}"
+            return None, info
+        if res.inlier_rmse > MAX_INLIER_RMSE:
+            info["reason"] = f"inlier rmse {res.inlier_rmse:.4f} m > {MAX_INLIER_RMSE}"
+            return None, info
+        return T, info
+
+    def _track(self, depth_low, color_low) -> tuple[str, np.ndarray, dict]:
+        """-> (state, world_from_camera, info); the pose is the last good one when lost."""
+        src = self._rgbd(depth_low, color_low)
+        self._src_valid = float(np.mean((depth_low > 0) & (self._target[0] > 0)))
+        # constant-velocity prediction, as a target_from_source initial guess
+        init = np.eye(4)
+        if self._prev_pose is not None and self.lost_frames == 0:
+            step = np.linalg.inv(self._prev_pose) @ self.pose
+            if np.linalg.norm(step[:3, 3]) < MAX_STEP_TRANSLATION:
+                init = step
+        was_lost = self.lost_frames > 0
+        T, info = self._odometry(src, init, coarse=was_lost)
+        if T is not None:
+            if (
+                np.linalg.norm(T[:3, 3]) > MAX_STEP_TRANSLATION * (1 + self.lost_frames)
+                or _rotation_angle(T[:3, :3]) > MAX_STEP_ROTATION * (1 + self.lost_frames)
+            ):
+                info["reason"] = "implausible motion"
+                T = None
+        if T is None and not was_lost:
+            # recovery: re-track from the last good pose with coarse, wide-basin settings
+            T, info2 = self._odometry(src, np.eye(4), coarse=True)
+            info2["first_try"] = info.get("reason")
+            info = info2
+            if T is not None and (
+                np.linalg.norm(T[:3, 3]) > MAX_STEP_TRANSLATION
+                or _rotation_angle(T[:3, :3]) > MAX_STEP_ROTATION
+            ):
+                info["reason"] = "implausible motion (recovery)"
+                T = None
+            if T is not None:
+                return "recovered", self.pose @ T, info
+        if T is None:
+            return "lost", self.pose.copy(), info
+        return ("recovered" if was_lost else "tracking"), self.pose @ T, info
+
+    # -- integration ------------------------------------------------------------------------------
+    def _integrate(self, depth: np.ndarray, color: np.ndarray, world_from_camera: np.ndarray) -> dict:
+        extr = o3c.Tensor(np.linalg.inv(world_from_camera), o3c.float64)
+        di = o3d.t.geometry.Image(o3c.Tensor(depth).to(self.device))
+        ci = o3d.t.geometry.Image(o3c.Tensor(color).to(self.device))
+        tv = self.cfg.trunc_voxels
+        bc = self.vbg.compute_unique_block_coordinates(di, self._K_full, extr, 1.0, self.cfg.depth_max, tv)
+        hm = self.vbg.hashmap()
+        info = {"frustum_blocks": int(bc.shape[0])}
+        if bc.shape[0] == 0:
+            return info
+        _, found = hm.find(bc)
+        n_new = int(bc.shape[0] - found.to(o3c.int64).sum().item())
+        if hm.size() + n_new > self.cfg.block_count:
+            # memory bound: fuse only into blocks that exist
+            bc = bc[found]
+            self.blocks_full = True
+            info["blocks_full"] = True
+            if bc.shape[0] == 0:
+                return info
+        self.vbg.integrate(bc, di, ci, self._K_int, self._K_int, extr, 1.0, self.cfg.depth_max, tv)
+        # weight cap on the blocks touched by this frame (the only ones whose weight grew)
+        buf, _ = self.vbg.hashmap().find(bc)
+        w = self.vbg.attribute("weight")
+        cap = float(self.cfg.weight_cap)
+        if self.device.get_type() == o3c.Device.DeviceType.CPU:
+            # numpy on the shared buffer: 10-17 ms for ~1000 blocks (Open3D IndexSet: ~500 ms)
+            wn = w.numpy().reshape(w.shape[0], -1)
+            ii = buf.numpy().astype(np.int64)
+            wn[ii] = np.minimum(wn[ii], np.float32(cap))
+        else:
+            w2 = w.reshape((w.shape[0], -1))  # a view of the same buffer
+            idx = buf.to(o3c.int64)
+            w2[idx] = w2[idx].clip(0.0, cap)
+        return info
+
+    # -- raycast ----------------------------------------------------------------------------------
+    def _raycast_low(self, world_from_camera: np.ndarray):
+        """Low-res raycast -> (depth (h,w) f32 refined, normals_world (h,w,3), colour (h,w,3), valid)."""
+        il = self.intr_low
+        hm = self.vbg.hashmap()
+        h, w = il.height, il.width
+        if hm.size() == 0:
+            z = np.zeros((h, w), np.float32)
+            return z, np.zeros((h, w, 3), np.float32), np.zeros((h, w, 3), np.float32), z > 0
+        extr = o3c.Tensor(np.linalg.inv(world_from_camera), o3c.float64)
+        keys = hm.key_tensor()[hm.active_buf_indices().to(o3c.int64)]
+        out = self.vbg.ray_cast(
+            keys,
+            self._K_low,
+            extr,
+            w,
+            h,
+            ["depth", "normal", "color", "index", "interp_ratio", "interp_ratio_dx",
+             "interp_ratio_dy", "interp_ratio_dz"],
+            1.0,
+            self.cfg.depth_min,
+            self.cfg.depth_max,
+            RAYCAST_WEIGHT_THRESHOLD,
+            self.cfg.trunc_voxels,
+            8,
+        )
+        depth = out["depth"].cpu().numpy()[..., 0].astype(np.float32)
+        valid = depth > 0
+        normals_c = out["normal"].cpu().numpy().astype(np.float32)
+        # Open3D divides the fused colour by 255 (it expects 0..255 input); we integrate 0..1
+        color = out["color"].cpu().numpy().astype(np.float32) * np.float32(255.0)
+        valid &= np.all(np.isfinite(normals_c), axis=-1) & np.isfinite(depth)
+        if valid.any():
+            depth = self._refine(depth, valid, out, world_from_camera)
+        valid &= depth > 0
+        R = world_from_camera[:3, :3].astype(np.float32)
+        n = normals_c @ R.T if False else normals_c  # Open3D returns world-frame normals
+        # face the camera: n . (camera - point) > 0  <=>  n . ray_world < 0
+        ray_w = self._rays_low @ R.T
+        flip = np.sum(n * ray_w, axis=-1) > 0
+        n = np.where(flip[..., None], -n, n)
+        nn = np.linalg.norm(n, axis=-1)
+        valid &= nn > 0.5
+        n = n / np.maximum(nn, 1e-6)[..., None]
+        depth[~valid] = 0
+        n[~valid] = 0
+        color[~valid] = 0
+        return depth, n.astype(np.float32), color, valid
+
+    def _refine(self, depth, valid, out, world_from_camera) -> np.ndarray:
+        """Sub-voxel zero crossing along each pixel ray (see the module docstring)."""
+        vs = self.cfg.voxel_size
+        R_ = self.cfg.block_resolution
+        ts = self.vbg.attribute("tsdf").cpu().numpy().reshape(-1)
+        wt = self.vbg.attribute("weight").cpu().numpy().reshape(-1)
+        m = valid
+        idx = out["index"].cpu().numpy()[m].astype(np.int64)
+        vals = ts[idx]
+        observed = np.all(wt[idx] > 0, axis=1)  # unobserved corners hold tsdf 0: no step
+        s0 = np.einsum("ij,ij->i", out["interp_ratio"].cpu().numpy()[m], vals) * self.trunc
+        g = np.stack(
+            [np.einsum("ij,ij->i", out["interp_ratio_d" + a].cpu().numpy()[m], vals) for a in "xyz"],
+            axis=1,
+        ) * (self.trunc / vs)
+        Rw = world_from_camera[:3, :3]
+        C = world_from_camera[:3, 3]
+        dw = self._rays_low[m].astype(np.float64) @ Rw.T  # world ray per unit camera z
+        slope = np.sum(g * dw, axis=1)  # d sdf / d z along the ray; negative towards the surface
+        ok = (slope < -_MIN_RAY_SLOPE) & observed
+        z0 = depth[m].astype(np.float64)
+        z = np.where(ok, z0 - s0 / np.where(ok, slope, -1.0), z0)
+        if self.refine_steps > 0:
+            hm = self.vbg.hashmap()
+            act = hm.active_buf_indices().cpu().numpy().astype(np.int64)
+            keys = hm.key_tensor().cpu().numpy()[act]
+            lk = BlockLookup(keys, act)
+            for _ in range(self.refine_steps):
+                s, oks = trilinear_blocks(C + z[:, None] * dw, lk, ts, wt, R_, vs, OPEN3D_VOXEL_OFFSET, "zyx", self.trunc)
+                step = ok & oks
+                z = np.where(step, z - s / np.where(ok, slope, -1.0), z)
+        bad = np.abs(z - z0) > _MAX_REFINE_SHIFT * vs
+        z = np.where(bad, z0, z)
+        outd = depth.copy()
+        outd[m] = z.astype(np.float32)
+        return outd
+
+    def _upsample(self, depth_l, normals_l, color_l, valid_l, world_from_camera) -> RaycastMaps:
+        """Low-res maps -> RaycastMaps at the frame's resolution (see the module docstring)."""
+        intr = self.intrinsics
+        R = world_from_camera[:3, :3].astype(np.float32)
+        C = world_from_camera[:3, 3].astype(np.float32)
+        if self._down == 1:
+            d, n, c, v = depth_l, normals_l, color_l, valid_l
+        else:
+            il = self.intr_low
+            sx = il.width / intr.width
+            sy = il.height / intr.height
+            x = (np.arange(intr.width, dtype=np.float32) + 0.5) * sx - 0.5
+            y = (np.arange(intr.height, dtype=np.float32) + 0.5) * sy - 0.5
+            x = np.clip(x, 0, il.width - 1)
+            y = np.clip(y, 0, il.height - 1)
+            x0 = np.minimum(np.floor(x).astype(np.int32), il.width - 2) if il.width > 1 else np.zeros_like(x, np.int32)
+            y0 = np.minimum(np.floor(y).astype(np.int32), il.height - 2) if il.height > 1 else np.zeros_like(y, np.int32)
+            fx = (x - x0)[None, :]
+            fy = (y - y0)[:, None]
+            x1 = np.minimum(x0 + 1, il.width - 1)
+            y1 = np.minimum(y0 + 1, il.height - 1)
+            Y0, Y1 = y0[:, None], y1[:, None]
+            X0, X1 = x0[None, :], x1[None, :]
+            d00, d01, d10, d11 = depth_l[Y0, X0], depth_l[Y0, X1], depth_l[Y1, X0], depth_l[Y1, X1]
+            dmin = np.minimum(np.minimum(d00, d01), np.minimum(d10, d11))
+            dmax = np.maximum(np.maximum(d00, d01), np.maximum(d10, d11))
+            smooth = (dmin > 0) & (dmax - dmin < _UPSAMPLE_DEPTH_JUMP * self.cfg.voxel_size)
+            bil = (d00 * (1 - fx) + d01 * fx) * (1 - fy) + (d10 * (1 - fx) + d11 * fx) * fy
+            xn = np.clip(np.round(x).astype(np.int32), 0, il.width - 1)[None, :]
+            yn = np.clip(np.round(y).astype(np.int32), 0, il.height - 1)[:, None]
+            d = np.where(smooth, bil, depth_l[yn, xn]).astype(np.float32)
+            v = d > 0
+            n = normals_l[yn, xn]
+            c = color_l[yn, xn]
+        pts = C + (self._rays_full * d[..., None]) @ R.T
+        pts[~v] = 0
+        return RaycastMaps(d, pts.astype(np.float32), n.astype(np.float32), v, c.astype(np.float32))
+
+    # -- public -----------------------------------------------------------------------------------
+    def process(self, frame: RGBDFrame, pose: np.ndarray | None = None) -> TrackResult:
+        """Track (or take `pose`, world_from_camera (4,4)), integrate (skipped when lost), raycast.
+
+        Never raises on bad frame content (empty / garbage depth): such a frame is "lost" (or, as
+        the very first frame, leaves the model empty with state "initial").
+        """
+        ms = {"track": 0.0, "integrate": 0.0, "raycast": 0.0, "mesh": 0.0}
+        info: dict = {}
+        t0 = time.perf_counter()
+        depth, color = self._prep(frame)
+        depth_low, color_low = self._low(depth, color)
+        enough = (depth > 0).mean() >= MIN_VALID_DEPTH_FRACTION
+        if pose is not None:
+            pose = np.asarray(pose, np.float64)
+            if not _is_rigid(pose):
+                raise ValueError(f"frame {frame.index}: given pose is not a rigid 4x4 transform")
+            state = "initial" if self.integrated == 0 else "tracking"
+            if not enough:
+                state, info["reason"] = "lost", "too little valid depth"
+        elif self.integrated == 0 or self._target is None:
+            state, pose = "initial", np.eye(4) if self.pose is None else self.pose.copy()
+            if not enough:
+                info["reason"] = "too little valid depth"
+        elif not enough:
+            state, pose, info["reason"] = "lost", self.pose.copy(), "too little valid depth"
+        else:
+            state, pose, info = self._track(depth_low, color_low)
+        ms["track"] = (time.perf_counter() - t0) * 1e3
+
+        use = state != "lost" and enough
+        if use:
+            t1 = time.perf_counter()
+            info.update(self._integrate(depth, color, pose))
+            ms["integrate"] = (time.perf_counter() - t1) * 1e3
+            self.integrated += 1
+            if self.pose is not None and state != "initial":
+                self._prev_pose = self.pose
+            self.pose = pose
+            self.lost_frames = 0
+        else:
+            self.lost_frames += 1 if state == "lost" else 0
+            if self.pose is None:
+                self.pose = pose
+
+        t2 = time.perf_counter()
+        ray_pose = self.pose
+        dl, nl, cl, vl = self._raycast_low(ray_pose)
+        if use:
+            self._target = (dl, np.where(vl[..., None], cl, 0).astype(np.float32))
+        maps = self._upsample(dl, nl, cl, vl, ray_pose)
+        ms["raycast"] = (time.perf_counter() - t2) * 1e3
+        self.frames += 1
+        if self._mesh_wanted and use and self.frames - self._mesh_frame >= self.cfg.mesh_every:
+            self._extract_mesh()
+            ms["mesh"] = self.last_mesh_ms
+        info["blocks"] = int(self.vbg.hashmap().size())
+        return TrackResult(state, ray_pose.copy(), maps, ms, info)
+
+    def _extract_mesh(self) -> None:
+        t = time.perf_counter()
+        if self.vbg.hashmap().size() == 0:
+            self._mesh = o3d.t.geometry.TriangleMesh(self.device)
+        else:
+            self._mesh = self.vbg.extract_triangle_mesh(RAYCAST_WEIGHT_THRESHOLD)
+        self._mesh_frame = self.frames
+        self.mesh_version += 1
+        self.last_mesh_ms = (time.perf_counter() - t) * 1e3
+
+    def mesh(self) -> o3d.t.geometry.TriangleMesh:
+        """Triangle mesh of the model (world), refreshed every `mesh_every` processed frames from
+        the first call on (extraction time in `last_mesh_ms` and in `TrackResult.ms["mesh"]`)."""
+        self._mesh_wanted = True
+        if self._mesh is None or self.frames - self._mesh_frame >= self.cfg.mesh_every:
+            self._extract_mesh()
+        return self._mesh
+
+    def tsdf_view(self, with_color: bool = False) -> TSDFView:
+        """Numpy snapshot of the TSDF blocks (re-fetch after every integrate)."""
+        return TSDFView.from_voxel_block_grid(self.vbg, self.cfg.voxel_size, self.trunc, with_color)
+
+    def memory_bytes(self) -> int:
+        """Bytes held by the voxel grid: value buffers (allocated for block_count blocks up front)
+        plus keys; bounded by `block_count` whatever the scene."""
+        R3 = self.cfg.block_resolution**3
+        per_block = R3 * (4 + 4 + 12) + 3 * 4
+        return int(self.cfg.block_count * per_block)
+
+    def save(self, path: str | Path) -> None:
+        """Write the voxel grid (vbg.npz) and the last pose (state.json) into folder `path`."""
+        p = Path(path)
+        p.mkdir(parents=True, exist_ok=True)
+        self.vbg.save(str(p / "vbg.npz"))
+        state = {
+            "pose": None if self.pose is None else self.pose.tolist(),
+            "prev_pose": None if self._prev_pose is None else self._prev_pose.tolist(),
+            "intrinsics": self.intrinsics.to_open3d_json(),
+            "voxel_size": self.cfg.voxel_size,
+            "block_resolution": self.cfg.block_resolution,
+            "frames": self.frames,
+            "integrated": self.integrated,
+        }
+        (p / "state.json").write_text(json.dumps(state, indent=1))
+
+    @staticmethod
+    def load(path: str | Path, cfg: ReconstructionConfig) -> Reconstruction:
+        """Resume a saved reconstruction (the next frame is tracked against the saved model from
+        the saved pose)."""
+        p = Path(path)
+        try:
+            state = json.loads((p / "state.json").read_text())
+        except (FileNotFoundError, json.JSONDecodeError) as e:
+            raise FrameError(f"{p}: not a saved reconstruction ({e})") from None
+        if abs(state["voxel_size"] - cfg.voxel_size) > 1e-9 or state["block_resolution"] != cfg.block_resolution:
+            raise ReconstructionError(
+                f"{p}: saved with voxel_size={state['voxel_size']}, block_resolution="
+                f"{state['block_resolution']}; config has {cfg.voxel_size}, {cfg.block_resolution}"
+            )
+        rec = Reconstruction(cfg, Intrinsics.from_open3d_json(state["intrinsics"], str(p)))
+        vbg = o3d.t.geometry.VoxelBlockGrid.load(str(p / "vbg.npz"))
+        rec.vbg = vbg.to(rec.device) if rec.device != vbg.hashmap().device else vbg
+        rec.pose = None if state["pose"] is None else np.array(state["pose"], np.float64)
+        rec._prev_pose = None if state["prev_pose"] is None else np.array(state["prev_pose"], np.float64)
+        rec.frames = int(state["frames"])
+        rec.integrated = int(state["integrated"])
+        if rec.pose is not None and rec.integrated > 0:
+            dl, nl, cl, vl = rec._raycast_low(rec.pose)
+            rec._target = (dl, np.where(vl[..., None], cl, 0).astype(np.float32))
+        return rec
