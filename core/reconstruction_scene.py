@@ -19,7 +19,7 @@ def _box_mesh(centre, size) -> o3d.geometry.TriangleMesh:
     return m
 
 
-class TestRoom:
+class BoxRoom:
     """A 3.2 x 2.4 x 3.4 m room (y down, as the camera: floor at y = +1.2), camera near the origin
     looking along +z; optional extra boxes (centre, size) e.g. to make the scene change."""
 
@@ -94,7 +94,7 @@ def arc_path(
     return poses
 
 
-def sequence(room: TestRoom, room_poses: list[np.ndarray], intr: Intrinsics, noise: float = 0.0, seed: int = 0):
+def sequence(room: BoxRoom, room_poses: list[np.ndarray], intr: Intrinsics, noise: float = 0.0, seed: int = 0):
     """Frames with ground truth in the world = first camera frame (as DESIGN.md asks of synthetic
     sequences). Returns (frames, room_from_world)."""
     rng = np.random.default_rng(seed)
