@@ -32,7 +32,7 @@ from core import synth_scene as SS
 from core.frames import Intrinsics, RGBDFrame
 
 #: bump when the generator's output changes (invalidates cached sequences).
-VERSION = 1
+VERSION = 2
 
 #: the seven sequences: name -> one-line description (camera / light / geometry).
 SEQUENCES: dict[str, str] = {
@@ -129,9 +129,12 @@ def light_sh(name: str, frame: int, frames: int, albedo: str = "uniform") -> np.
     """(16, 3) float64 ground-truth SH light (world frame) at `frame` of a `frames`-long sequence.
     Scaled per albedo variant so the brightest diffuse surface is BRIGHTEST linear."""
     _check(name, albedo)
-    return SL.project_world(
-        _light_spec(name, frame, frames), SS.WORLD_FROM_ROOM, _light_scale(albedo)
-    )
+    return _project_cached(_light_spec(name, frame, frames), albedo).copy()
+
+
+@functools.lru_cache(maxsize=64)
+def _project_cached(spec: SL.AreaSky, albedo: str) -> np.ndarray:
+    return SL.project_world(spec, SS.WORLD_FROM_ROOM, _light_scale(albedo))
 
 
 def _dynamic_mesh(frame: int, frames: int) -> SS.Mesh:

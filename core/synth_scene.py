@@ -68,7 +68,7 @@ SPACING_FINE = 0.01
 
 # room layout, metres (room frame)
 ROOM_X = (-2.0, 2.0)
-ROOM_Y = (-1.8, 1.6)
+ROOM_Y = (-1.8, 1.45)
 WALL_HEIGHT = 2.4
 TABLE_CENTRE = (0.0, 0.4)
 TABLE_SIZE = (1.2, 0.7)
