@@ -3,8 +3,8 @@
 Every method preset (RM, REG4, REG8, ART1, ART4, ART8, plus the `auto` operating point) runs on
 every synthetic sequence (the paper's five: static, light-move, cam-move, both-move, dynamic; and
 our handheld and light-switch), in both albedo modes, each frame through the whole pipeline to the
-final AR image with the same virtual scene (`EVAL_SCENE`, placed on the detected floor of the
-first view; the placement is deterministic, so every method sees the same objects).
+final AR image with the same virtual scene (`eval_scene()`: a box on the synthetic room's real
+table, placed from the room's known geometry, so every method sees exactly the same object).
 
 Runs are cached per (sequence, albedo, method, config hash) under out_dir/cache/ (one .npz per
 run), so an interrupted evaluation resumes at the run it was in. RM runs first on each sequence:
@@ -46,8 +46,8 @@ ALBEDOS = ("uniform", "varied")
 #: camera still / moving, for Table 1 (light-switch and handheld are reported per sequence only).
 STATIC_CAMERA = ("static", "light-move")
 MOVING_CAMERA = ("cam-move", "both-move", "dynamic")
-#: the virtual scene of every run (config/scenes/single.toml: one table on the floor).
-EVAL_SCENE = "single"
+#: the virtual scene of every run (`eval_scene()`: a box on the synthetic room's real table).
+EVAL_SCENE = "eval-box-v1"
 #: FLIP costs ~0.6 s per 640x480 frame on this machine: it runs on this many evenly spaced frames
 #: per run (the frame-level mean is stable long before 100 frames on smooth sequences).
 FLIP_FRAMES = 5
@@ -117,17 +117,37 @@ def default_source_factory(name: str, albedo: str, frames: int, size: tuple[int,
     from core.recordings import open_recording
     from core.synth import ensure_sequence
 
-    return open_recording(ensure_sequence(name, albedo, frames, size, seed))
+    return open_recording(ensure_sequence(name, albedo, frames, size, seed, progress=False))
+
+
+def eval_scene():
+    """The one virtual scene of every evaluation run: a box (18 cm, turned 25 degrees) standing
+    on the synthetic room's real table, left of the first view's centre, so it casts shadows on
+    real surfaces and real geometry occludes it (the light interactions the methods differ in).
+    Placed from the synthetic room's known geometry (core.synth_scene), not by floor detection,
+    so every method sees exactly the same object. -> VirtualScene (world = first camera frame)."""
+    from core import synth_scene as SS
+    from core.scene import Material, VirtualMesh, VirtualScene, box
+
+    edge = 0.18
+    v, t = box((edge, edge, edge))
+    a = np.deg2rad(25.0)
+    room_from_object = np.eye(4)
+    room_from_object[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+    room_from_object[:3, 3] = (-0.25, 0.35, SS.TABLE_TOP_Z[1] + edge / 2 + 1e-3)
+    mat = Material(
+        albedo=(0.65, 0.25, 0.15), specular=(0.15, 0.15, 0.15), shininess=40.0, name="eval-box"
+    )
+    return VirtualScene(
+        [VirtualMesh(v, t, SS.WORLD_FROM_ROOM @ room_from_object, mat, name=EVAL_SCENE)]
+    )
 
 
 def default_pipeline_factory(cfg: Config, intrinsics, ctx=None):
-    """The real frame loop with the evaluation scene, recorded (ground-truth) poses."""
+    """The real frame loop with `eval_scene()`, recorded (ground-truth) poses."""
     from app.pipeline import Pipeline
-    from core.scene_config import load_scene_spec
 
-    return Pipeline(
-        cfg, intrinsics, load_scene_spec(EVAL_SCENE), poses="recording", render=True, ctx=ctx
-    )
+    return Pipeline(cfg, intrinsics, eval_scene(), poses="recording", render=True, ctx=ctx)
 
 
 class Runner:

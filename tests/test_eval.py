@@ -359,3 +359,46 @@ def test_sweep_on_fakes(tmp_path):
     assert [p.frame_ms for p in front] == sorted(p.frame_ms for p in front)
     assert all(0 <= p["quality"] <= 100 for p in res["points"])
     assert res["auto"]["points_used"] and res["auto"]["budget_ms"] > 0
+
+
+# ---------------------------------------------------------------------------------------------
+# the real thing: `probeless eval --quick` on the real modules
+
+_REAL = (
+    "core.synth",
+    "core.recordings",
+    "core.reconstruction",
+    "core.transfer",
+    "core.light",
+    "core.floor",
+    "app.pipeline",
+    "app.render",
+)
+
+
+def _missing_modules():
+    import importlib.util
+
+    return [m for m in _REAL if importlib.util.find_spec(m) is None]
+
+
+@pytest.mark.skipif(bool(_missing_modules()), reason=f"modules not built yet: {_missing_modules()}")
+def test_eval_quick_real(tmp_path):
+    """--quick end to end: files and sane numbers (RM's own MSAD is 0, every ART preset traces
+    fewer rays than RM). No timing is asserted."""
+    from types import SimpleNamespace
+
+    from app.evaluation import PRESET_ORDER, QUICK, main_eval
+
+    args = SimpleNamespace(
+        out=str(tmp_path), quick=True, json=False, frames=None, budget_ms=None, readme=False
+    )
+    assert main_eval(args) == 0
+    import json
+
+    res = json.loads((tmp_path / "results.json").read_text())
+    _check_report(tmp_path, res, PRESET_ORDER)
+    assert len(res["runs"]) == len(QUICK.sequences) * len(QUICK.albedos) * (len(PRESET_ORDER) + 1)
+    for s in res["runs"]:
+        assert -1 <= s["dot_mean"] <= 1
+    assert "frames_to_follow" in res["methods"]["RM"]
