@@ -91,10 +91,27 @@ def _project(points: np.ndarray, camera_from_world: np.ndarray, intr: Intrinsics
     return u, v, z.astype(np.float32), ok
 
 
+#: per-ray code bits stored by `ImageCache` (uint8): the flag is known (n·ω > 0 at fill time),
+#: blocked by the real scene, blocked by virtual objects.
+CODE_RESOLVED = np.uint8(1)
+CODE_REAL = np.uint8(2)
+CODE_VIRTUAL = np.uint8(4)
+
+
+def encode_flags(blocked_real: np.ndarray, blocked_virtual: np.ndarray, resolved: np.ndarray) -> np.ndarray:
+    """(M, n) bool x3 -> (M, n) uint8 codes (CODE_* bits; blocked bits only where resolved)."""
+    r = np.asarray(resolved, bool)
+    c = r.astype(np.uint8)
+    c |= (np.asarray(blocked_real, bool) & r).astype(np.uint8) << 1
+    c |= (np.asarray(blocked_virtual, bool) & r).astype(np.uint8) << 2
+    return c
+
+
 class ImageCache:
     """Cache of one direction subset, filled by one frame (see the module docstring).
 
-    subset : (n_s,) int32 direction indices this cache holds.
+    subset : (n_s,) int32 direction indices this cache holds. Per entry the ray flags are one
+    (Mc, n_s) uint8 `codes` array (CODE_* bits).
     """
 
     def __init__(self, subset: np.ndarray):
@@ -127,26 +144,65 @@ class ImageCache:
         (Hg, Wg) int32; spacing : n; depth (M,) f32 camera z; points (M, 3) f32 world;
         is_virtual (M,) bool; blocked_real / blocked_virtual / resolved : (M, n_s) bool flags of
         this cache's subset (resolved = the flag is known; False for n·ω <= 0)."""
-        h, w = index_image.shape
-        # nearest entry: every pixel of a grid cell maps to the cell's sample, dense pixels to
-        # themselves.
-        g = np.repeat(np.repeat(grid_index, spacing, axis=0), spacing, axis=1)[:h, :w]
-        lut = np.where(index_image >= 0, index_image, g).astype(np.int32)
-        self.lut = np.ascontiguousarray(lut)
+        self.fill_codes(frame, intr, world_from_camera, index_image, spacing, grid_index, depth, points,
+                        is_virtual, encode_flags(blocked_real, blocked_virtual, resolved), virtual_version,
+                        virtual_bounds)
+
+    def fill_codes(
+        self,
+        frame: int,
+        intr: Intrinsics,
+        world_from_camera: np.ndarray,
+        index_image: np.ndarray,
+        spacing: int,
+        grid_index: np.ndarray,
+        depth: np.ndarray,
+        points: np.ndarray,
+        is_virtual: np.ndarray,
+        codes: np.ndarray,
+        virtual_version: int,
+        virtual_bounds: np.ndarray,
+    ) -> None:
+        """As `fill` with the flags already encoded: codes (M, n_s) uint8 (CODE_* bits), kept
+        without a copy (the caller hands it over). index_image and grid_index are kept by
+        reference too: the sampler builds new ones every frame."""
+        # nearest entry: a dense pixel maps to itself, every other pixel of a grid cell to the
+        # cell's sample (resolved in `lookup`: index_image first, then grid_index[v // n, u // n]).
+        self.index_image = index_image
+        self.grid_index = grid_index
+        self.spacing = int(spacing)
         self.intr = intr
         self.world_from_camera = np.asarray(world_from_camera, np.float64).copy()
         self.camera_from_world = np.linalg.inv(self.world_from_camera).astype(np.float32)
         self.depth = depth.astype(np.float32, copy=True)
         self.points = points.astype(np.float32, copy=True)
         self.is_virtual = is_virtual.copy()
-        self.blocked_real = blocked_real.copy()
-        self.blocked_virtual = blocked_virtual.copy()
-        self.resolved = resolved.copy()
+        self.codes = np.asarray(codes, np.uint8)
         self.entry_valid = np.ones(len(depth), bool)
         self.frame = int(frame)
         self.virtual_version = int(virtual_version)
         self.virtual_bounds = np.asarray(virtual_bounds, np.float32).copy()
         self.filled = True
+
+    @property
+    def lut(self) -> np.ndarray:
+        """(H, W) int32 nearest entry of every pixel (-1 = none); built on demand (tests)."""
+        h, w = self.index_image.shape
+        n = self.spacing
+        g = np.repeat(np.repeat(self.grid_index, n, axis=0), n, axis=1)[:h, :w]
+        return np.where(self.index_image >= 0, self.index_image, g).astype(np.int32)
+
+    @property
+    def blocked_real(self) -> np.ndarray:
+        return (self.codes & CODE_REAL) != 0
+
+    @property
+    def blocked_virtual(self) -> np.ndarray:
+        return (self.codes & CODE_VIRTUAL) != 0
+
+    @property
+    def resolved(self) -> np.ndarray:
+        return (self.codes & CODE_RESOLVED) != 0
 
     def lookup(
         self, points: np.ndarray, is_virtual: np.ndarray, depth_threshold: float
@@ -160,7 +216,11 @@ class ImageCache:
         if not self.filled or m == 0:
             return np.full(m, -1, np.int64)
         u, v, z, ok = _project(points, self.camera_from_world, self.intr)
-        e = np.where(ok, self.lut[v, u], -1).astype(np.int64)
+        e = self.index_image[v, u].astype(np.int64)
+        n = self.spacing
+        g = self.grid_index[v // n, u // n]
+        e = np.where(e >= 0, e, g)
+        e[~ok] = -1
         ok &= e >= 0
         es = np.where(ok, e, 0)
         ok &= self.entry_valid[es]

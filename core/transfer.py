@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from core import sh
-from core.caches import ChangeRegion, CacheValidator, ImageCache, WorldVisibilityCache
+from core.caches import CODE_REAL, CODE_VIRTUAL, ChangeRegion, CacheValidator, ImageCache, WorldVisibilityCache
 from core.config import MethodConfig, VisibilityConfig, get_method
 from core.directions import fibonacci_sphere, interleaved_subsets
 from core.frames import Intrinsics, check_shape
@@ -147,6 +147,8 @@ class RadianceTransferSampler:
         self.dirs = fibonacci_sphere(self.method.rays)
         self.k = self.method.interleave
         self.subsets = interleaved_subsets(self.method.rays, self.k)
+        #: (N, 16) float32 projection weights Y_i(ω_k) (1/π)(4π/N) = Y_i(ω_k) 4/N
+        self._Yw = (sh.basis(self.dirs) * np.float32(4.0 / len(self.dirs))).astype(np.float32)
         self.caches = [ImageCache(s) for s in self.subsets] if self.k > 1 else []
         self.world = (
             WorldVisibilityCache(self.voxel_size, self.vis.world_cache_cell, self.vis.unoccluded_fraction)
@@ -217,13 +219,15 @@ class RadianceTransferSampler:
         s: Samples = select_samples(m.spacing, m.adaptive, m.dense_dilate, intr, T_wc, real, virtual, self.dirs, L)
         ms["selection"] = (time.perf_counter() - t) * 1e3
         M, N = len(s), len(self.dirs)
-        front = (s.normals @ self.dirs.T) > 0  # (M, N)
-        Br = np.zeros((M, N), bool)
-        Bv = np.zeros((M, N), bool)
-        resolved = ~front  # directions not needed count as resolved (never traced)
+        # per-ray state, natural direction order: (M, N) uint8 codes (CODE_* bits of core.caches:
+        # resolved = the flag is known, blocked real, blocked virtual)
+        cos = s.normals @ self.dirs.T  # (M, N) float32
+        front = cos > 0
+        codes = np.zeros((M, N), np.uint8)
         flagged = np.zeros(M, bool)
         if self.world is not None:
             flagged = self.world.lookup(s.points) & ~s.is_virtual
+        # only points within ray reach of a virtual box can be blocked by virtual objects
         near_v = self.tester.near_virtual(s.points, L + self.voxel_size * self.vis.normal_offset_voxels)
         stats["samples"] = M
         stats["dense"] = len(s.dense_index)
@@ -232,7 +236,8 @@ class RadianceTransferSampler:
         # 3. fusion from the other caches --------------------------------
         t = time.perf_counter()
         cur = frame_index % self.k
-        if self.caches:
+        flat = codes.reshape(-1)
+        if self.caches and M:
             for ci, c in enumerate(self.caches):
                 if ci == cur or not c.filled:
                     continue
@@ -243,62 +248,65 @@ class RadianceTransferSampler:
                 acc = np.flatnonzero(e >= 0)
                 if len(acc) == 0:
                     continue
-                ea = e[acc]
-                cols = c.subset
-                sub_front = front[np.ix_(acc, cols)]
-                ok = sub_front & c.resolved[ea]
-                Br[np.ix_(acc, cols)] = np.where(ok, c.blocked_real[ea], False)
-                Bv[np.ix_(acc, cols)] = np.where(ok, c.blocked_virtual[ea], False)
-                resolved[np.ix_(acc, cols)] |= ok
+                # subsets are disjoint: plain flat scatter of the entries' codes into their columns
+                flat[(acc * N)[:, None] + c.subset[None, :]] = c.codes[e[acc]]
                 stats[f"cache{ci}_accepted"] = len(acc)
+            # a flag is only usable where the direction faces the current sample's surface
+            codes *= front
         ms["fusion"] = (time.perf_counter() - t) * 1e3
 
         # 2. + re-trace: the current subset and everything rejected ------
         t = time.perf_counter()
-        need = ~resolved
-        need_real = need & ~flagged[:, None]
-        need_virt = need & near_v[:, None]
+        need = front & (codes == 0)
         org = offset_origins(s.points, s.normals, self.voxel_size, self.vis)
         rays = 0
-        si, ki = np.nonzero(need_real)
-        if len(si) and self.tester.has_real:
-            br, _ = self.tester.test(org[si], self.dirs[ki], L, real=True, virtual=False)
-            Br[si, ki] = br
-            rays += len(si)
-        si, ki = np.nonzero(need_virt)
-        if len(si) and self.tester.has_virtual:
-            _, bv = self.tester.test(org[si], self.dirs[ki], L, real=False, virtual=True)
-            Bv[si, ki] = bv
-            rays += len(si)
-        Br[flagged] = False
+        if self.tester.has_real:
+            nr = need & ~flagged[:, None] if flagged.any() else need
+            idx = np.flatnonzero(nr)
+            if len(idx):
+                br = self.tester.test_packed(self._pack_rays(org, idx), L, real=True)
+                flat[idx[br]] |= CODE_REAL
+                rays += len(idx)
+        if self.tester.has_virtual and near_v.any():
+            rows = np.flatnonzero(near_v)
+            sub = np.flatnonzero(need[rows])
+            if len(sub):
+                idx = rows[sub // N] * N + sub % N
+                bv = self.tester.test_packed(self._pack_rays(org, idx), L, real=False)
+                flat[idx[bv]] |= CODE_VIRTUAL
+                rays += len(idx)
+        codes |= front  # every facing direction is now known
+        if flagged.any():
+            codes[flagged] &= np.uint8(0xFF ^ CODE_REAL)  # closed form: no real occluder
         ms["trace"] = (time.perf_counter() - t) * 1e3
 
         # 5. projection ---------------------------------------------------
         t = time.perf_counter()
-        T_real = transfer_from_visibility(s.normals, self.dirs, Br)
+        cosp = np.maximum(cos, np.float32(0.0))
+        T_real = np.where(codes & CODE_REAL, np.float32(0.0), cosp) @ self._Yw
         if flagged.any():
             T_real[flagged] = sh.unoccluded_transfer(s.normals[flagged]).astype(np.float32)
         T_full = T_real.copy()
         # T_full = T_real minus what virtual occluders block among the rays real ones left open
-        vb_only = Bv & ~Br
-        rows = np.flatnonzero(vb_only.any(axis=1))
+        rows = np.flatnonzero(near_v)
         if len(rows):
-            T_full[rows] -= transfer_from_visibility(s.normals[rows], self.dirs, ~vb_only[rows])
+            vb_only = (codes[rows] & (CODE_REAL | CODE_VIRTUAL)) == CODE_VIRTUAL
+            T_full[rows] -= np.where(vb_only, cosp[rows], np.float32(0.0)) @ self._Yw
         ms["projection"] = (time.perf_counter() - t) * 1e3
 
         # cache updates ---------------------------------------------------
         t = time.perf_counter()
         if self.caches:
-            cols = self.subsets[cur]
-            self.caches[cur].fill(
+            self.caches[cur].fill_codes(
                 frame_index, intr, T_wc, s.index_image, s.spacing, s.grid_index, s.depth, s.points,
-                s.is_virtual, Br[:, cols], Bv[:, cols], front[:, cols], self._virtual_version,
-                self.tester.virtual_bounds,
+                s.is_virtual, codes[:, self.subsets[cur]], self._virtual_version, self.tester.virtual_bounds,
             )
         if self.world is not None and self.tester.has_real:  # nothing to learn without a mesh
-            real_s = ~s.is_virtual & ~flagged
-            nf = front[real_s].sum(axis=1)
-            frac = np.where(nf > 0, (Br[real_s] & front[real_s]).sum(axis=1) / np.maximum(nf, 1), 0.0)
+            real_s = np.flatnonzero(~s.is_virtual & ~flagged)
+            cr = codes[real_s]
+            nf = np.count_nonzero(cr, axis=1)  # facing directions (all have the resolved bit)
+            nb = np.count_nonzero(cr & CODE_REAL, axis=1)
+            frac = np.where(nf > 0, nb / np.maximum(nf, 1), 0.0)
             self.world.update(s.points[real_s], frac.astype(np.float32))
         ms["cache"] = (time.perf_counter() - t) * 1e3
 
@@ -317,6 +325,15 @@ class RadianceTransferSampler:
         res.stats = stats
         self._last_frame = frame_index
         return res
+
+    def _pack_rays(self, org: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """(R, 6) float32 rays for flat (sample * N + direction) indices idx (R,) int64."""
+        N = len(self.dirs)
+        si = idx // N
+        r = np.empty((len(idx), 6), np.float32)
+        r[:, :3] = org[si]
+        r[:, 3:] = self.dirs[idx - si * N]
+        return r
 
     def _validate(self, intr: Intrinsics, T_wc: np.ndarray) -> np.ndarray:
         sc = self.tester._real.scene

@@ -233,6 +233,27 @@ class VisibilityTester:
             bv = self._virt.scene.test_occlusions(rays, tfar=L).numpy().astype(bool)
         return br, bv
 
+    def test_packed(self, rays: np.ndarray, max_length: float, real: bool) -> np.ndarray:
+        """Fast path for the sampler: one flag per ray from one scene, no input checks.
+
+        rays : (R, 6) float32 C-contiguous (origin xyz, unit direction xyz), all finite (the
+        caller guarantees it); max_length : metres; real : True = blocked by the real scene
+        (Embree mesh, or the TSDF marcher for the "tsdf" backend), False = by the virtual
+        meshes. Returns (R,) bool (all False when that scene is empty). Same flags as `test`."""
+        n = len(rays)
+        L = float(max_length)
+        if n == 0:
+            return np.zeros(0, bool)
+        if real and self.cfg.backend == "tsdf":
+            if self.tsdf is None:
+                return np.zeros(n, bool)
+            return march_tsdf(self.tsdf, rays[:, :3], rays[:, 3:], L)
+        sc = self._real.scene if real else self._virt.scene
+        if sc is None:
+            return np.zeros(n, bool)
+        r = np.ascontiguousarray(rays, dtype=np.float32)
+        return sc.test_occlusions(o3c.Tensor.from_numpy(r), tfar=L).numpy()
+
     def _test_combined(self, o, d, L):
         if self._comb.scene is None:
             sc = o3d.t.geometry.RaycastingScene()
