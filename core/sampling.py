@@ -59,10 +59,25 @@ def virtual_edge_mask(depth: np.ndarray, normals: np.ndarray, mask: np.ndarray, 
 
     depth : (H, W) float32 metres (0 = no virtual); normals : (H, W, 3) float32 world;
     mask : (H, W) bool virtual visible; dilate : pixels. Returns (H, W) bool (inside `mask`).
-    A mask boundary (virtual next to non-virtual) counts as a depth discontinuity."""
+    A mask boundary (virtual next to non-virtual) counts as a depth discontinuity.
+
+    Computed on the bounding box of the virtual pixels grown by one pixel (exact: every edge pair
+    has a virtual pixel, so all edges lie in that box, and the result is restricted to `mask`)."""
     m = mask & (depth > 0) & np.isfinite(depth)
-    if not m.any():
+    rows = np.flatnonzero(m.any(axis=1))
+    if len(rows) == 0:
         return np.zeros_like(m)
+    cols = np.flatnonzero(m.any(axis=0))
+    h, w = m.shape
+    y0, y1 = max(rows[0] - 1, 0), min(rows[-1] + 2, h)
+    x0, x1 = max(cols[0] - 1, 0), min(cols[-1] + 2, w)
+    out = np.zeros_like(m)
+    out[y0:y1, x0:x1] = _edge_mask_full(depth[y0:y1, x0:x1], normals[y0:y1, x0:x1], m[y0:y1, x0:x1], dilate)
+    return out
+
+
+def _edge_mask_full(depth: np.ndarray, normals: np.ndarray, m: np.ndarray, dilate: int) -> np.ndarray:
+    """`virtual_edge_mask` on the whole given window; m : the valid virtual pixels."""
     d = np.where(m, depth, 0.0).astype(np.float32)
     n = np.where(m[..., None], np.nan_to_num(normals), 0.0).astype(np.float32)
     edge = np.zeros_like(m)

@@ -92,3 +92,22 @@ def test_bad_input_nan_points_zero_normals():
     assert np.isfinite(s.points).all() and np.isfinite(s.normals).all()
     assert (s.pixels[:, 1] >= 20).all()
     assert not s.is_virtual.any()
+
+
+def test_edge_mask_crop_equals_full_image():
+    """virtual_edge_mask works on the virtual pixels' bounding box: same result as the whole image
+    (also for an object touching the image border)."""
+    from core.sampling import _edge_mask_full
+
+    intr, pose, maps, vb = _frame()
+    cols = np.flatnonzero(vb.mask.any(axis=0))
+    for shift in (0, int(cols[len(cols) // 2])):  # second: the object is cut by the left border
+        d = np.roll(vb.depth, -shift, axis=1)
+        n = np.roll(vb.normals, -shift, axis=1)
+        m = np.roll(vb.mask, -shift, axis=1)
+        if shift:
+            d[:, -shift:], m[:, -shift:] = 0.0, False
+        mm = m & (d > 0) & np.isfinite(d)
+        for r in (0, 2):
+            assert np.array_equal(virtual_edge_mask(d, n, m, r), _edge_mask_full(d, n, mm, r))
+        assert virtual_edge_mask(d, n, m, 2)[:, 0].any() == bool(shift)
