@@ -32,7 +32,7 @@ from core import synth_scene as SS
 from core.frames import Intrinsics, RGBDFrame
 
 #: bump when the generator's output changes (invalidates cached sequences).
-VERSION = 2
+VERSION = 3
 
 #: the seven sequences: name -> one-line description (camera / light / geometry).
 SEQUENCES: dict[str, str] = {

@@ -27,7 +27,7 @@ class AreaSky:
     """Area light + sky, room frame. Angles in radians, colours linear RGB (relative units)."""
 
     #: elevation of the area light's centre above the horizon.
-    elevation: float = np.radians(55.0)
+    elevation: float = np.radians(60.0)
     #: azimuth of the centre (from room +x towards +y).
     azimuth: float = np.radians(-50.0)
     #: angular radius of the disc; radiance cos^2(pi/2 * theta / radius) inside, 0 outside.

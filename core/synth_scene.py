@@ -69,7 +69,7 @@ SPACING_FINE = 0.01
 # room layout, metres (room frame)
 ROOM_X = (-2.0, 2.0)
 ROOM_Y = (-1.8, 1.45)
-WALL_HEIGHT = 2.4
+WALL_HEIGHT = 1.7
 TABLE_CENTRE = (0.0, 0.4)
 TABLE_SIZE = (1.2, 0.7)
 TABLE_TOP_Z = (0.72, 0.76)
@@ -77,7 +77,7 @@ LEG = 0.05
 
 #: first camera pose (room frame): eye 1.4 m above the floor, looking down at the table.
 EYE0 = np.array([0.0, -1.0, 1.4])
-TARGET0 = np.array([0.0, 0.4, 0.80])
+TARGET0 = np.array([0.0, 0.4, 0.70])
 
 #: dropped box of the `dynamic` sequence: edge length, rest position on the table, start height,
 #: and the fraction of the sequence over which it falls (outside the view before, at rest after).
