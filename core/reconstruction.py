@@ -56,6 +56,9 @@ MIN_VALID_DEPTH_FRACTION = 0.02
 _UPSAMPLE_DEPTH_JUMP = 4.0
 #: raycast only where the fused weight reaches this (1 = one observation).
 RAYCAST_WEIGHT_THRESHOLD = 1.0
+#: mesh extraction keeps voxels with weight above this (Open3D's test is "weight > threshold"):
+#: 0.5 = observed at least once.
+MESH_WEIGHT_THRESHOLD = 0.5
 #: Newton steps whose slope along the ray is flatter than this (sdf metres per metre) are not
 #: taken (grazing rays: the step would be unbounded).
 _MIN_RAY_SLOPE = 0.05
@@ -196,6 +199,8 @@ class Reconstruction:
         self._K_int = _k_tensor(intrinsics, INTEGRATE_PIXEL_SHIFT)
         #: numpy refinement steps after the free Newton step (module constant REFINE_STEPS).
         self.refine_steps = REFINE_STEPS
+        #: sub-voxel refinement of the raycast hits (False = Open3D's raw hits, for comparison).
+        self.refine = True
         self.reset()
 
     # -- state ------------------------------------------------------------------------------------
@@ -353,6 +358,13 @@ class Reconstruction:
             info["blocks_full"] = True
             if bc.shape[0] == 0:
                 return info
+        carve = self._carve_blocks(depth, world_from_camera)
+        if len(carve):
+            # existing blocks in front of the observed surface: fused as free space, so that
+            # removed or moved geometry fades (with the weight cap) instead of staying forever
+            allk = np.concatenate([bc.cpu().numpy().astype(np.int32), carve], axis=0)
+            bc = o3c.Tensor(np.unique(allk, axis=0)).to(self.device)
+            info["carve_blocks"] = int(len(carve))
         self.vbg.integrate(bc, di, ci, self._K_int, self._K_int, extr, 1.0, self.cfg.depth_max, tv)
         # weight cap on the blocks touched by this frame (the only ones whose weight grew)
         buf, _ = self.vbg.hashmap().find(bc)
@@ -368,6 +380,30 @@ class Reconstruction:
             idx = buf.to(o3c.int64)
             w2[idx] = w2[idx].clip(0.0, cap)
         return info
+
+    def _carve_blocks(self, depth: np.ndarray, world_from_camera: np.ndarray) -> np.ndarray:
+        """(K, 3) int32 keys of allocated blocks whose centre is seen in front of the observed
+        depth (more than the truncation plus half a block diagonal): free space now."""
+        hm = self.vbg.hashmap()
+        if hm.size() == 0:
+            return np.zeros((0, 3), np.int32)
+        keys = hm.key_tensor()[hm.active_buf_indices().to(o3c.int64)].cpu().numpy()
+        bs = self.cfg.block_resolution * self.cfg.voxel_size
+        centres = (keys.astype(np.float32) + 0.5) * np.float32(bs)
+        cam_from_world = np.linalg.inv(world_from_camera)
+        pc = centres @ cam_from_world[:3, :3].T.astype(np.float32) + cam_from_world[:3, 3].astype(np.float32)
+        z = pc[:, 2]
+        intr = self.intrinsics
+        ok = z > self.cfg.depth_min
+        zs = np.where(ok, z, 1.0)
+        u = np.round(pc[:, 0] / zs * intr.fx + intr.cx).astype(np.int64)
+        v = np.round(pc[:, 1] / zs * intr.fy + intr.cy).astype(np.int64)
+        ok &= (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height)
+        d = np.zeros_like(z)
+        d[ok] = depth[v[ok], u[ok]]
+        margin = self.trunc + 0.87 * bs
+        ok &= (d > 0) & (z < d - margin)
+        return keys[ok].astype(np.int32)
 
     # -- raycast ----------------------------------------------------------------------------------
     def _raycast_low(self, world_from_camera: np.ndarray):
@@ -398,10 +434,9 @@ class Reconstruction:
         depth = out["depth"].cpu().numpy()[..., 0].astype(np.float32)
         valid = depth > 0
         normals_c = out["normal"].cpu().numpy().astype(np.float32)
-        # Open3D divides the fused colour by 255 (it expects 0..255 input); we integrate 0..1
-        color = out["color"].cpu().numpy().astype(np.float32) * np.float32(255.0)
+        color = out["color"].cpu().numpy().astype(np.float32)  # fused linear RGB, 0..1
         valid &= np.all(np.isfinite(normals_c), axis=-1) & np.isfinite(depth)
-        if valid.any():
+        if valid.any() and self.refine:
             depth = self._refine(depth, valid, out, world_from_camera)
         valid &= depth > 0
         R = world_from_camera[:3, :3].astype(np.float32)
@@ -557,7 +592,7 @@ class Reconstruction:
         if self.vbg.hashmap().size() == 0:
             self._mesh = o3d.t.geometry.TriangleMesh(self.device)
         else:
-            self._mesh = self.vbg.extract_triangle_mesh(RAYCAST_WEIGHT_THRESHOLD)
+            self._mesh = self.vbg.extract_triangle_mesh(MESH_WEIGHT_THRESHOLD)
         self._mesh_frame = self.frames
         self.mesh_version += 1
         self.last_mesh_ms = (time.perf_counter() - t) * 1e3
@@ -577,9 +612,12 @@ class Reconstruction:
     def memory_bytes(self) -> int:
         """Bytes held by the voxel grid: value buffers (allocated for block_count blocks up front)
         plus keys; bounded by `block_count` whatever the scene."""
-        R3 = self.cfg.block_resolution**3
-        per_block = R3 * (4 + 4 + 12) + 3 * 4
-        return int(self.cfg.block_count * per_block)
+        hm = self.vbg.hashmap()
+        total = hm.key_tensor().num_elements() * 4
+        for a in ("tsdf", "weight", "color"):
+            t = self.vbg.attribute(a)
+            total += t.num_elements() * t.dtype.byte_size()
+        return int(total)
 
     def save(self, path: str | Path) -> None:
         """Write the voxel grid (vbg.npz) and the last pose (state.json) into folder `path`."""
@@ -622,3 +660,89 @@ class Reconstruction:
             dl, nl, cl, vl = rec._raycast_low(rec.pose)
             rec._target = (dl, np.where(vl[..., None], cl, 0).astype(np.float32))
         return rec
+
+
+# -- whole recordings ---------------------------------------------------------------------------
+def track_recording(
+    source,
+    cfg: ReconstructionConfig,
+    out_traj: str | Path | None = None,
+    out_mesh: str | Path | None = None,
+    progress: bool = True,
+    start: int = 0,
+    count: int | None = None,
+    use_recording_poses: bool = False,
+) -> dict:
+    """Track and fuse a FrameSource (core.recordings), used by `probeless track REC`.
+
+    out_traj : TUM trajectory (timestamp tx ty tz qx qy qz qw, world_from_camera), one line per
+        frame that was not lost (lost frames have no pose estimate of their own).
+    out_mesh : PLY of the fused model.
+    Returns {"frames", "states" {state: count}, "ms" {stage: median ms}, "ms_mean", "timestamps"
+    (n,), "poses" (n, 4, 4), "state_per_frame" list, "ok" (n,) bool (not lost), "memory_bytes",
+    "blocks", "mesh_ms"}.
+    """
+    from core.recordings import pose_to_tum
+
+    rec = Reconstruction(cfg, source.intrinsics)
+    n = len(source)
+    stop = n if count is None else min(n, start + count)
+    it = range(start, stop)
+    bar = None
+    if progress:
+        try:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(it), desc="track", unit="frame")
+        except ImportError:  # pragma: no cover
+            bar = None
+    ts, poses, states, ok = [], [], [], []
+    ms: dict[str, list[float]] = {"track": [], "integrate": [], "raycast": [], "mesh": []}
+    for i in it:
+        f = source[i]
+        given = f.world_from_camera if use_recording_poses else None
+        if use_recording_poses and given is None:
+            raise FrameError(f"frame {i}: --poses recording but the recording has no pose for it")
+        r = rec.process(f, pose=given)
+        ts.append(f.timestamp)
+        poses.append(r.world_from_camera)
+        states.append(r.state)
+        ok.append(r.state != "lost")
+        for k in ms:
+            ms[k].append(r.ms.get(k, 0.0))
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix_str(r.state)
+    if bar is not None:
+        bar.close()
+    poses_a = np.array(poses).reshape(-1, 4, 4)
+    ok_a = np.array(ok, bool)
+    if out_traj is not None:
+        lines = [
+            f"{t:.6f} " + " ".join(f"{v:.7f}" for v in pose_to_tum(P))
+            for t, P, g in zip(ts, poses_a, ok_a)
+            if g
+        ]
+        Path(out_traj).write_text("\n".join(lines) + ("\n" if lines else ""))
+    mesh_ms = 0.0
+    if out_mesh is not None:
+        t0 = time.perf_counter()
+        mesh = rec.mesh()
+        mesh_ms = (time.perf_counter() - t0) * 1e3
+        o3d.t.io.write_triangle_mesh(str(out_mesh), mesh.cpu())
+    counts: dict[str, int] = {}
+    for s in states:
+        counts[s] = counts.get(s, 0) + 1
+    return {
+        "frames": len(states),
+        "states": counts,
+        "state_per_frame": states,
+        "ok": ok_a,
+        "timestamps": np.array(ts, np.float64),
+        "poses": poses_a,
+        "ms": {k: float(np.median(v)) if v else 0.0 for k, v in ms.items()},
+        "ms_mean": {k: float(np.mean(v)) if v else 0.0 for k, v in ms.items()},
+        "memory_bytes": rec.memory_bytes(),
+        "blocks": int(rec.vbg.hashmap().size()),
+        "mesh_ms": mesh_ms,
+    }

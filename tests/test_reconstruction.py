@@ -1,0 +1,357 @@
+"""core.reconstruction: sub-voxel raycast accuracy on known planes, tracking on a rendered room,
+given poses, bad frames, loss and recovery, weight cap (dynamic geometry), mesh, TSDF view,
+save/load, device errors, memory bound, track_recording and the trajectory metrics."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import core.reconstruction as cr
+from core.config import ReconstructionConfig
+from core.frames import Intrinsics, RGBDFrame
+from core.reconstruction import Reconstruction, ReconstructionError, track_recording
+from core.reconstruction_scene import BoxRoom, arc_path, look_pose, sequence
+from core.reconstruction_traj import ate, rpe, umeyama
+
+VS = 0.0075
+#: the issue's acceptance: mean raycast error on known planes below 0.1 voxel.
+PLANE_MEAN_TOL_VOX = 0.1
+#: ATE RMSE target on synthetic sequences (issue), metres.
+ATE_TOL = 0.01
+INTR_S = Intrinsics(131.25, 131.25, 79.5, 59.5, 160, 120)  # 160x120, 525 at 640
+INTR_M = Intrinsics(262.5, 262.5, 159.5, 119.5, 320, 240)
+
+
+def _cfg(**kw) -> ReconstructionConfig:
+    base = dict(block_count=20000, tracking_scale=1.0, mesh_every=3)
+    base.update(kw)
+    return ReconstructionConfig(**base)
+
+
+def _plane_frame(n, d, intr=INTR_S, index=0, pose=None) -> RGBDFrame:
+    """Camera-frame plane n.p = d (n unit) as a depth image; colour a ramp."""
+    u, v = np.meshgrid(np.arange(intr.width), np.arange(intr.height))
+    rays = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u, float)], -1)
+    depth = (d / (rays @ n)).astype(np.float32)
+    col = np.zeros((intr.height, intr.width, 3), np.uint8)
+    col[..., 0] = (u * 255 // intr.width).astype(np.uint8)
+    col[..., 1] = 128
+    return RGBDFrame(col, depth, index / 30.0, intr, index, world_from_camera=np.eye(4) if pose is None else pose)
+
+
+def _interior(h, w, b=10):
+    m = np.zeros((h, w), bool)
+    m[b:-b, b:-b] = True
+    return m
+
+
+# -- sub-voxel accuracy -----------------------------------------------------------------------------
+def _plane_errors(refine: bool, shift: float | None = None, monkeypatch=None):
+    if shift is not None:
+        monkeypatch.setattr(cr, "INTEGRATE_PIXEL_SHIFT", shift)
+    errs = {}
+    for tilt in (0.0, 17.0, 35.0):
+        for frac in (0.0, 0.25, 0.5, 0.75):
+            a = np.radians(tilt)
+            n = np.array([np.sin(a) * 0.8, np.sin(a) * 0.6, np.cos(a)])
+            d = 0.6 + frac * VS
+            rec = Reconstruction(_cfg(), INTR_S)
+            rec.refine = refine
+            f = _plane_frame(n, d)
+            r = rec.process(f, pose=np.eye(4))
+            m = r.maps.valid & _interior(120, 160)
+            assert m.mean() > 0.6
+            errs[(tilt, frac)] = float(np.mean(r.maps.depth[m] - f.depth[m]) / VS)
+    return errs
+
+
+def test_raycast_planes_subvoxel_accuracy():
+    """Known planes at 4 sub-voxel offsets and 3 tilts: |mean error| < 0.1 voxel after the fix;
+    Open3D's raw hits are off by 0.5-1.5 voxel on the same planes (the measured defect)."""
+    fixed = _plane_errors(refine=True)
+    raw = _plane_errors(refine=False)
+    worst = max(abs(e) for e in fixed.values())
+    assert worst < PLANE_MEAN_TOL_VOX, fixed
+    assert max(abs(e) for e in raw.values()) > 0.4, raw
+
+
+def test_integrate_half_pixel_shift_matters(monkeypatch):
+    """Without the +0.5 px principal-point shift in integrate, a tilted plane comes out biased."""
+    no_shift = _plane_errors(refine=True, shift=0.0, monkeypatch=monkeypatch)
+    assert max(abs(no_shift[(t, f)]) for t in (17.0, 35.0) for f in (0.0, 0.5)) > 0.08
+
+
+def test_maps_conventions():
+    """Points = camera centre + depth * pixel ray (world); normals unit and facing the camera."""
+    rec = Reconstruction(_cfg(tracking_scale=0.5), INTR_M)
+    P = np.eye(4)
+    P[:3, 3] = (0.1, -0.05, 0.2)
+    n = np.array([0.2, 0.1, 1.0]) / np.linalg.norm([0.2, 0.1, 1.0])
+    f = _plane_frame(n, 0.8, INTR_M, pose=P)
+    r = rec.process(f, pose=P)
+    m = r.maps
+    assert m.depth.shape == (240, 320) and m.points.shape == (240, 320, 3)
+    assert m.depth.dtype == np.float32 and m.normals.dtype == np.float32 and m.valid.dtype == bool
+    assert m.colors is not None and m.colors.shape == (240, 320, 3)
+    v = m.valid & _interior(240, 320, 16)
+    assert v.mean() > 0.6
+    cam_pts = (m.points[v] - P[:3, 3])  # world -> camera (rotation is identity here)
+    np.testing.assert_allclose(cam_pts[:, 2], m.depth[v], atol=1e-5)
+    np.testing.assert_allclose(np.linalg.norm(m.normals[v], axis=1), 1.0, atol=1e-4)
+    assert np.all(np.sum(m.normals[v] * (P[:3, 3] - m.points[v]), axis=1) > 0)
+    # the plane in the world: n.(p - C) = 0.8; normals = -n (towards the camera)
+    np.testing.assert_allclose(cam_pts @ n, 0.8, atol=VS * 0.25)
+    assert np.median(m.normals[v] @ n) < -0.99
+    # fused colour is linear RGB in [0, 1]
+    assert 0.1 < np.median(m.colors[v][:, 1]) < 0.4  # sRGB 128 -> linear 0.216
+
+
+# -- tracking ---------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def room_seq():
+    frames, room_from_world = sequence(BoxRoom(), arc_path(14), INTR_M, noise=0.001, seed=1)
+    return frames, room_from_world
+
+
+def test_tracking_room_ate_below_1cm(room_seq):
+    frames, _ = room_seq
+    rec = Reconstruction(_cfg(tracking_scale=0.5), INTR_M)
+    states, est = [], []
+    for f in frames:
+        r = rec.process(f)
+        states.append(r.state)
+        est.append(r.world_from_camera)
+    assert states[0] == "initial" and all(s == "tracking" for s in states[1:]), states
+    gt = np.array([f.world_from_camera for f in frames])
+    res = ate(gt, np.array(est))
+    assert res["rmse"] < ATE_TOL, res
+    assert np.linalg.norm(est[-1][:3, 3] - gt[-1][:3, 3]) < ATE_TOL  # also without alignment
+
+
+def test_given_poses_skip_odometry(room_seq):
+    frames, _ = room_seq
+    rec = Reconstruction(_cfg(tracking_scale=0.5), INTR_M)
+    for i, f in enumerate(frames[:3]):
+        r = rec.process(f, pose=f.world_from_camera)
+        assert r.state == ("initial" if i == 0 else "tracking")
+        np.testing.assert_array_equal(r.world_from_camera, f.world_from_camera)
+    with pytest.raises(ValueError):
+        rec.process(frames[3], pose=np.full((4, 4), 2.0))
+
+
+def test_bad_frames_never_crash_and_are_not_used(room_seq, rng):
+    frames, _ = room_seq
+    rec = Reconstruction(_cfg(tracking_scale=0.5), INTR_M)
+    rec.process(frames[0])
+    rec.process(frames[1])
+    good_pose = rec.pose.copy()
+    blocks = rec.vbg.hashmap().size()
+    f = frames[2]
+    bad = [
+        f.with_(depth=np.zeros_like(f.depth)),
+        f.with_(depth=rng.uniform(0.0, 5.0, f.depth.shape).astype(np.float32)),
+        f.with_(depth=np.where(rng.random(f.depth.shape) < 0.5, np.nan, 1.0).astype(np.float32)),
+        f.with_(depth=np.full_like(f.depth, np.inf)),
+    ]
+    for b in bad:
+        r = rec.process(b)
+        assert r.state == "lost", r.info
+        np.testing.assert_array_equal(r.world_from_camera, good_pose)
+        assert rec.vbg.hashmap().size() == blocks  # not integrated
+        assert np.all(np.isfinite(r.maps.depth))
+    r = rec.process(f)
+    assert r.state in ("recovered", "tracking")
+    assert np.linalg.norm(r.world_from_camera[:3, 3] - f.world_from_camera[:3, 3]) < ATE_TOL
+    # a bad first frame leaves the model empty and is not a crash
+    rec2 = Reconstruction(_cfg(tracking_scale=0.5), INTR_M)
+    r = rec2.process(bad[0])
+    assert r.state == "initial" and not r.maps.valid.any()
+
+
+def test_lost_then_relocalised_when_camera_returns(room_seq):
+    frames, room_from_world = room_seq
+    rec = Reconstruction(_cfg(tracking_scale=0.5), INTR_M)
+    for f in frames[:4]:
+        assert rec.process(f).state != "lost"
+    # the camera turns away: looks at the side wall, far from the model seen so far
+    room = BoxRoom()
+    away = look_pose((0.0, 0.0, 0.0), target=(-3.0, 0.3, -0.5))
+    d, c = room.render(away, INTR_M)
+    r = rec.process(RGBDFrame(c, d, 1.0, INTR_M, 99))
+    assert r.state == "lost", r.info
+    assert "reason" in r.info
+    # back near the last good view
+    r = rec.process(frames[4])
+    assert r.state == "recovered", r.info
+    assert np.linalg.norm(r.world_from_camera[:3, 3] - frames[4].world_from_camera[:3, 3]) < ATE_TOL
+
+
+# -- dynamic geometry -------------------------------------------------------------------------------
+def _box_removed(cap: float, frames_after: int) -> float:
+    """Static camera; a box face at 0.8 m in front of a wall at 1.0 m for 25 frames, then the box
+    is taken away. Returns the raycast's median depth in the old box region after
+    `frames_after` frames of the bare wall (0.8 = old box still there, 1.0 = change shown)."""
+    rec = Reconstruction(_cfg(weight_cap=cap), INTR_S)
+    wall = _plane_frame(np.array([0, 0, 1.0]), 1.0)
+    d = wall.depth.copy()
+    d[40:80, 50:110] = 0.8
+    boxed = wall.with_(depth=d)
+    for _ in range(25):
+        rec.process(boxed, pose=np.eye(4))
+    for _ in range(frames_after):
+        r = rec.process(wall, pose=np.eye(4))
+    return float(np.median(r.maps.depth[45:75, 55:105]))
+
+
+def test_weight_cap_lets_a_removed_object_vanish_within_a_few_frames():
+    assert abs(_box_removed(cap=5.0, frames_after=6) - 1.0) < 2 * VS
+    # without a cap the old box surface still dominates after the same number of frames
+    assert abs(_box_removed(cap=1000.0, frames_after=6) - 0.8) < 2 * VS
+
+
+def test_weight_is_capped():
+    rec = Reconstruction(_cfg(weight_cap=4.0), INTR_S)
+    wall = _plane_frame(np.array([0, 0, 1.0]), 1.0)
+    for _ in range(7):
+        rec.process(wall, pose=np.eye(4))
+    v = rec.tsdf_view()
+    assert v.weight.max() == 4.0
+
+
+# -- mesh, TSDF view, save/load -----------------------------------------------------------------------
+def test_mesh_refresh_and_tsdf_view_on_known_plane():
+    rec = Reconstruction(_cfg(mesh_every=3), INTR_S)
+    n = np.array([0.3, 0.0, 1.0]) / np.linalg.norm([0.3, 0.0, 1.0])
+    f = _plane_frame(n, 0.7)
+    rec.process(f, pose=np.eye(4))
+    m = rec.mesh()
+    v0 = rec.mesh_version
+    assert v0 == 1 and m.triangle.indices.shape[0] > 100
+    verts = m.vertex.positions.numpy()
+    assert np.abs(verts @ n - 0.7).mean() < 0.1 * VS
+    for i in range(3):
+        r = rec.process(f, pose=np.eye(4))
+    assert rec.mesh_version == v0 + 1 and r.ms["mesh"] > 0
+    view = rec.tsdf_view()
+    assert view.voxel_offset == 0.0 and view.block_resolution == rec.cfg.block_resolution
+    # sampling on the plane gives ~0, one voxel in front gives ~ +voxel (projective, along z)
+    u = np.random.default_rng(0).uniform(-0.1, 0.1, (200, 2))
+    on = np.column_stack([u, (0.7 - u[:, 0] * n[0]) / n[2]])
+    s, ok = view.sample(on)
+    assert ok.mean() > 0.9
+    assert np.abs(s[ok]).mean() < 0.1 * VS
+    s2, ok2 = view.sample(on - n * VS)
+    assert np.median(s2[ok2]) == pytest.approx(VS / n[2], rel=0.15)
+
+
+def test_save_load_roundtrip(tmp_path, room_seq):
+    frames, _ = room_seq
+    rec = Reconstruction(_cfg(tracking_scale=0.5), INTR_M)
+    for f in frames[:3]:
+        rec.process(f)
+    rec.save(tmp_path / "rec")
+    rec2 = Reconstruction.load(tmp_path / "rec", rec.cfg)
+    np.testing.assert_array_equal(rec2.pose, rec.pose)
+    a = rec._raycast_low(rec.pose)[0]
+    b = rec2._raycast_low(rec2.pose)[0]
+    np.testing.assert_allclose(a, b, atol=1e-6)
+    r = rec2.process(frames[3])
+    assert r.state == "tracking"
+    assert np.linalg.norm(r.world_from_camera[:3, 3] - frames[3].world_from_camera[:3, 3]) < ATE_TOL
+    with pytest.raises(ReconstructionError):
+        Reconstruction.load(tmp_path / "rec", dataclasses.replace(rec.cfg, voxel_size=0.01))
+    with pytest.raises(Exception):
+        Reconstruction.load(tmp_path / "nothing", rec.cfg)
+
+
+# -- configuration, memory --------------------------------------------------------------------------
+def test_device_choice_is_explicit():
+    import open3d.core as o3c
+
+    if not o3c.cuda.is_available():
+        with pytest.raises(ReconstructionError, match="CUDA"):
+            Reconstruction(_cfg(device="CUDA:0"), INTR_S)
+        assert cr.default_device() == "CPU:0"
+    else:  # pragma: no cover - only on CUDA builds
+        assert cr.default_device() == "CUDA:0"
+    with pytest.raises(Exception):
+        Reconstruction(_cfg(device="TPU:0"), INTR_S)
+
+
+def test_memory_is_bounded_by_block_count():
+    rec = Reconstruction(_cfg(block_count=60), INTR_S)
+    mb = rec.memory_bytes()
+    f = _plane_frame(np.array([0, 0, 1.0]), 0.9)
+    for _ in range(2):
+        r = rec.process(f, pose=np.eye(4))
+    assert rec.vbg.hashmap().size() <= 60
+    assert rec.memory_bytes() == mb
+    assert rec.blocks_full and r.info.get("blocks_full")
+    big = Reconstruction(_cfg(block_count=120), INTR_S).memory_bytes()
+    assert big > mb
+
+
+def test_wrong_frame_size_is_an_error():
+    rec = Reconstruction(_cfg(), INTR_S)
+    with pytest.raises(Exception, match="160x120"):
+        rec.process(_plane_frame(np.array([0, 0, 1.0]), 1.0, INTR_M))
+
+
+# -- recordings and trajectory metrics ------------------------------------------------------------------
+def test_track_recording_writes_tum_and_mesh(tmp_path, room_seq):
+    from core.recordings import RecordingWriter, open_recording, read_tum_trajectory
+
+    frames, _ = room_seq
+    with RecordingWriter(tmp_path / "rec", INTR_M, depth_scale=5000.0, sensor="synthetic") as w:
+        for f in frames[:6]:
+            w.write(f)
+    src = open_recording(tmp_path / "rec")
+    res = track_recording(src, _cfg(tracking_scale=0.5), tmp_path / "t.txt", tmp_path / "m.ply", progress=False)
+    assert res["frames"] == 6 and res["states"].get("lost", 0) == 0
+    assert set(res["ms"]) >= {"track", "integrate", "raycast", "mesh"}
+    t, P = read_tum_trajectory(tmp_path / "t.txt")
+    assert len(t) == 6
+    gt = np.array([f.world_from_camera for f in frames[:6]])
+    assert ate(gt, P)["rmse"] < ATE_TOL
+    assert (tmp_path / "m.ply").stat().st_size > 1000
+    res2 = track_recording(src, _cfg(tracking_scale=0.5), progress=False, count=3, use_recording_poses=True)
+    np.testing.assert_allclose(res2["poses"], gt[:3], atol=1e-6)
+
+
+def test_ate_rpe_against_evo(rng):
+    """Our Umeyama-aligned ATE and RPE agree with the evo package."""
+    from scipy.spatial.transform import Rotation
+
+    n = 30
+    gt = np.tile(np.eye(4), (n, 1, 1))
+    gt[:, :3, 3] = np.cumsum(rng.normal(0, 0.01, (n, 3)), axis=0)
+    gt[:, :3, :3] = Rotation.from_rotvec(np.cumsum(rng.normal(0, 0.02, (n, 3)), axis=0)).as_matrix()
+    off = np.eye(4)
+    off[:3, :3] = Rotation.from_rotvec([0.1, -0.2, 0.3]).as_matrix()
+    off[:3, 3] = (0.5, -0.1, 0.2)
+    noise = np.tile(np.eye(4), (n, 1, 1))
+    noise[:, :3, 3] = rng.normal(0, 0.003, (n, 3))
+    est = np.einsum("ij,njk,nkl->nil", off, gt, noise)
+    ours = ate(gt, est)
+    T = umeyama(est[:, :3, 3], gt[:, :3, 3])
+    assert ours["rmse"] < 0.01 and np.allclose(T, ours["align"])
+    try:
+        from evo.core import metrics, sync  # noqa: F401
+        from evo.core.trajectory import PoseTrajectory3D
+    except ImportError:  # pragma: no cover
+        pytest.skip("evo not installed")
+    ts = np.arange(n, dtype=float)
+    tg = PoseTrajectory3D(poses_se3=list(gt), timestamps=ts)
+    te = PoseTrajectory3D(poses_se3=list(est), timestamps=ts)
+    te.align(tg, correct_scale=False)
+    ape = metrics.APE(metrics.PoseRelation.translation_part)
+    ape.process_data((tg, te))
+    assert ours["rmse"] == pytest.approx(ape.get_statistic(metrics.StatisticsType.rmse), rel=1e-6)
+    tg2 = PoseTrajectory3D(poses_se3=list(gt), timestamps=ts)
+    te2 = PoseTrajectory3D(poses_se3=list(est), timestamps=ts)
+    r = metrics.RPE(metrics.PoseRelation.translation_part, 1, metrics.Unit.frames, all_pairs=False)
+    r.process_data((tg2, te2))
+    assert rpe(gt, est)["trans_rmse"] == pytest.approx(r.get_statistic(metrics.StatisticsType.rmse), rel=1e-6)
