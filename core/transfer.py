@@ -19,6 +19,10 @@ total (all of it: the `rt` stage of DESIGN.md section 5).
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import glob
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -31,6 +35,42 @@ from core.directions import fibonacci_sphere, interleaved_subsets
 from core.frames import Intrinsics, check_shape
 from core.sampling import Samples, grid_pixels, select_samples
 from core.visibility import VisibilityTester, offset_origins, primary_raycast
+
+
+def _openblas_local_setter():
+    """numpy's bundled OpenBLAS `openblas_set_num_threads_local` (per calling thread, returns the
+    previous value), or None when numpy uses another BLAS."""
+    try:
+        d = os.path.join(os.path.dirname(np.__file__), os.pardir, "numpy.libs")
+        for path in sorted(glob.glob(os.path.join(d, "*openblas*.so*"))):
+            lib = ctypes.CDLL(path)
+            fn = getattr(lib, "openblas_set_num_threads_local", None)
+            if fn is not None:
+                fn.argtypes = [ctypes.c_int]
+                fn.restype = ctypes.c_int
+                return fn
+    except OSError:
+        pass
+    return None
+
+
+_BLAS_LOCAL = _openblas_local_setter()
+
+
+@contextlib.contextmanager
+def single_thread_blas():
+    """Run the block with one BLAS thread in the calling thread (restored afterwards). The
+    sampler's matrix products are small ((M, 3) x (3, N), (M, N) x (N, 16)): threaded OpenBLAS
+    only adds wake-up cost, and on a loaded 2-core machine its spinning threads made a (18k, 3) x
+    (3, 81) product 13 ms instead of 0.4 ms. No effect without numpy's bundled OpenBLAS."""
+    if _BLAS_LOCAL is None:
+        yield
+        return
+    old = _BLAS_LOCAL(1)
+    try:
+        yield
+    finally:
+        _BLAS_LOCAL(max(int(old), 1))
 
 
 @dataclass
@@ -149,6 +189,8 @@ class RadianceTransferSampler:
         self.subsets = interleaved_subsets(self.method.rays, self.k)
         #: (N, 16) float32 projection weights Y_i(ω_k) (1/π)(4π/N) = Y_i(ω_k) 4/N
         self._Yw = (sh.basis(self.dirs) * np.float32(4.0 / len(self.dirs))).astype(np.float32)
+        self._dirs6 = np.zeros((len(self.dirs), 6), np.float32)  # (N, 6): zero origin, direction
+        self._dirs6[:, 3:] = self.dirs
         self.caches = [ImageCache(s) for s in self.subsets] if self.k > 1 else []
         self.world = (
             WorldVisibilityCache(self.voxel_size, self.vis.world_cache_cell, self.vis.unoccluded_fraction)
@@ -181,6 +223,12 @@ class RadianceTransferSampler:
         nothing real blocks); virtual_meshes : list of core.scene.VirtualMesh; tsdf : TSDFView for
         the "tsdf" backend; real_mesh_version : the reconstruction's mesh_version (without it the
         mesh object's identity and size decide when to rebuild)."""
+        with single_thread_blas():
+            return self._process(frame_index, intrinsics, world_from_camera, real, virtual, real_mesh,
+                                 virtual_meshes, tsdf, real_mesh_version)
+
+    def _process(self, frame_index, intrinsics, world_from_camera, real, virtual, real_mesh,
+                 virtual_meshes, tsdf, real_mesh_version) -> TransferResult:
         t_all = time.perf_counter()
         ms: dict[str, float] = {}
         stats: dict[str, int] = {}
@@ -258,13 +306,14 @@ class RadianceTransferSampler:
         # 2. + re-trace: the current subset and everything rejected ------
         t = time.perf_counter()
         need = front & (codes == 0)
-        org = offset_origins(s.points, s.normals, self.voxel_size, self.vis)
+        org6 = np.zeros((M, 6), np.float32)
+        org6[:, :3] = offset_origins(s.points, s.normals, self.voxel_size, self.vis)
         rays = 0
         if self.tester.has_real:
             nr = need & ~flagged[:, None] if flagged.any() else need
             idx = np.flatnonzero(nr)
             if len(idx):
-                br = self.tester.test_packed(self._pack_rays(org, idx), L, real=True)
+                br = self.tester.test_packed(self._pack_rays(org6, idx), L, real=True)
                 flat[idx[br]] |= CODE_REAL
                 rays += len(idx)
         if self.tester.has_virtual and near_v.any():
@@ -272,7 +321,7 @@ class RadianceTransferSampler:
             sub = np.flatnonzero(need[rows])
             if len(sub):
                 idx = rows[sub // N] * N + sub % N
-                bv = self.tester.test_packed(self._pack_rays(org, idx), L, real=False)
+                bv = self.tester.test_packed(self._pack_rays(org6, idx), L, real=False)
                 flat[idx[bv]] |= CODE_VIRTUAL
                 rays += len(idx)
         codes |= front  # every facing direction is now known
@@ -326,13 +375,13 @@ class RadianceTransferSampler:
         self._last_frame = frame_index
         return res
 
-    def _pack_rays(self, org: np.ndarray, idx: np.ndarray) -> np.ndarray:
-        """(R, 6) float32 rays for flat (sample * N + direction) indices idx (R,) int64."""
-        N = len(self.dirs)
-        si = idx // N
-        r = np.empty((len(idx), 6), np.float32)
-        r[:, :3] = org[si]
-        r[:, 3:] = self.dirs[idx - si * N]
+    def _pack_rays(self, org6: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """(R, 6) float32 rays for flat (sample * N + direction) indices idx (R,) int64.
+        org6 : (M, 6) float32 origins with zero direction part; rows gathered whole (24-byte
+        rows, no strided 3-column writes) and the direction rows (origin part zero) added."""
+        si, ki = np.divmod(idx, len(self.dirs))
+        r = np.take(org6, si, axis=0)
+        r += np.take(self._dirs6, ki, axis=0)
         return r
 
     def _validate(self, intr: Intrinsics, T_wc: np.ndarray) -> np.ndarray:
