@@ -269,7 +269,6 @@ def cmd_live(args) -> int:
 
 def cmd_record(args) -> int:
     from core.record import record
-
     from core.sensors import open_sensor
 
     src = open_sensor(args.sensor)

@@ -43,6 +43,10 @@ PAPER_SEQUENCES = ("static", "light-move", "cam-move", "both-move", "dynamic")
 EXTRA_SEQUENCES = ("handheld", "light-switch")
 DEFAULT_SEQUENCES = PAPER_SEQUENCES + EXTRA_SEQUENCES
 ALBEDOS = ("uniform", "varied")
+#: the default evaluation's albedo: the paper's protocol (one albedo). Both albedos double the
+#: time: 640x480 x 100 frames x 7 sequences x 7 methods measured ~9 s per frame for all methods
+#: together on this 2-core machine under load, ~1.8 h for one albedo (2 h is the limit here).
+DEFAULT_ALBEDOS = ("uniform",)
 #: camera still / moving, for Table 1 (light-switch and handheld are reported per sequence only).
 STATIC_CAMERA = ("static", "light-move")
 MOVING_CAMERA = ("cam-move", "both-move", "dynamic")
@@ -64,7 +68,7 @@ class EvalSpec:
     """What one evaluation covers."""
 
     sequences: tuple[str, ...] = DEFAULT_SEQUENCES
-    albedos: tuple[str, ...] = ALBEDOS
+    albedos: tuple[str, ...] = DEFAULT_ALBEDOS
     methods: tuple[str, ...] = PRESET_ORDER
     #: frames per sequence.
     frames: int = 100
@@ -524,7 +528,7 @@ def run_eval(
     out_dir: str | Path,
     methods: Sequence[str] = PRESET_ORDER,
     sequences: Sequence[str] = DEFAULT_SEQUENCES,
-    albedo: Sequence[str] = ALBEDOS,
+    albedo: Sequence[str] = DEFAULT_ALBEDOS,
     frames: int = 100,
     size: tuple[int, int] = (640, 480),
     quick: bool = False,

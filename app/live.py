@@ -184,7 +184,7 @@ class LiveApp:
         den = n @ d
         if abs(den) < 1e-9:
             return None
-        t = -(n @ c + fl.offset) / den
+        t = (fl.offset - n @ c) / den
         return c + t * d if t > 0 else None
 
     def place_selected_at(self, x: float, y: float) -> None:

@@ -16,7 +16,14 @@ import numpy as np
 from core.config import Config, MethodConfig, get_method
 from core.frames import Intrinsics, RGBDFrame, srgb_to_linear
 from core.scene import VirtualScene, raycast_virtual_buffers
-from core.scene_config import SceneSpec, build_scene, default_spot, floor_frame
+from core.scene_config import (
+    SceneSpec,
+    build_scene,
+    default_spot,
+    floor_frame,
+    footprint_radius,
+    free_floor_spot,
+)
 
 #: sRGB uint8 -> linear float32 lookup table (per-sample colour conversion without a full image).
 _SRGB_LUT = srgb_to_linear(np.arange(256, dtype=np.uint8))
@@ -67,10 +74,13 @@ class Pipeline:
 
     def __init__(self, cfg: Config, intrinsics: Intrinsics, scene: VirtualScene | SceneSpec | None = None,
                  poses: str = "track", render: bool = True, ctx=None):
+        import open3d as o3d
+
         from core.light import LightEstimator
         from core.reconstruction import Reconstruction
         from core.transfer import RadianceTransferSampler
 
+        o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)  # no per-frame INFO spam
         if poses not in ("track", "recording"):
             raise ValueError(f"poses must be 'track' or 'recording', got {poses!r}")
         self.cfg = cfg
@@ -157,16 +167,21 @@ class Pipeline:
         """Put the scene spec's pieces on the floor once the floor is seen."""
         if self.scene is not None or self.scene_spec is None or tr.state == "lost":
             return
+        if self.frame_count < 2 and tr.maps.valid.mean() < 0.85:
+            return  # the model is still thin: wait a frame or two for free-space evidence
         from core.floor import detect_floor
 
         pts = tr.maps.points[tr.maps.valid]
         if len(pts) > 20000:
             pts = pts[:: len(pts) // 20000]
-        floor = detect_floor(pts)
+        floor = detect_floor(pts, camera_centre=tr.world_from_camera[:3, 3])
         if floor is None:
             return
         self.floor = floor
-        spot = default_spot(floor.normal, floor.offset, tr.world_from_camera)
+        spot = free_floor_spot(pts, floor.normal, floor.offset, tr.world_from_camera,
+                               footprint_radius(self.scene_spec))
+        if spot is None:
+            spot = default_spot(floor.normal, floor.offset, tr.world_from_camera)
         self.scene = build_scene(self.scene_spec, floor_frame(floor.normal, spot, tr.world_from_camera))
 
     # ---------------------------------------------------------------- control

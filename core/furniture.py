@@ -92,6 +92,15 @@ def lamp() -> tuple[np.ndarray, np.ndarray]:
     ])
 
 
+def side_table() -> tuple[np.ndarray, np.ndarray]:
+    """A round side table, 0.36 m across, 0.45 m high: top, stem, foot."""
+    return _merge([
+        cylinder(0.14, 0.025, 0.0, segments=20),
+        cylinder(0.025, 0.40, 0.025, segments=12),
+        cylinder(0.18, 0.03, 0.425, segments=28),
+    ])
+
+
 def cube() -> tuple[np.ndarray, np.ndarray]:
     """A 0.3 m box (tests and quick looks)."""
     return _box(0.3, 0.3, 0.3, 0, 0.15, 0)
@@ -104,5 +113,7 @@ CATALOGUE = {
                               shininess=40.0, name="varnished wood")),
     "lamp": (lamp, Material(albedo=(0.75, 0.72, 0.65), specular=(0.5, 0.5, 0.5),
                             shininess=60.0, name="metal and linen")),
+    "side_table": (side_table, Material(albedo=(0.62, 0.60, 0.56), specular=(0.3, 0.3, 0.3),
+                                        shininess=50.0, name="lacquer")),
     "cube": (cube, Material(albedo=(0.6, 0.6, 0.6), name="grey")),
 }

@@ -1,0 +1,130 @@
+"""The three ways users run it: demo (headless), playback, and the live window under Xvfb."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from tests.conftest import ROOT
+
+SAMPLE = ROOT / "recordings" / "sample"
+
+
+@pytest.fixture(scope="module")
+def demo_out(tmp_path_factory):
+    from app.demo import run_demo
+    from core.config import load_config
+
+    out = tmp_path_factory.mktemp("demo")
+    summary = run_demo(load_config(), out_dir=out, headless=True, start=0, count=6)
+    return out, summary
+
+
+def test_demo_writes_every_output(demo_out):
+    out, summary = demo_out
+    assert (out / "ar.mp4").stat().st_size > 1000
+    pngs = sorted((out / "frames").glob("*.png"))
+    assert len(pngs) >= 2
+    assert (out / "envmap.exr").stat().st_size > 0 and (out / "envmap.png").stat().st_size > 0
+    light = json.loads((out / "light.json").read_text())
+    assert light["method"] == "ART4" and len(light["frames"]) == 6
+    f0 = light["frames"][-1]
+    assert np.asarray(f0["sh"]).shape == (16, 3) and np.all(np.isfinite(f0["sh"]))
+    assert abs(np.linalg.norm(f0["dominant_direction"]) - 1) < 1e-3 or f0["fallback"]
+    for k in ("track", "integrate", "raycast", "rt", "light"):
+        assert k in f0["ms"]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["frames"] == 6 and "median_ms" in s and "dominant_direction" in s
+
+
+def test_demo_places_furniture_that_changes_the_image(demo_out):
+    import cv2
+
+    out, summary = demo_out
+    assert summary["objects"] != "none (no floor found)"
+    from core.recordings import open_recording
+
+    src = open_recording(SAMPLE)
+    last = sorted((out / "frames").glob("*.png"))[-1]
+    idx = int(last.stem)
+    ar = cv2.cvtColor(cv2.imread(str(last)), cv2.COLOR_BGR2RGB)
+    cam = src[idx].color
+    diff = np.abs(ar.astype(int) - cam.astype(int)).max(-1)
+    assert (diff > 20).mean() > 0.005  # the piece covers part of the view
+
+
+@pytest.fixture
+def xvfb():
+    if shutil.which("Xvfb") is None:
+        pytest.skip("Xvfb is not installed (apt-get install xvfb)")
+    for n in range(90, 110):
+        if not os.path.exists(f"/tmp/.X{n}-lock"):
+            break
+    proc = subprocess.Popen(["Xvfb", f":{n}", "-screen", "0", "800x600x24", "-nolisten", "tcp"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    time.sleep(1.0)
+    old = os.environ.get("DISPLAY")
+    os.environ["DISPLAY"] = f":{n}"
+    yield f":{n}"
+    proc.terminate()
+    proc.wait(5)
+    if old is None:
+        os.environ.pop("DISPLAY", None)
+    else:
+        os.environ["DISPLAY"] = old
+
+
+def test_live_window_keys_and_screenshot(xvfb, tmp_path):
+    import cv2
+    import glfw
+
+    from app.live import LiveApp
+    from core.config import load_config
+    from core.recordings import open_recording
+
+    src = open_recording(SAMPLE)
+    app = LiveApp(load_config(), src, scene="shop")
+    try:
+        for i in range(4):
+            app.frame(src[i])
+        assert app.pipe.method.name == "ART4"
+        app.on_key(glfw.KEY_1)  # preset switch to RM, effective next frame
+        app.frame(src[4])
+        assert app.pipe.method.name == "RM"
+        shot = app.screenshot(tmp_path / "shot.png")
+        img = cv2.cvtColor(cv2.imread(shot), cv2.COLOR_BGR2RGB)
+        assert img is not None and img.shape[:2] == (src.intrinsics.height, src.intrinsics.width)
+        assert img.std() > 5
+        cam = src[4].color
+        vm = app.last.virtual_mask
+        assert vm.sum() > 50, "the furniture should be in view"
+        diff = np.abs(img.astype(int) - cam.astype(int)).max(-1)
+        assert np.median(diff[vm]) > 10  # differs from the camera image where the furniture is
+    finally:
+        app.close()
+
+
+def test_floor_detection_on_synthetic(synth_seq):
+    from core.config import load_config
+    from core.floor import detect_floor
+    from core.reconstruction import Reconstruction
+    from core.recordings import open_recording
+    from core.synth import floor_plane
+
+    seq = synth_seq("static", "uniform")
+    src = open_recording(seq)
+    cfg = load_config()
+    rec = Reconstruction(cfg.reconstruction, src.intrinsics)
+    for i in range(3):
+        tr = rec.process(src[i], pose=src[i].world_from_camera)
+    fl = detect_floor(tr.maps.points[tr.maps.valid])
+    n_true, d_true = floor_plane()
+    ang = np.degrees(np.arccos(np.clip(np.dot(fl.normal, n_true), -1, 1)))
+    assert ang < 2.0
+    assert abs(fl.offset + d_true) < 0.01  # synth: n·x + d = 0; FloorPlane: n·x = offset
