@@ -69,6 +69,9 @@ REFINE_STEPS = 0
 #: half-pixel shift of the principal point handed to Open3D's integrate (see module docstring).
 INTEGRATE_PIXEL_SHIFT = 0.5
 
+#: uint8 sRGB -> float32 linear, as core.frames.srgb_to_linear (a table: 1 ms instead of 6).
+_SRGB_LUT = srgb_to_linear(np.arange(256, dtype=np.uint8))
+
 _METHODS = {
     "point_to_plane": o3d.t.pipelines.odometry.Method.PointToPlane,
     "hybrid": o3d.t.pipelines.odometry.Method.Hybrid,
@@ -154,6 +157,13 @@ def _rotation_angle(R: np.ndarray) -> float:
     return float(math.acos(max(-1.0, min(1.0, (np.trace(R) - 1.0) / 2.0))))
 
 
+def rotate(v: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """(..., 3) vectors times the (3, 3) matrix R (v @ R.T) by three fused multiply-adds: numpy's
+    matmul with an inner size of 3 measured 69 ms for 640x480 here, this 9 ms."""
+    R = R.astype(v.dtype, copy=False)
+    return v[..., 0:1] * R[:, 0] + v[..., 1:2] * R[:, 1] + v[..., 2:3] * R[:, 2]
+
+
 def downsample_depth(depth: np.ndarray, k: int, max_jump: float) -> np.ndarray:
     """(H, W) float32 metres -> (H//k, W//k): mean of each k x k block when all its pixels are
     valid and within `max_jump` metres of each other, else 0. Pixel-centre exact for
@@ -161,11 +171,16 @@ def downsample_depth(depth: np.ndarray, k: int, max_jump: float) -> np.ndarray:
     if k == 1:
         return depth
     h, w = depth.shape[0] // k * k, depth.shape[1] // k * k
-    b = depth[:h, :w].reshape(h // k, k, w // k, k)
-    mx = b.max(axis=(1, 3))
-    mn = b.min(axis=(1, 3))
+    parts = [depth[i:h:k, j:w:k] for i in range(k) for j in range(k)]
+    mx = parts[0].copy()
+    mn = parts[0].copy()
+    sm = parts[0].astype(np.float32)
+    for q in parts[1:]:
+        np.maximum(mx, q, out=mx)
+        np.minimum(mn, q, out=mn)
+        sm = sm + q
     ok = (mn > 0) & (mx - mn < max_jump)
-    return np.where(ok, b.mean(axis=(1, 3)), 0.0).astype(np.float32)
+    return np.where(ok, sm / np.float32(k * k), 0.0).astype(np.float32)
 
 
 def _ray_dirs(intr: Intrinsics) -> np.ndarray:
@@ -239,7 +254,7 @@ class Reconstruction:
             )
         d = np.asarray(frame.depth, np.float32)
         d = np.where(np.isfinite(d) & (d >= self.cfg.depth_min) & (d <= self.cfg.depth_max), d, 0)
-        return d.astype(np.float32), srgb_to_linear(frame.color)
+        return d.astype(np.float32), _SRGB_LUT[frame.color]
 
     def _low(self, depth: np.ndarray, color: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self._down == 1:
@@ -391,7 +406,7 @@ class Reconstruction:
         bs = self.cfg.block_resolution * self.cfg.voxel_size
         centres = (keys.astype(np.float32) + 0.5) * np.float32(bs)
         cam_from_world = np.linalg.inv(world_from_camera)
-        pc = centres @ cam_from_world[:3, :3].T.astype(np.float32) + cam_from_world[:3, 3].astype(np.float32)
+        pc = rotate(centres, cam_from_world[:3, :3]) + cam_from_world[:3, 3].astype(np.float32)
         z = pc[:, 2]
         intr = self.intrinsics
         ok = z > self.cfg.depth_min
@@ -407,7 +422,7 @@ class Reconstruction:
 
     # -- raycast ----------------------------------------------------------------------------------
     def _raycast_low(self, world_from_camera: np.ndarray):
-        """Low-res raycast -> (depth (h,w) f32 refined, normals_world (h,w,3), colour (h,w,3), valid)."""
+        """Low-res raycast -> (depth (h,w) f32 refined, normals (h,w,3) world, colour (h,w,3), valid)."""
         il = self.intr_low
         hm = self.vbg.hashmap()
         h, w = il.height, il.width
@@ -422,8 +437,7 @@ class Reconstruction:
             extr,
             w,
             h,
-            ["depth", "normal", "color", "index", "interp_ratio", "interp_ratio_dx",
-             "interp_ratio_dy", "interp_ratio_dz"],
+            ["depth", "normal", "color", "index", "mask"],
             1.0,
             self.cfg.depth_min,
             self.cfg.depth_max,
@@ -432,99 +446,108 @@ class Reconstruction:
             8,
         )
         depth = out["depth"].cpu().numpy()[..., 0].astype(np.float32)
-        valid = depth > 0
-        normals_c = out["normal"].cpu().numpy().astype(np.float32)
+        n = out["normal"].cpu().numpy().astype(np.float32)  # camera frame (Open3D rotates w2c)
         color = out["color"].cpu().numpy().astype(np.float32)  # fused linear RGB, 0..1
-        valid &= np.all(np.isfinite(normals_c), axis=-1) & np.isfinite(depth)
+        valid = (depth > 0) & np.isfinite(depth) & np.all(np.isfinite(n), axis=-1)
+        depth = np.where(valid, depth, 0).astype(np.float32)
         if valid.any() and self.refine:
             depth = self._refine(depth, valid, out, world_from_camera)
         valid &= depth > 0
-        R = world_from_camera[:3, :3].astype(np.float32)
-        n = normals_c @ R.T if False else normals_c  # Open3D returns world-frame normals
-        # face the camera: n . (camera - point) > 0  <=>  n . ray_world < 0
-        ray_w = self._rays_low @ R.T
-        flip = np.sum(n * ray_w, axis=-1) > 0
+        # face the camera: n . ray < 0 (camera frame), then rotate to world
+        flip = np.einsum("hwc,hwc->hw", n, self._rays_low) > 0
         n = np.where(flip[..., None], -n, n)
         nn = np.linalg.norm(n, axis=-1)
         valid &= nn > 0.5
         n = n / np.maximum(nn, 1e-6)[..., None]
+        n = rotate(n, world_from_camera[:3, :3])
         depth[~valid] = 0
         n[~valid] = 0
         color[~valid] = 0
         return depth, n.astype(np.float32), color, valid
 
     def _refine(self, depth, valid, out, world_from_camera) -> np.ndarray:
-        """Sub-voxel zero crossing along each pixel ray (see the module docstring)."""
+        """Sub-voxel zero crossing along each pixel ray (see the module docstring).
+
+        The 8 trilinear corners of Open3D's hit come from its `index` output (corner k at
+        dx = k & 1, dy = k >> 1 & 1, dz = k >> 2 & 1); the cell origin is decoded from corner 0's
+        buffer index (block key * R + local voxel), so the fractional position is exact."""
         vs = self.cfg.voxel_size
         R_ = self.cfg.block_resolution
+        R3 = R_ * R_ * R_
         ts = self.vbg.attribute("tsdf").cpu().numpy().reshape(-1)
-        wt = self.vbg.attribute("weight").cpu().numpy().reshape(-1)
-        m = valid
-        idx = out["index"].cpu().numpy()[m].astype(np.int64)
-        vals = ts[idx]
-        observed = np.all(wt[idx] > 0, axis=1)  # unobserved corners hold tsdf 0: no step
-        s0 = np.einsum("ij,ij->i", out["interp_ratio"].cpu().numpy()[m], vals) * self.trunc
-        g = np.stack(
-            [np.einsum("ij,ij->i", out["interp_ratio_d" + a].cpu().numpy()[m], vals) for a in "xyz"],
-            axis=1,
-        ) * (self.trunc / vs)
+        sel = np.flatnonzero(valid)
+        I = out["index"].cpu().numpy().reshape(-1, 8)[sel]
+        M = out["mask"].cpu().numpy().reshape(-1, 8)[sel]
+        observed = M.all(axis=1)  # Open3D's mask: corner allocated and weight > 0
+        I = np.where(M, I, 0)
+        v = ts[I].reshape(-1, 2, 2, 2)  # [n, dz, dy, dx], tsdf / trunc
+        i0 = I[:, 0]
+        buf = i0 // R3
+        loc = i0 - buf * R3
+        lz = loc // (R_ * R_)
+        ly = (loc // R_) % R_
+        lx = loc % R_
+        keys_all = self.vbg.hashmap().key_tensor().cpu().numpy()
+        origin = keys_all[buf].astype(np.int64) * R_ + np.stack([lx, ly, lz], axis=1)
         Rw = world_from_camera[:3, :3]
         C = world_from_camera[:3, 3]
-        dw = self._rays_low[m].astype(np.float64) @ Rw.T  # world ray per unit camera z
-        slope = np.sum(g * dw, axis=1)  # d sdf / d z along the ray; negative towards the surface
+        dw = rotate(self._rays_low.reshape(-1, 3)[sel].astype(np.float64), Rw)  # world ray / unit z
+        z0 = depth.reshape(-1)[sel].astype(np.float64)
+        g = (C + z0[:, None] * dw) / vs - OPEN3D_VOXEL_OFFSET - origin
+        f = np.clip(g, 0.0, 1.0).astype(np.float32)
+        fx, fy, fz = f[:, 0, None, None], f[:, 1, None], f[:, 2]
+        ax = v[..., 0] * (1 - fx) + v[..., 1] * fx  # [n, dz, dy]
+        dax = v[..., 1] - v[..., 0]
+        by = ax[..., 0] * (1 - fy) + ax[..., 1] * fy  # [n, dz]
+        dby = ax[..., 1] - ax[..., 0]
+        dxy = dax[..., 0] * (1 - fy) + dax[..., 1] * fy  # [n, dz]
+        s0 = by[:, 0] * (1 - fz) + by[:, 1] * fz
+        gz = by[:, 1] - by[:, 0]
+        gy = dby[:, 0] * (1 - fz) + dby[:, 1] * fz
+        gx = dxy[:, 0] * (1 - fz) + dxy[:, 1] * fz
+        scale = self.trunc / vs
+        slope = (gx * dw[:, 0] + gy * dw[:, 1] + gz * dw[:, 2]) * scale  # d sdf / d z along the ray
         ok = (slope < -_MIN_RAY_SLOPE) & observed
-        z0 = depth[m].astype(np.float64)
-        z = np.where(ok, z0 - s0 / np.where(ok, slope, -1.0), z0)
+        z = np.where(ok, z0 - s0 * self.trunc / np.where(ok, slope, -1.0), z0)
         if self.refine_steps > 0:
             hm = self.vbg.hashmap()
             act = hm.active_buf_indices().cpu().numpy().astype(np.int64)
-            keys = hm.key_tensor().cpu().numpy()[act]
-            lk = BlockLookup(keys, act)
+            lk = BlockLookup(keys_all[act], act)
+            wt = self.vbg.attribute("weight").cpu().numpy().reshape(-1)
             for _ in range(self.refine_steps):
-                s, oks = trilinear_blocks(C + z[:, None] * dw, lk, ts, wt, R_, vs, OPEN3D_VOXEL_OFFSET, "zyx", self.trunc)
+                s, oks = trilinear_blocks(
+                    C + z[:, None] * dw, lk, ts, wt, R_, vs, OPEN3D_VOXEL_OFFSET, "zyx", self.trunc
+                )
                 step = ok & oks
                 z = np.where(step, z - s / np.where(ok, slope, -1.0), z)
         bad = np.abs(z - z0) > _MAX_REFINE_SHIFT * vs
         z = np.where(bad, z0, z)
         outd = depth.copy()
-        outd[m] = z.astype(np.float32)
+        outd.reshape(-1)[sel] = z.astype(np.float32)
         return outd
 
     def _upsample(self, depth_l, normals_l, color_l, valid_l, world_from_camera) -> RaycastMaps:
-        """Low-res maps -> RaycastMaps at the frame's resolution (see the module docstring)."""
+        """Low-res maps -> RaycastMaps at the frame's resolution (see the module docstring):
+        depth bilinear (OpenCV's pixel-centre-aligned resize) where all 4 neighbours are valid and
+        it agrees with the nearest neighbour within `_UPSAMPLE_DEPTH_JUMP` voxels, else nearest;
+        normals and colours nearest."""
         intr = self.intrinsics
         R = world_from_camera[:3, :3].astype(np.float32)
         C = world_from_camera[:3, 3].astype(np.float32)
         if self._down == 1:
-            d, n, c, v = depth_l, normals_l, color_l, valid_l
+            d, n, c = depth_l, normals_l, color_l
         else:
-            il = self.intr_low
-            sx = il.width / intr.width
-            sy = il.height / intr.height
-            x = (np.arange(intr.width, dtype=np.float32) + 0.5) * sx - 0.5
-            y = (np.arange(intr.height, dtype=np.float32) + 0.5) * sy - 0.5
-            x = np.clip(x, 0, il.width - 1)
-            y = np.clip(y, 0, il.height - 1)
-            x0 = np.minimum(np.floor(x).astype(np.int32), il.width - 2) if il.width > 1 else np.zeros_like(x, np.int32)
-            y0 = np.minimum(np.floor(y).astype(np.int32), il.height - 2) if il.height > 1 else np.zeros_like(y, np.int32)
-            fx = (x - x0)[None, :]
-            fy = (y - y0)[:, None]
-            x1 = np.minimum(x0 + 1, il.width - 1)
-            y1 = np.minimum(y0 + 1, il.height - 1)
-            Y0, Y1 = y0[:, None], y1[:, None]
-            X0, X1 = x0[None, :], x1[None, :]
-            d00, d01, d10, d11 = depth_l[Y0, X0], depth_l[Y0, X1], depth_l[Y1, X0], depth_l[Y1, X1]
-            dmin = np.minimum(np.minimum(d00, d01), np.minimum(d10, d11))
-            dmax = np.maximum(np.maximum(d00, d01), np.maximum(d10, d11))
-            smooth = (dmin > 0) & (dmax - dmin < _UPSAMPLE_DEPTH_JUMP * self.cfg.voxel_size)
-            bil = (d00 * (1 - fx) + d01 * fx) * (1 - fy) + (d10 * (1 - fx) + d11 * fx) * fy
-            xn = np.clip(np.round(x).astype(np.int32), 0, il.width - 1)[None, :]
-            yn = np.clip(np.round(y).astype(np.int32), 0, il.height - 1)[:, None]
-            d = np.where(smooth, bil, depth_l[yn, xn]).astype(np.float32)
-            v = d > 0
-            n = normals_l[yn, xn]
-            c = color_l[yn, xn]
-        pts = C + (self._rays_full * d[..., None]) @ R.T
+            size = (intr.width, intr.height)
+            near = cv2.resize(depth_l, size, interpolation=cv2.INTER_NEAREST)
+            bil = cv2.resize(depth_l, size, interpolation=cv2.INTER_LINEAR)
+            vfrac = cv2.resize(valid_l.astype(np.float32), size, interpolation=cv2.INTER_LINEAR)
+            smooth = (vfrac > 0.999) & (np.abs(bil - near) < _UPSAMPLE_DEPTH_JUMP * self.cfg.voxel_size)
+            d = np.where(smooth, bil, near).astype(np.float32)
+            n = cv2.resize(normals_l, size, interpolation=cv2.INTER_NEAREST)
+            c = cv2.resize(color_l, size, interpolation=cv2.INTER_NEAREST)
+        v = d > 0
+        rays_w = rotate(self._rays_full, R)
+        pts = rays_w * d[..., None] + C
         pts[~v] = 0
         return RaycastMaps(d, pts.astype(np.float32), n.astype(np.float32), v, c.astype(np.float32))
 

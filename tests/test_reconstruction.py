@@ -86,8 +86,11 @@ def test_integrate_half_pixel_shift_matters(monkeypatch):
 
 def test_maps_conventions():
     """Points = camera centre + depth * pixel ray (world); normals unit and facing the camera."""
+    from scipy.spatial.transform import Rotation
+
     rec = Reconstruction(_cfg(tracking_scale=0.5), INTR_M)
     P = np.eye(4)
+    P[:3, :3] = Rotation.from_rotvec([0.1, -0.25, 0.05]).as_matrix()
     P[:3, 3] = (0.1, -0.05, 0.2)
     n = np.array([0.2, 0.1, 1.0]) / np.linalg.norm([0.2, 0.1, 1.0])
     f = _plane_frame(n, 0.8, INTR_M, pose=P)
@@ -98,13 +101,13 @@ def test_maps_conventions():
     assert m.colors is not None and m.colors.shape == (240, 320, 3)
     v = m.valid & _interior(240, 320, 16)
     assert v.mean() > 0.6
-    cam_pts = (m.points[v] - P[:3, 3])  # world -> camera (rotation is identity here)
+    cam_pts = (m.points[v] - P[:3, 3]) @ P[:3, :3]  # world -> camera
     np.testing.assert_allclose(cam_pts[:, 2], m.depth[v], atol=1e-5)
     np.testing.assert_allclose(np.linalg.norm(m.normals[v], axis=1), 1.0, atol=1e-4)
     assert np.all(np.sum(m.normals[v] * (P[:3, 3] - m.points[v]), axis=1) > 0)
-    # the plane in the world: n.(p - C) = 0.8; normals = -n (towards the camera)
+    # the plane: n.p_cam = 0.8; world normals = -R n (towards the camera)
     np.testing.assert_allclose(cam_pts @ n, 0.8, atol=VS * 0.25)
-    assert np.median(m.normals[v] @ n) < -0.99
+    assert np.median(m.normals[v] @ (P[:3, :3] @ n)) < -0.99
     # fused colour is linear RGB in [0, 1]
     assert 0.1 < np.median(m.colors[v][:, 1]) < 0.4  # sRGB 128 -> linear 0.216
 
