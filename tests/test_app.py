@@ -6,6 +6,7 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 import time
 
 import numpy as np
@@ -80,34 +81,55 @@ def xvfb():
         os.environ["DISPLAY"] = old
 
 
-def test_live_window_keys_and_screenshot(xvfb, tmp_path):
-    import cv2
-    import glfw
+LIVE_SCRIPT = r"""
+import json, sys
+import numpy as np
+import glfw
+from app.live import LiveApp
+from core.config import load_config
+from core.recordings import open_recording
 
-    from app.live import LiveApp
-    from core.config import load_config
+src = open_recording(sys.argv[1])
+app = LiveApp(load_config(), src, scene="shop")
+out = {}
+try:
+    for i in range(4):
+        app.frame(src[i])
+    out["method_before"] = app.pipe.method.name
+    app.on_key(glfw.KEY_1)  # preset switch to RM, effective next frame
+    app.frame(src[4])
+    out["method_after"] = app.pipe.method.name
+    out["shot"] = app.screenshot(sys.argv[2])
+    np.save(sys.argv[3], app.last.virtual_mask)
+finally:
+    app.close()
+print(json.dumps(out))
+"""
+
+
+def test_live_window_keys_and_screenshot(xvfb, tmp_path):
+    """A real glfw window on Xvfb, in its own process (as users run it): renders frames from a
+    recording, switches preset on a key press, and writes a screenshot that differs from the
+    camera image where the furniture is."""
+    import cv2
+
     from core.recordings import open_recording
 
+    shot, mask = tmp_path / "shot.png", tmp_path / "mask.npy"
+    p = subprocess.run([sys.executable, "-c", LIVE_SCRIPT, str(SAMPLE), str(shot), str(mask)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=300,
+                       env={**os.environ, "DISPLAY": xvfb})
+    assert p.returncode == 0, p.stderr[-2000:]
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    assert out["method_before"] == "ART4" and out["method_after"] == "RM"
     src = open_recording(SAMPLE)
-    app = LiveApp(load_config(), src, scene="shop")
-    try:
-        for i in range(4):
-            app.frame(src[i])
-        assert app.pipe.method.name == "ART4"
-        app.on_key(glfw.KEY_1)  # preset switch to RM, effective next frame
-        app.frame(src[4])
-        assert app.pipe.method.name == "RM"
-        shot = app.screenshot(tmp_path / "shot.png")
-        img = cv2.cvtColor(cv2.imread(shot), cv2.COLOR_BGR2RGB)
-        assert img is not None and img.shape[:2] == (src.intrinsics.height, src.intrinsics.width)
-        assert img.std() > 5
-        cam = src[4].color
-        vm = app.last.virtual_mask
-        assert vm.sum() > 50, "the furniture should be in view"
-        diff = np.abs(img.astype(int) - cam.astype(int)).max(-1)
-        assert np.median(diff[vm]) > 10  # differs from the camera image where the furniture is
-    finally:
-        app.close()
+    img = cv2.cvtColor(cv2.imread(out["shot"]), cv2.COLOR_BGR2RGB)
+    assert img.shape[:2] == (src.intrinsics.height, src.intrinsics.width)
+    assert img.std() > 5
+    vm = np.load(mask)
+    assert vm.sum() > 50, "the furniture should be in view"
+    diff = np.abs(img.astype(int) - src[4].color.astype(int)).max(-1)
+    assert np.median(diff[vm]) > 10  # differs from the camera image where the furniture is
 
 
 def test_floor_detection_on_synthetic(synth_seq):
