@@ -110,8 +110,8 @@ def encode_flags(blocked_real: np.ndarray, blocked_virtual: np.ndarray, resolved
 class ImageCache:
     """Cache of one direction subset, filled by one frame (see the module docstring).
 
-    subset : (n_s,) int32 direction indices this cache holds. Per entry the ray flags are one
-    (Mc, n_s) uint8 `codes` array (CODE_* bits).
+    subset : (n_s,) int32 direction indices this cache holds. The ray flags are one
+    direction-major (n_s, Mc) uint8 `codes` array (CODE_* bits; column = entry).
     """
 
     def __init__(self, subset: np.ndarray):
@@ -144,9 +144,9 @@ class ImageCache:
         (Hg, Wg) int32; spacing : n; depth (M,) f32 camera z; points (M, 3) f32 world;
         is_virtual (M,) bool; blocked_real / blocked_virtual / resolved : (M, n_s) bool flags of
         this cache's subset (resolved = the flag is known; False for n·ω <= 0)."""
+        codes = np.ascontiguousarray(encode_flags(blocked_real, blocked_virtual, resolved).T)
         self.fill_codes(frame, intr, world_from_camera, index_image, spacing, grid_index, depth, points,
-                        is_virtual, encode_flags(blocked_real, blocked_virtual, resolved), virtual_version,
-                        virtual_bounds)
+                        is_virtual, codes, virtual_version, virtual_bounds)
 
     def fill_codes(
         self,
@@ -163,8 +163,8 @@ class ImageCache:
         virtual_version: int,
         virtual_bounds: np.ndarray,
     ) -> None:
-        """As `fill` with the flags already encoded: codes (M, n_s) uint8 (CODE_* bits), kept
-        without a copy (the caller hands it over). index_image and grid_index are kept by
+        """As `fill` with the flags already encoded, direction-major: codes (n_s, M) uint8
+        (CODE_* bits), kept without a copy (the caller hands it over). index_image and grid_index are kept by
         reference too: the sampler builds new ones every frame."""
         # nearest entry: a dense pixel maps to itself, every other pixel of a grid cell to the
         # cell's sample (resolved in `lookup`: index_image first, then grid_index[v // n, u // n]).
@@ -194,15 +194,18 @@ class ImageCache:
 
     @property
     def blocked_real(self) -> np.ndarray:
-        return (self.codes & CODE_REAL) != 0
+        """(Mc, n_s) bool."""
+        return ((self.codes & CODE_REAL) != 0).T
 
     @property
     def blocked_virtual(self) -> np.ndarray:
-        return (self.codes & CODE_VIRTUAL) != 0
+        """(Mc, n_s) bool."""
+        return ((self.codes & CODE_VIRTUAL) != 0).T
 
     @property
     def resolved(self) -> np.ndarray:
-        return (self.codes & CODE_RESOLVED) != 0
+        """(Mc, n_s) bool."""
+        return ((self.codes & CODE_RESOLVED) != 0).T
 
     def lookup(
         self, points: np.ndarray, is_virtual: np.ndarray, depth_threshold: float
@@ -306,6 +309,13 @@ class WorldVisibilityCache:
         np.minimum(pos, n - 1, out=pos)
         return pos, self._keys[pos] == k
 
+    def lookup_keys(self, keys: np.ndarray) -> np.ndarray:
+        """keys : (M,) int64 from `keys` (finite points) -> (M,) bool flagged."""
+        if self._n_flagged == 0 or len(keys) == 0:
+            return np.zeros(len(keys), bool)
+        pos, found = self._find(keys)
+        return found & (self._state[pos] == self._UNOCC)
+
     def lookup(self, points: np.ndarray) -> np.ndarray:
         """points : (M, 3) float32 world -> (M,) bool flagged (non-finite points: False)."""
         p = np.asarray(points, np.float32).reshape(-1, 3)
@@ -326,8 +336,11 @@ class WorldVisibilityCache:
         ok = np.isfinite(p).all(axis=1) & np.isfinite(f)
         if not ok.any():
             return
-        k = self.keys(p[ok])
-        occ = f[ok] > self.fraction
+        self.update_keys(self.keys(p[ok]), f[ok])
+
+    def update_keys(self, k: np.ndarray, blocked_fraction: np.ndarray) -> None:
+        """`update` with the cell keys (M,) int64 of finite points and finite fractions (M,)."""
+        occ = np.asarray(blocked_fraction) > self.fraction
         new_keys, new_bits = [], []
         for sel, bit in ((~occ, self._UNOCC), (occ, self._OCC)):
             uk = np.unique(k[sel])

@@ -267,14 +267,17 @@ class RadianceTransferSampler:
         s: Samples = select_samples(m.spacing, m.adaptive, m.dense_dilate, intr, T_wc, real, virtual, self.dirs, L)
         ms["selection"] = (time.perf_counter() - t) * 1e3
         M, N = len(s), len(self.dirs)
-        # per-ray state, natural direction order: (M, N) uint8 codes (CODE_* bits of core.caches:
-        # resolved = the flag is known, blocked real, blocked virtual)
-        cos = s.normals @ self.dirs.T  # (M, N) float32
+        # per-ray state, direction-major (N, M) in the natural direction order: uint8 codes
+        # (CODE_* bits of core.caches: resolved = the flag is known, blocked real, blocked
+        # virtual). Direction-major makes a subset's flags whole rows (cheap fusion and fills).
+        cos = self.dirs @ s.normals.T  # (N, M) float32
         front = cos > 0
-        codes = np.zeros((M, N), np.uint8)
+        codes = np.zeros((N, M), np.uint8)
         flagged = np.zeros(M, bool)
+        wkeys = None
         if self.world is not None:
-            flagged = self.world.lookup(s.points) & ~s.is_virtual
+            wkeys = self.world.keys(s.points)
+            flagged = self.world.lookup_keys(wkeys) & ~s.is_virtual
         # only points within ray reach of a virtual box can be blocked by virtual objects
         near_v = self.tester.near_virtual(s.points, L + self.voxel_size * self.vis.normal_offset_voxels)
         stats["samples"] = M
@@ -293,12 +296,16 @@ class RadianceTransferSampler:
                     c.invalidate_near_boxes(np.concatenate([c.virtual_bounds, self._virtual_bounds]), L)
                     c.virtual_version = self._virtual_version
                 e = c.lookup(s.points, s.is_virtual, self.vis.cache_depth_threshold)
-                acc = np.flatnonzero(e >= 0)
-                if len(acc) == 0:
+                ok = e >= 0
+                n_acc = int(np.count_nonzero(ok))
+                if n_acc == 0:
                     continue
-                # subsets are disjoint: plain flat scatter of the entries' codes into their columns
-                flat[(acc * N)[:, None] + c.subset[None, :]] = c.codes[e[acc]]
-                stats[f"cache{ci}_accepted"] = len(acc)
+                # the entries' codes of this subset (n_s, M) land as whole rows (subsets disjoint)
+                block = np.take(c.codes, np.where(ok, e, 0), axis=1)
+                if n_acc < M:
+                    block *= ok
+                codes[c.subset] = block
+                stats[f"cache{ci}_accepted"] = n_acc
             # a flag is only usable where the direction faces the current sample's surface
             codes *= front
         ms["fusion"] = (time.perf_counter() - t) * 1e3
@@ -310,37 +317,41 @@ class RadianceTransferSampler:
         org6[:, :3] = offset_origins(s.points, s.normals, self.voxel_size, self.vis)
         rays = 0
         if self.tester.has_real:
-            nr = need & ~flagged[:, None] if flagged.any() else need
+            nr = need & ~flagged if flagged.any() else need
             idx = np.flatnonzero(nr)
             if len(idx):
-                br = self.tester.test_packed(self._pack_rays(org6, idx), L, real=True)
+                br = self.tester.test_packed(self._pack_rays(org6, idx, M), L, real=True)
                 flat[idx[br]] |= CODE_REAL
                 rays += len(idx)
         if self.tester.has_virtual and near_v.any():
-            rows = np.flatnonzero(near_v)
-            sub = np.flatnonzero(need[rows])
-            if len(sub):
-                idx = rows[sub // N] * N + sub % N
-                bv = self.tester.test_packed(self._pack_rays(org6, idx), L, real=False)
+            idx = np.flatnonzero(need & near_v)
+            if len(idx):
+                bv = self.tester.test_packed(self._pack_rays(org6, idx, M), L, real=False)
                 flat[idx[bv]] |= CODE_VIRTUAL
                 rays += len(idx)
         codes |= front  # every facing direction is now known
-        if flagged.any():
-            codes[flagged] &= np.uint8(0xFF ^ CODE_REAL)  # closed form: no real occluder
+        if flagged.any():  # closed form: no real occluder
+            codes &= np.where(flagged, np.uint8(0xFF ^ CODE_REAL), np.uint8(0xFF))
         ms["trace"] = (time.perf_counter() - t) * 1e3
 
         # 5. projection ---------------------------------------------------
         t = time.perf_counter()
         cosp = np.maximum(cos, np.float32(0.0))
-        T_real = np.where(codes & CODE_REAL, np.float32(0.0), cosp) @ self._Yw
+        # (16, N) x (N, M) products, transposed once (bool masks: np.where on a uint8 condition
+        # is 15x slower than a multiply by a bool array)
+        YwT = self._Yw.T
+        T_real = np.ascontiguousarray((YwT @ (cosp * ((codes & CODE_REAL) == 0))).T)
         if flagged.any():
             T_real[flagged] = sh.unoccluded_transfer(s.normals[flagged]).astype(np.float32)
         T_full = T_real.copy()
-        # T_full = T_real minus what virtual occluders block among the rays real ones left open
-        rows = np.flatnonzero(near_v)
-        if len(rows):
-            vb_only = (codes[rows] & (CODE_REAL | CODE_VIRTUAL)) == CODE_VIRTUAL
-            T_full[rows] -= np.where(vb_only, cosp[rows], np.float32(0.0)) @ self._Yw
+        # T_full = T_real minus what virtual occluders block among the rays real ones left open;
+        # only points within reach of a virtual box can be blocked by one (drops stale fused
+        # virtual flags elsewhere). Whole-matrix ops: cheaper than gathering the near columns.
+        if near_v.any():
+            vb_only = (codes & (CODE_REAL | CODE_VIRTUAL)) == CODE_VIRTUAL
+            if not near_v.all():
+                vb_only &= near_v
+            T_full -= (YwT @ (cosp * vb_only)).T
         ms["projection"] = (time.perf_counter() - t) * 1e3
 
         # cache updates ---------------------------------------------------
@@ -348,15 +359,17 @@ class RadianceTransferSampler:
         if self.caches:
             self.caches[cur].fill_codes(
                 frame_index, intr, T_wc, s.index_image, s.spacing, s.grid_index, s.depth, s.points,
-                s.is_virtual, codes[:, self.subsets[cur]], self._virtual_version, self.tester.virtual_bounds,
+                s.is_virtual, codes[self.subsets[cur]], self._virtual_version, self.tester.virtual_bounds,
             )
         if self.world is not None and self.tester.has_real:  # nothing to learn without a mesh
             real_s = np.flatnonzero(~s.is_virtual & ~flagged)
-            cr = codes[real_s]
-            nf = np.count_nonzero(cr, axis=1)  # facing directions (all have the resolved bit)
-            nb = np.count_nonzero(cr & CODE_REAL, axis=1)
-            frac = np.where(nf > 0, nb / np.maximum(nf, 1), 0.0)
-            self.world.update(s.points[real_s], frac.astype(np.float32))
+            # per sample: facing directions (all have the resolved bit) and blocked ones; uint16
+            # column sums (vectorised along the samples)
+            acc_t = np.uint16 if N <= 32767 else np.uint32
+            nf = np.add.reduce(front, axis=0, dtype=acc_t)[real_s]
+            nb = np.add.reduce(codes & CODE_REAL, axis=0, dtype=acc_t)[real_s] // CODE_REAL
+            frac = nb.astype(np.float32) / np.maximum(nf, 1).astype(np.float32)
+            self.world.update_keys(wkeys[real_s], frac.astype(np.float32))
         ms["cache"] = (time.perf_counter() - t) * 1e3
 
         # validation cameras (effective from the next frame) --------------
@@ -375,11 +388,12 @@ class RadianceTransferSampler:
         self._last_frame = frame_index
         return res
 
-    def _pack_rays(self, org6: np.ndarray, idx: np.ndarray) -> np.ndarray:
-        """(R, 6) float32 rays for flat (sample * N + direction) indices idx (R,) int64.
-        org6 : (M, 6) float32 origins with zero direction part; rows gathered whole (24-byte
-        rows, no strided 3-column writes) and the direction rows (origin part zero) added."""
-        si, ki = np.divmod(idx, len(self.dirs))
+    def _pack_rays(self, org6: np.ndarray, idx: np.ndarray, m: int) -> np.ndarray:
+        """(R, 6) float32 rays for flat direction-major (direction * m + sample) indices idx (R,)
+        int64. org6 : (m, 6) float32 origins with zero direction part; rows gathered whole
+        (24-byte rows, no strided 3-column writes) and the direction rows (origin part zero)
+        added."""
+        ki, si = np.divmod(idx, m)
         r = np.take(org6, si, axis=0)
         r += np.take(self._dirs6, ki, axis=0)
         return r
@@ -399,10 +413,10 @@ class RadianceTransferSampler:
         hg, wg = s.grid_index.shape
         gi = s.grid_index
         gv = gi >= 0
-        gT_r = np.zeros((hg, wg, 16), np.float32)
-        gT_f = np.zeros((hg, wg, 16), np.float32)
-        gT_r[gv] = T_real[gi[gv]]
-        gT_f[gv] = T_full[gi[gv]]
+        # one gather each: index -1 (no sample) picks the appended zero row
+        zero = np.zeros((1, 16), np.float32)
+        gT_r = np.take(np.concatenate([T_real, zero]), gi, axis=0)
+        gT_f = np.take(np.concatenate([T_full, zero]), gi, axis=0)
         di = s.dense_index
         return TransferResult(
             pixels=s.pixels,
