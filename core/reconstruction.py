@@ -275,8 +275,9 @@ class Reconstruction:
         )
 
     # -- tracking ---------------------------------------------------------------------------------
-    def _odometry(self, src, init: np.ndarray, coarse: bool) -> tuple[np.ndarray | None, dict]:
+    def _odometry(self, src, init: np.ndarray, coarse: bool, method=None) -> tuple[np.ndarray | None, dict]:
         """Odometry of `src` against the stored target; returns (target_from_source or None, info)."""
+        method = self.method if method is None else method
         crit = o3d.t.pipelines.odometry.OdometryConvergenceCriteria
         if coarse:
             criteria = [crit(20), crit(20), crit(10)]
@@ -295,7 +296,7 @@ class Reconstruction:
                 1.0,
                 self.cfg.depth_max,
                 criteria,
-                self.method,
+                method,
                 params,
             )
         except Exception as e:  # Open3D raises on a singular system ("tracking failed")
@@ -328,7 +329,12 @@ class Reconstruction:
             if np.linalg.norm(step[:3, 3]) < MAX_STEP_TRANSLATION:
                 init = step
         was_lost = self.lost_frames > 0
-        T, info = self._odometry(src, init, coarse=was_lost)
+        # recovery uses the hybrid (depth + colour) term: point-to-plane alone is degenerate on a
+        # single wall or floor (real_room_tum: 6/17 frames lost with point-to-plane recovery,
+        # 0/17 with hybrid), while point-to-plane is the more accurate on well-conditioned
+        # geometry (synthetic cam-move ATE 2.7 mm vs 4.5 mm hybrid)
+        rec_method = _METHODS["hybrid"] if self.cfg.odometry == "point_to_plane" else self.method
+        T, info = self._odometry(src, init, coarse=was_lost, method=rec_method if was_lost else None)
         if T is not None:
             if (
                 np.linalg.norm(T[:3, 3]) > MAX_STEP_TRANSLATION * (1 + self.lost_frames)
@@ -338,7 +344,7 @@ class Reconstruction:
                 T = None
         if T is None and not was_lost:
             # recovery: re-track from the last good pose with coarse, wide-basin settings
-            T, info2 = self._odometry(src, np.eye(4), coarse=True)
+            T, info2 = self._odometry(src, np.eye(4), coarse=True, method=rec_method)
             info2["first_try"] = info.get("reason")
             info = info2
             if T is not None and (
@@ -601,6 +607,7 @@ class Reconstruction:
         dl, nl, cl, vl = self._raycast_low(ray_pose)
         if use:
             self._target = (dl, np.where(vl[..., None], cl, 0).astype(np.float32))
+
         maps = self._upsample(dl, nl, cl, vl, ray_pose)
         ms["raycast"] = (time.perf_counter() - t2) * 1e3
         self.frames += 1
@@ -701,9 +708,10 @@ def track_recording(
     out_traj : TUM trajectory (timestamp tx ty tz qx qy qz qw, world_from_camera), one line per
         frame that was not lost (lost frames have no pose estimate of their own).
     out_mesh : PLY of the fused model.
-    Returns {"frames", "states" {state: count}, "ms" {stage: median ms}, "ms_mean", "timestamps"
-    (n,), "poses" (n, 4, 4), "state_per_frame" list, "ok" (n,) bool (not lost), "memory_bytes",
-    "blocks", "mesh_ms"}.
+    Returns {"frames", "states" {state: count}, "ms" {stage: median ms, also
+    "track+integrate+raycast" per frame}, "ms_mean", "timestamps" (n,), "poses" (n, 4, 4),
+    "state_per_frame" list, "reasons" (failure reason or None per frame), "ok" (n,) bool (not
+    lost), "memory_bytes", "blocks", "mesh_ms", "reconstruction" (the Reconstruction)}.
     """
     from core.recordings import pose_to_tum
 
@@ -719,8 +727,10 @@ def track_recording(
             bar = tqdm(total=len(it), desc="track", unit="frame")
         except ImportError:  # pragma: no cover
             bar = None
-    ts, poses, states, ok = [], [], [], []
-    ms: dict[str, list[float]] = {"track": [], "integrate": [], "raycast": [], "mesh": []}
+    ts, poses, states, ok, reasons = [], [], [], [], []
+    ms: dict[str, list[float]] = {
+        "track": [], "integrate": [], "raycast": [], "mesh": [], "track+integrate+raycast": []
+    }
     for i in it:
         f = source[i]
         given = f.world_from_camera if use_recording_poses else None
@@ -730,9 +740,11 @@ def track_recording(
         ts.append(f.timestamp)
         poses.append(r.world_from_camera)
         states.append(r.state)
+        reasons.append(r.info.get("reason"))
         ok.append(r.state != "lost")
-        for k in ms:
+        for k in ("track", "integrate", "raycast", "mesh"):
             ms[k].append(r.ms.get(k, 0.0))
+        ms["track+integrate+raycast"].append(r.ms["track"] + r.ms["integrate"] + r.ms["raycast"])
         if bar is not None:
             bar.update(1)
             bar.set_postfix_str(r.state)
@@ -760,6 +772,7 @@ def track_recording(
         "frames": len(states),
         "states": counts,
         "state_per_frame": states,
+        "reasons": reasons,
         "ok": ok_a,
         "timestamps": np.array(ts, np.float64),
         "poses": poses_a,
@@ -768,4 +781,5 @@ def track_recording(
         "memory_bytes": rec.memory_bytes(),
         "blocks": int(rec.vbg.hashmap().size()),
         "mesh_ms": mesh_ms,
+        "reconstruction": rec,
     }

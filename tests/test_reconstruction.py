@@ -358,3 +358,44 @@ def test_ate_rpe_against_evo(rng):
     r = metrics.RPE(metrics.PoseRelation.translation_part, 1, metrics.Unit.frames, all_pairs=False)
     r.process_data((tg2, te2))
     assert rpe(gt, est)["trans_rmse"] == pytest.approx(r.get_statistic(metrics.StatisticsType.rmse), rel=1e-6)
+
+
+# -- shared fixtures: synthetic sequences and real data ---------------------------------------------
+def test_synth_dynamic_sequence_tracks_and_shows_the_new_box(synth_seq):
+    """core.synth's `dynamic` sequence (a box drops onto the table mid-sequence): ATE < 1 cm and
+    the model seen from the last pose agrees with the last depth frame (the box is in it)."""
+    from core.recordings import open_recording
+
+    src = open_recording(synth_seq("dynamic"))
+    cfg = _cfg(tracking_scale=1.0, weight_cap=10.0)
+    res = track_recording(src, cfg, progress=False)
+    assert res["states"].get("lost", 0) == 0, res["states"]
+    gt = np.array([src[i].world_from_camera for i in range(len(src))])
+    assert ate(gt, res["poses"])["rmse"] < ATE_TOL
+    rec = res["reconstruction"]
+    last = src[len(src) - 1]
+    r = rec.process(last, pose=last.world_from_camera)
+    m = r.maps.valid & (last.depth > 0)
+    diff = np.abs(r.maps.depth[m] - last.depth[m])
+    assert m.mean() > 0.5 and np.percentile(diff, 90) < 3 * VS, np.percentile(diff, [50, 90, 99])
+
+
+def test_redwood_sample_against_trajectory_log(shared_data):
+    from core.recordings import open_recording
+
+    src = open_recording(shared_data / "open3d_redwood_sample")
+    res = track_recording(src, _cfg(tracking_scale=0.5), progress=False)
+    gt = np.array([src[i].world_from_camera for i in range(len(src))])
+    assert res["states"].get("lost", 0) == 0
+    assert ate(gt, res["poses"])["rmse"] < ATE_TOL
+
+
+def test_real_room_never_crashes(shared_data):
+    """Real sensor data (holes, 65535, noise): every frame gets a state, nothing raises."""
+    from core.recordings import open_recording
+
+    src = open_recording(shared_data / "real_room_tum")
+    res = track_recording(src, _cfg(tracking_scale=0.5), progress=False, count=6)
+    assert res["frames"] == 6
+    assert set(res["states"]) <= {"initial", "tracking", "lost", "recovered"}
+    assert np.all(np.isfinite(res["poses"]))
