@@ -39,6 +39,7 @@ import open3d.core as o3c
 
 from core.config import ReconstructionConfig
 from core.frames import FrameError, Intrinsics, RGBDFrame, srgb_to_linear
+from core.normals import normals_from_points
 from core.tsdf import OPEN3D_VOXEL_OFFSET, BlockLookup, TSDFView, trilinear_blocks
 
 # -- named thresholds (each with its reason) ------------------------------------------------------
@@ -555,6 +556,11 @@ class Reconstruction:
         rays_w = rotate(self._rays_full, R)
         pts = rays_w * d[..., None] + C
         pts[~v] = 0
+        # normals from the vertex map (core.normals: Open3D's TSDF-gradient normals measured a
+        # median 28 degrees off on noisy depth); Open3D's where the vertex map has none
+        step = max(1, round(intr.width / 107))
+        nv, okv = normals_from_points(pts, v, C, step=step)
+        n = np.where(okv[..., None], nv, n)
         return RaycastMaps(d, pts.astype(np.float32), n.astype(np.float32), v, c.astype(np.float32))
 
     # -- public -----------------------------------------------------------------------------------
@@ -634,6 +640,18 @@ class Reconstruction:
         if self._mesh is None or self.frames - self._mesh_frame >= self.cfg.mesh_every:
             self._extract_mesh()
         return self._mesh
+
+    def floor(self, up_hint: np.ndarray | None = None):
+        """core.floor.detect_floor on the model's mesh vertices (world): FloorPlane | None.
+        up_hint defaults to the first camera's -y (world -y); the normal faces the last pose."""
+        from core.floor import detect_floor
+
+        m = self.mesh()
+        if "positions" not in m.vertex or m.vertex.positions.shape[0] == 0:
+            return None
+        pts = m.vertex.positions.cpu().numpy()
+        centre = None if self.pose is None else self.pose[:3, 3]
+        return detect_floor(pts, up_hint=up_hint, camera_centre=centre)
 
     def tsdf_view(self, with_color: bool = False) -> TSDFView:
         """Numpy snapshot of the TSDF blocks (re-fetch after every integrate)."""

@@ -399,3 +399,18 @@ def test_real_room_never_crashes(shared_data):
     assert res["frames"] == 6
     assert set(res["states"]) <= {"initial", "tracking", "lost", "recovered"}
     assert np.all(np.isfinite(res["poses"]))
+
+
+def test_floor_of_the_reconstruction(room_seq):
+    """The fused room's floor (core.floor on the mesh) within 2 degrees and 1 cm of the truth."""
+    frames, room_from_world = room_seq
+    rec = Reconstruction(_cfg(tracking_scale=0.5), INTR_M)
+    for f in frames[:3]:
+        rec.process(f, pose=f.world_from_camera)
+    fl = rec.floor()
+    assert fl is not None
+    world_from_room = np.linalg.inv(room_from_world)
+    n_true = world_from_room[:3, :3] @ np.array([0.0, -1.0, 0.0])
+    assert np.degrees(np.arccos(min(1.0, fl.normal @ n_true))) < 2.0
+    p_floor = world_from_room[:3, :3] @ np.array([0.0, BoxRoom().floor_y(), 0.0]) + world_from_room[:3, 3]
+    assert abs(fl.normal @ p_floor - fl.offset) < 0.01
