@@ -30,9 +30,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from core.config import ReconstructionConfig, load_config  # noqa: E402
-from core.recordings import open_recording  # noqa: E402
 from core.reconstruction import track_recording  # noqa: E402
 from core.reconstruction_traj import ate, rpe  # noqa: E402
+from core.recordings import open_recording  # noqa: E402
 
 SHARED = ROOT.parent / "shared" / "data"
 

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import core.reconstruction as cr
-from core.config import ReconstructionConfig
-from core.frames import Intrinsics, RGBDFrame
+from core.config import ConfigError, ReconstructionConfig
+from core.frames import FrameError, Intrinsics, RGBDFrame
 from core.reconstruction import Reconstruction, ReconstructionError, track_recording
 from core.reconstruction_scene import BoxRoom, arc_path, look_pose, sequence
 from core.reconstruction_traj import ate, rpe, umeyama
@@ -235,7 +235,7 @@ def test_mesh_refresh_and_tsdf_view_on_known_plane():
     assert v0 == 1 and m.triangle.indices.shape[0] > 100
     verts = m.vertex.positions.numpy()
     assert np.abs(verts @ n - 0.7).mean() < 0.1 * VS
-    for i in range(3):
+    for _ in range(3):
         r = rec.process(f, pose=np.eye(4))
     assert rec.mesh_version == v0 + 1 and r.ms["mesh"] > 0
     view = rec.tsdf_view()
@@ -266,7 +266,7 @@ def test_save_load_roundtrip(tmp_path, room_seq):
     assert np.linalg.norm(r.world_from_camera[:3, 3] - frames[3].world_from_camera[:3, 3]) < ATE_TOL
     with pytest.raises(ReconstructionError):
         Reconstruction.load(tmp_path / "rec", dataclasses.replace(rec.cfg, voxel_size=0.01))
-    with pytest.raises(Exception):
+    with pytest.raises(FrameError, match="not a saved reconstruction"):
         Reconstruction.load(tmp_path / "nothing", rec.cfg)
 
 
@@ -280,7 +280,7 @@ def test_device_choice_is_explicit():
         assert cr.default_device() == "CPU:0"
     else:  # pragma: no cover - only on CUDA builds
         assert cr.default_device() == "CUDA:0"
-    with pytest.raises(Exception):
+    with pytest.raises(ConfigError, match="device"):
         Reconstruction(_cfg(device="TPU:0"), INTR_S)
 
 
