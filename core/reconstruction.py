@@ -403,6 +403,31 @@ class Reconstruction:
             w2[idx] = w2[idx].clip(0.0, cap)
         return info
 
+    def _frustum_keys(self, world_from_camera: np.ndarray) -> o3c.Tensor:
+        """Allocated block keys (K, 3) int32 whose bounding sphere meets the view frustum between
+        depth_min and depth_max: the raycast's range map is built from these only (cost grows
+        with the blocks handed over, not with the map)."""
+        hm = self.vbg.hashmap()
+        keys_t = hm.key_tensor()[hm.active_buf_indices().to(o3c.int64)]
+        keys = keys_t.cpu().numpy()
+        bs = self.cfg.block_resolution * self.cfg.voxel_size
+        rad = 0.87 * bs
+        centres = (keys.astype(np.float32) + 0.5) * np.float32(bs)
+        cam_from_world = np.linalg.inv(world_from_camera)
+        pc = rotate(centres, cam_from_world[:3, :3]) + cam_from_world[:3, 3].astype(np.float32)
+        z = pc[:, 2]
+        intr = self.intrinsics
+        ok = (z > self.cfg.depth_min - rad) & (z < self.cfg.depth_max + rad)
+        zs = np.maximum(z, self.cfg.depth_min * 0.5)
+        mu = rad * intr.fx / zs
+        mv = rad * intr.fy / zs
+        u = pc[:, 0] / zs * intr.fx + intr.cx
+        v = pc[:, 1] / zs * intr.fy + intr.cy
+        ok &= (u > -0.5 - mu) & (u < intr.width - 0.5 + mu) & (v > -0.5 - mv) & (v < intr.height - 0.5 + mv)
+        near = z <= self.cfg.depth_min + rad  # blocks around the camera: keep (projection unstable)
+        ok |= near & (np.abs(pc[:, 0]) < 2 * rad + z * intr.width / intr.fx) & (np.abs(pc[:, 1]) < 2 * rad + z * intr.height / intr.fy) & (z > -rad)
+        return o3c.Tensor(np.ascontiguousarray(keys[ok])).to(self.device)
+
     def _carve_blocks(self, depth: np.ndarray, world_from_camera: np.ndarray) -> np.ndarray:
         """(K, 3) int32 keys of allocated blocks whose centre is seen in front of the observed
         depth (more than the truncation plus half a block diagonal): free space now."""
@@ -437,7 +462,10 @@ class Reconstruction:
             z = np.zeros((h, w), np.float32)
             return z, np.zeros((h, w, 3), np.float32), np.zeros((h, w, 3), np.float32), z > 0
         extr = o3c.Tensor(np.linalg.inv(world_from_camera), o3c.float64)
-        keys = hm.key_tensor()[hm.active_buf_indices().to(o3c.int64)]
+        keys = self._frustum_keys(world_from_camera)
+        if keys.shape[0] == 0:
+            z = np.zeros((h, w), np.float32)
+            return z, np.zeros((h, w, 3), np.float32), np.zeros((h, w, 3), np.float32), z > 0
         out = self.vbg.ray_cast(
             keys,
             self._K_low,

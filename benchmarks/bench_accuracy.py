@@ -1,0 +1,91 @@
+"""Light-estimation accuracy through the whole pipeline (tracking, TSDF, RT sampler, estimator) on
+the synthetic sequences, per preset and albedo variant (issue 5's accuracy table, the paper's
+Table 1 and Figure 8 measures).
+
+    .venv/bin/python benchmarks/bench_accuracy.py [--frames 60] [--size 320x240]
+        [--methods RM,ART4] [--sequences static,cam-move,...] [--albedo uniform,varied]
+        [--poses track|recording] [--json out.json]
+
+Prints a table (dominant-direction dot product mean and std against ground truth, env-map error
+median, frames where tracking was lost, ms per frame of rt + light) and the JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from app.pipeline import Pipeline  # noqa: E402
+from core import sh  # noqa: E402
+from core.config import load_config  # noqa: E402
+from core.envmap import env_error, equirect  # noqa: E402
+from core.recordings import open_recording  # noqa: E402
+from core.synth import SEQUENCES, ensure_sequence  # noqa: E402
+
+
+def run_one(seq: str, albedo: str, method: str, frames: int, size, poses: str, skip: int = 5) -> dict:
+    path = ensure_sequence(seq, albedo, frames, size, 0, progress=False)
+    src = open_recording(path)
+    cfg = load_config(overrides={"method": method})
+    pipe = Pipeline(cfg, src.intrinsics, None, poses=poses, render=False)
+    dots, errs, ms, lost, bands = [], [], [], 0, []
+    for f in src.frames():
+        r = pipe.step(f)
+        lost += r.state == "lost"
+        if f.index < skip or r.light.fallback:
+            continue
+        d_true = sh.dominant_direction(f.light)
+        dots.append(float(np.dot(r.light.dominant_direction, d_true)))
+        errs.append(env_error(equirect(r.light.sh, 64, 32), equirect(f.light, 64, 32)))
+        ms.append(r.ms["rt"] + r.ms["light"])
+        bands.append(r.light.bands)
+    return {
+        "sequence": seq, "albedo": albedo, "method": method, "poses": poses,
+        "dot_mean": float(np.mean(dots)) if dots else float("nan"),
+        "dot_std": float(np.std(dots)) if dots else float("nan"),
+        "env_err_median": float(np.median(errs)) if errs else float("nan"),
+        "frames_used": len(dots), "lost": lost,
+        "bands_median": float(np.median(bands)) if bands else 0,
+        "rt_light_ms": float(np.median(ms)) if ms else float("nan"),
+    }
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--size", default="320x240")
+    ap.add_argument("--methods", default="RM,ART4")
+    ap.add_argument("--sequences", default=",".join(SEQUENCES))
+    ap.add_argument("--albedo", default="uniform,varied")
+    ap.add_argument("--poses", default="track", choices=("track", "recording"))
+    ap.add_argument("--json", metavar="FILE")
+    a = ap.parse_args(argv)
+    size = tuple(int(v) for v in a.size.split("x"))
+    rows = []
+    t0 = time.time()
+    print(f"{'sequence':<13}{'albedo':<9}{'method':<7}{'dot mean':>9}{'std':>7}{'env err':>9}"
+          f"{'lost':>6}{'bands':>6}{'rt+light ms':>12}")
+    for seq in a.sequences.split(","):
+        for alb in a.albedo.split(","):
+            for m in a.methods.split(","):
+                r = run_one(seq, alb, m, a.frames, size, a.poses)
+                rows.append(r)
+                print(f"{seq:<13}{alb:<9}{m:<7}{r['dot_mean']:>9.3f}{r['dot_std']:>7.3f}"
+                      f"{r['env_err_median']:>9.3f}{r['lost']:>6}{r['bands_median']:>6.0f}"
+                      f"{r['rt_light_ms']:>12.1f}", flush=True)
+    out = {"frames": a.frames, "size": list(size), "poses": a.poses, "rows": rows,
+           "wall_s": time.time() - t0}
+    if a.json:
+        Path(a.json).write_text(json.dumps(out, indent=1))
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
