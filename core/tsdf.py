@@ -51,6 +51,9 @@ class BlockLookup:
         keys = np.asarray(keys, dtype=np.int64).reshape(-1, 3)
         rows = np.arange(len(keys), dtype=np.int64) if rows is None else np.asarray(rows, np.int64)
         self.n = len(keys)
+        self.keys = keys
+        self.rows = rows
+        self._nbr = None
         if self.n == 0:
             self.kmin = np.zeros(3, np.int64)
             self.dims = np.zeros(3, np.int64)
@@ -69,6 +72,17 @@ class BlockLookup:
             order = np.argsort(packed)
             self.sorted = packed[order]
             self.sorted_rows = rows[order]
+
+    def neighbours(self) -> np.ndarray:
+        """(max_row + 2, 8) int64: row of the block at key + (dx, dy, dz), code dx*4 + dy*2 + dz;
+        -1 where not allocated; the last row is a dummy for "no block" (all -1)."""
+        if self._nbr is None:
+            size = (int(self.rows.max()) + 2) if self.n else 1
+            nbr = np.full((size, 8), -1, dtype=np.int64)
+            for code, c in enumerate(_CORNERS):
+                nbr[self.rows, code] = self.find(self.keys + c)
+            self._nbr = nbr
+        return self._nbr
 
     @staticmethod
     def _pack(k: np.ndarray) -> np.ndarray:
@@ -113,36 +127,56 @@ def trilinear_blocks(
     scale : factor applied to the interpolated value (Open3D stores tsdf / trunc).
     Returns (value (M,) float32, valid (M,) bool): valid where all 8 corners are allocated and
     observed (weight > 0); value is 0 where invalid.
+
+    One block lookup per point (the base corner's block); the other corners come from the
+    lookup's per-block neighbour table (a corner leaves the base block only at local index R-1).
     """
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    g = p / voxel_size - voxel_offset
-    i0 = np.floor(g)
-    f = (g - i0).astype(np.float32)
-    i0 = i0.astype(np.int64)
     m = len(p)
+    if lookup.n == 0 or m == 0:
+        return np.zeros(m, dtype=np.float32), np.zeros(m, dtype=bool)
+    g = p * (1.0 / voxel_size) - voxel_offset
+    i0f = np.floor(g)
+    f = (g - i0f).astype(np.float32)
+    i0 = i0f.astype(np.int64)
+    blk = np.floor_divide(i0, R)
+    loc = i0 - blk * R
+    row0 = lookup.find(blk)
+    nbr = lookup.neighbours()
+    row0 = np.where(row0 >= 0, row0, nbr.shape[0] - 1)  # the dummy row: all neighbours -1
+    R3 = R * R * R
+    if layout == "xyz":
+        strides = (R * R, R, 1)
+    else:
+        strides = (1, R, R * R)
+    # per axis: (offset code bit, local index) of the low (0) and high (1) corner
+    lo = [loc[:, a] for a in range(3)]
+    hi_raw = [loc[:, a] + 1 for a in range(3)]
+    ovf = [(h == R).astype(np.int64) for h in hi_raw]
+    hi = [h - o * R for h, o in zip(hi_raw, ovf)]
+    wlo = [1.0 - f[:, a] for a in range(3)]
+    whi = [f[:, a] for a in range(3)]
     acc = np.zeros(m, dtype=np.float32)
     valid = np.ones(m, dtype=bool)
-    if lookup.n == 0 or m == 0:
-        return acc, np.zeros(m, dtype=bool)
-    R3 = R * R * R
     for c in _CORNERS:
-        ic = i0 + c
-        blk = np.floor_divide(ic, R)
-        loc = ic - blk * R
-        row = lookup.find(blk)
-        if layout == "xyz":
-            flat = row * R3 + (loc[:, 0] * R + loc[:, 1]) * R + loc[:, 2]
-        else:
-            flat = row * R3 + (loc[:, 2] * R + loc[:, 1]) * R + loc[:, 0]
+        code = 0
+        off = 0
+        wgt = None
+        for a in range(3):
+            if c[a]:
+                code = code + ovf[a] * (4 >> a)
+                off = off + hi[a] * strides[a]
+                wa = whi[a]
+            else:
+                off = off + lo[a] * strides[a]
+                wa = wlo[a]
+            wgt = wa if wgt is None else wgt * wa
+        row = nbr[row0, code]
         ok = row >= 0
-        flat = np.where(ok, flat, 0)
-        w = weights[flat]
-        ok &= w > 0
+        flat = np.where(ok, row * R3 + off, 0)
+        ok &= weights[flat] > 0
         valid &= ok
-        wx = f[:, 0] if c[0] else 1.0 - f[:, 0]
-        wy = f[:, 1] if c[1] else 1.0 - f[:, 1]
-        wz = f[:, 2] if c[2] else 1.0 - f[:, 2]
-        acc += (wx * wy * wz) * values[flat]
+        acc += wgt * values[flat]
     acc *= np.float32(scale)
     acc[~valid] = 0.0
     return acc, valid
