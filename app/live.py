@@ -308,7 +308,11 @@ def run_window(cfg: Config, source, scene="shop", start=0, count=None, realtime=
     mss, states = [], []
     try:
         frames = source.frames(start=start, count=count, loop=loop, realtime=realtime) \
-            if hasattr(source, "__len__") and _has_len(source) else source.frames()
+            if _has_len(source) else source.frames()
+        if realtime or not _has_len(source):
+            from app.capture import ThreadGrabber
+
+            frames = ThreadGrabber(frames)  # capture apart from processing; stale frames dropped
         for rgbd in frames:
             app.frame(rgbd)
             mss.append(app.last.ms)

@@ -1,0 +1,114 @@
+"""Live capture apart from processing: the newest frame wins, stale frames are dropped.
+
+`ThreadGrabber` reads a frame source in a thread; `ProcessGrabber` in a child process (frames
+come back through a pipe). Both keep only the latest frame, so a slow pipeline never works on an
+old image and nothing queues up. Open3D and numpy release the GIL in their heavy calls, but much
+of the per-frame work is Python: benchmarks/bench_live.py measures the two against each other.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import threading
+import time
+
+
+class ThreadGrabber:
+    """Iterate the newest frames of `frames` (an iterator of RGBDFrame) read in a thread."""
+
+    def __init__(self, frames):
+        self._it = iter(frames)
+        self._cond = threading.Condition()
+        self._latest = None
+        self._done = False
+        self._error: BaseException | None = None
+        self.read = 0
+        self.dropped = 0
+        self._t = threading.Thread(target=self._run, name="capture", daemon=True)
+        self._t.start()
+
+    def _run(self):
+        try:
+            for f in self._it:
+                with self._cond:
+                    if self._latest is not None:
+                        self.dropped += 1
+                    self._latest = f
+                    self.read += 1
+                    self._cond.notify()
+        except BaseException as e:  # surfaced to the consumer
+            self._error = e
+        finally:
+            with self._cond:
+                self._done = True
+                self._cond.notify()
+
+    def __iter__(self):
+        while True:
+            with self._cond:
+                while self._latest is None and not self._done:
+                    self._cond.wait(0.5)
+                if self._error is not None:
+                    raise self._error
+                if self._latest is None and self._done:
+                    return
+                f, self._latest = self._latest, None
+            yield f
+
+
+def _child(make_source, kwargs, conn, stop):
+    src = make_source()
+    try:
+        for f in src.frames(**kwargs):
+            if stop.is_set():
+                break
+            conn.send(f)
+    finally:
+        conn.send(None)
+        src.close()
+
+
+class ProcessGrabber:
+    """Like ThreadGrabber, but the source runs in a child process: `make_source` is a picklable
+    zero-argument callable returning a FrameSource; `kwargs` go to its frames()."""
+
+    def __init__(self, make_source, **kwargs):
+        ctx = mp.get_context("spawn")
+        self._recv, send = ctx.Pipe(duplex=False)
+        self._stop = ctx.Event()
+        self._p = ctx.Process(target=_child, args=(make_source, kwargs, send, self._stop), daemon=True)
+        self._p.start()
+        self.read = 0
+        self.dropped = 0
+
+    def __iter__(self):
+        while True:
+            f = self._recv.recv()  # block for at least one
+            if f is None:
+                return
+            self.read += 1
+            while self._recv.poll():  # drain: keep only the newest
+                g = self._recv.recv()
+                if g is None:
+                    yield f
+                    return
+                self.read += 1
+                self.dropped += 1
+                f = g
+            yield f
+
+    def close(self):
+        self._stop.set()
+        self._p.join(2)
+        if self._p.is_alive():
+            self._p.terminate()
+
+
+def paced(frames, fps: float):
+    """Re-time an iterator of frames to arrive at `fps` (a camera's pace), never early."""
+    t0 = time.perf_counter()
+    for i, f in enumerate(frames):
+        delay = t0 + i / fps - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+        yield f
