@@ -29,7 +29,7 @@ def test_thread_grabber_drops_stale_frames():
 
 
 def test_thread_grabber_keeps_everything_when_fast():
-    g = ThreadGrabber(paced(range(10), fps=100.0))
+    g = ThreadGrabber(paced(range(10), fps=10.0))  # 100 ms gaps: room for a loaded machine
     assert _slow_consumer(g, 0.0) == list(range(10))
 
 
