@@ -215,6 +215,8 @@ class Reconstruction:
         self._K_int = _k_tensor(intrinsics, INTEGRATE_PIXEL_SHIFT)
         #: numpy refinement steps after the free Newton step (module constant REFINE_STEPS).
         self.refine_steps = REFINE_STEPS
+        #: vertex-map normals computed on the low-resolution raycast (True) or at full size.
+        self.lowres_normals = True
         #: sub-voxel refinement of the raycast hits (False = Open3D's raw hits, for comparison).
         self.refine = True
         self.reset()
@@ -495,6 +497,14 @@ class Reconstruction:
         valid &= nn > 0.5
         n = n / np.maximum(nn, 1e-6)[..., None]
         n = rotate(n, world_from_camera[:3, :3])
+        if self._down != 1 and self.lowres_normals:
+            # vertex-map normals (core.normals) on the low-res map, the same metric baseline as
+            # step width/107 at full resolution, a quarter of the pixels (39 vs 217 ms under load)
+            C = world_from_camera[:3, 3].astype(np.float32)
+            pts = rotate(self._rays_low, world_from_camera[:3, :3]) * depth[..., None] + C
+            step = max(1, round(self.intrinsics.width / 107 * il.width / self.intrinsics.width))
+            nv, okv = normals_from_points(pts, valid, C, step=step)
+            n = np.where(okv[..., None], nv, n)
         depth[~valid] = 0
         n[~valid] = 0
         color[~valid] = 0
@@ -584,11 +594,12 @@ class Reconstruction:
         rays_w = rotate(self._rays_full, R)
         pts = rays_w * d[..., None] + C
         pts[~v] = 0
-        # normals from the vertex map (core.normals: Open3D's TSDF-gradient normals measured a
-        # median 28 degrees off on noisy depth); Open3D's where the vertex map has none
-        step = max(1, round(intr.width / 107))
-        nv, okv = normals_from_points(pts, v, C, step=step)
-        n = np.where(okv[..., None], nv, n)
+        if self._down == 1 or not self.lowres_normals:
+            # normals from the vertex map (core.normals: Open3D's TSDF-gradient normals measured
+            # a median 28 degrees off on noisy depth); Open3D's where the vertex map has none
+            step = max(1, round(intr.width / 107))
+            nv, okv = normals_from_points(pts, v, C, step=step)
+            n = np.where(okv[..., None], nv, n)
         return RaycastMaps(d, pts.astype(np.float32), n.astype(np.float32), v, c.astype(np.float32))
 
     # -- public -----------------------------------------------------------------------------------
