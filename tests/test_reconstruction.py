@@ -26,7 +26,7 @@ INTR_M = Intrinsics(262.5, 262.5, 159.5, 119.5, 320, 240)
 
 
 def _cfg(**kw) -> ReconstructionConfig:
-    base = dict(block_count=20000, tracking_scale=1.0, mesh_every=3)
+    base = dict(block_count=8000, tracking_scale=1.0, mesh_every=3)
     base.update(kw)
     return ReconstructionConfig(**base)
 
@@ -58,7 +58,7 @@ def _plane_errors(refine: bool, shift: float | None = None, monkeypatch=None):
             a = np.radians(tilt)
             n = np.array([np.sin(a) * 0.8, np.sin(a) * 0.6, np.cos(a)])
             d = 0.6 + frac * VS
-            rec = Reconstruction(_cfg(), INTR_S)
+            rec = Reconstruction(_cfg(block_count=1500), INTR_S)
             rec.refine = refine
             f = _plane_frame(n, d)
             r = rec.process(f, pose=np.eye(4))
@@ -197,7 +197,7 @@ def _box_removed(cap: float, frames_after: int) -> float:
     """Static camera; a box face at 0.8 m in front of a wall at 1.0 m for 25 frames, then the box
     is taken away. Returns the raycast's median depth in the old box region after
     `frames_after` frames of the bare wall (0.8 = old box still there, 1.0 = change shown)."""
-    rec = Reconstruction(_cfg(weight_cap=cap), INTR_S)
+    rec = Reconstruction(_cfg(weight_cap=cap, block_count=1500), INTR_S)
     wall = _plane_frame(np.array([0, 0, 1.0]), 1.0)
     d = wall.depth.copy()
     d[40:80, 50:110] = 0.8
