@@ -8,18 +8,38 @@ capped so that scene changes show within a few frames), raycast the model from t
 Open3D 0.20 fixes applied here (measured, see tests/test_reconstruction.py):
 - Integration truncates the projected voxel position to a pixel (floor instead of round): the
   intrinsics passed to `integrate` have cx, cy shifted by +0.5 px, so floor(u + 0.5) = round(u).
-  Measured on a plane tilted 17 deg at 160x120: raycast depth bias 0.10 voxel -> 0.00 voxel.
-- The CPU raycast places the hit where the nearest-voxel TSDF changes sign (0.5-1.6 voxel too far
-  on tilted planes). Each hit is refined: one Newton step from the trilinear TSDF value and gradient
-  at the hit (Open3D's `index` / `interp_ratio*` outputs, plain gathers), then `refine_steps`
-  more Newton steps along the pixel ray with `core.tsdf.trilinear_blocks` on the live buffers.
-  Measured mean error after refinement < 0.1 voxel at 0-38 deg tilt (0.5-1.2 voxel before).
+  Measured mean raycast depth bias on planes at 160x120: 17 deg tilt 0.15 -> 0.01-0.02 voxel,
+  35 deg 0.43 -> 0.05-0.06 voxel.
+- The CPU raycast reads the nearest voxel (floor) while marching, so the hit is 0.5-1.25 voxel
+  too far on planes (measured, all offsets and tilts). Each hit is refined by one Newton step
+  along the pixel ray from the exact trilinear TSDF value and gradient at the hit (the 8 corners
+  from Open3D's `index`/`mask` outputs, the cell origin decoded from the buffer index), then
+  `refine_steps` (default 0) more steps with `core.tsdf.trilinear_blocks` on the live buffers.
+  Measured mean error afterwards: 0.00 / 0.01-0.02 / 0.05-0.06 voxel at 0 / 17 / 35 deg tilt.
+- The raycast skips unallocated space a whole block at a time, so with 16^3 blocks it jumps over
+  the thin band of blocks around a surface: 32 % holes on the test room. 8^3 blocks (the config
+  default) leave 4 %.
+- `integrate` only visits the blocks it is given, so geometry that disappears would stay forever:
+  allocated blocks seen in front of the observed depth are fused as free space as well (carving),
+  and with the weight cap a removed object vanishes within a few frames (tested).
+- The raycast's `normal` output is returned in the camera frame (rotated to world here); on noisy
+  depth it is poor, so normals come from the raycast vertex map (core.normals), computed on the
+  low-resolution map (`lowres_normals`).
+
+Tracking: frame-to-model point-to-plane (cfg.odometry); a frame fails on a singular system,
+non-rigid result, fitness (inliers / overlapping valid pixels) < MIN_FITNESS, inlier RMSE >
+MAX_INLIER_RMSE or a step beyond MAX_STEP_TRANSLATION / MAX_STEP_ROTATION. A failed frame is
+re-tracked from the last good pose with the hybrid (depth + colour) term and wide, coarse
+settings ("recovered" when that passes), else "lost": not integrated, the last good pose kept, and
+each following frame is tried the same way against the model seen from the last good pose
+(relocalisation when the camera comes back near it; there is no global place recognition).
 
 Raycast resolution: the model is raycast at `tracking_scale` (default 0.5: 320x240 for 640x480)
 and upsampled to the frame resolution (bilinear in depth along the full-resolution pixel rays
-where the 2x2 low-resolution neighbours are valid and within `_UPSAMPLE_DEPTH_JUMP` of each other,
-else nearest). The same low-resolution raycast is the target of the next frame's odometry, so
-tracking costs one raycast a frame.
+where the 2x2 low-resolution neighbours are valid and agree within `_UPSAMPLE_DEPTH_JUMP`
+voxels, else nearest). The same low-resolution raycast is the target of the next frame's
+odometry, so tracking costs one raycast a frame. Measured on cam-move 640x480 (30 frames): scale
+0.5 ATE 1.95 mm, scale 1.0 2.74 mm at about 1.7x the cost, hence 0.5.
 
 World frame: the first frame's camera (identity) unless poses are given.
 """
