@@ -151,3 +151,129 @@ class AlbedoClusters:
                 continue
             return c
         return None
+
+
+class SpatialSegments:
+    """Albedo segments: chromaticity clusters split into spatially connected pieces, persistent in
+    world space.
+
+    Chromaticity cannot separate surfaces of the same hue but different brightness (a white wall,
+    a grey floor box and dark grey table legs share (r, g) ~ (1/3, 1/3)); one free albedo for all
+    of them turns their brightness differences into a false light direction (measured on the
+    synthetic `varied` room: 0.41 dot product with refined normals, 0.98 with the true albedos).
+    Pieces of one chromaticity cluster that do not touch in space get their own albedo: samples
+    are binned into world voxels of size `voxel`; voxels of one chromaticity label that are 26-
+    neighbours are connected (graph connected components). A voxel -> segment map is kept in world
+    space so a surface seen again keeps its segment; a component that touches known voxels takes
+    their most frequent segment. Components with fewer than `min_count` samples in the frame get
+    -1 (unclustered) unless they touch a known segment. At most `max_segments` segments; when full,
+    new components of a label join that label's largest segment.
+    """
+
+    def __init__(self, voxel: float, max_segments: int, min_count: int = 16):
+        if not voxel > 0:
+            raise ValueError(f"voxel must be > 0, got {voxel}")
+        if max_segments < 1:
+            raise ValueError(f"max_segments must be >= 1, got {max_segments}")
+        self.voxel = float(voxel)
+        self.voxel_used: float | None = None  # fixed at the first frame (sample density)
+        self.max_segments = int(max_segments)
+        self.min_count = int(min_count)
+        self.keys = np.zeros(0, np.int64)  # sorted (voxel, label) keys
+        self.seg = np.zeros(0, np.int64)
+        self.seg_label = np.zeros(0, np.int64)  # chromaticity label of each segment
+        self.seg_count = np.zeros(0)
+        self.n = 0
+
+    _OFF = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)
+                     if (i, j, k) > (0, 0, 0)], np.int64)  # 13 forward neighbours
+
+    @staticmethod
+    def _key(q: np.ndarray, lab: np.ndarray) -> np.ndarray:
+        q = q + 1_000_000  # non-negative within +-10 km at 1 cm voxels
+        return ((q[..., 0] * 2_097_152 + q[..., 1]) * 2_097_152 + q[..., 2]) * 64 + lab
+
+    def assign(self, points: np.ndarray, labels: np.ndarray, update: bool = True) -> np.ndarray:
+        """points (m, 3) world metres, labels (m,) chromaticity labels (-1 passes through) ->
+        (m,) int64 segment ids in [0, n) or -1."""
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        m = len(labels)
+        out = np.full(m, -1, np.int64)
+        ok = labels >= 0
+        if not ok.any():
+            return out
+        idx = np.flatnonzero(ok)
+        lab = labels[idx].astype(np.int64)
+        pts = np.asarray(points, np.float64)[idx]
+        if self.voxel_used is None:
+            # sparse samples would never touch at `voxel`: at least 2x the median spacing
+            from scipy.spatial import cKDTree
+
+            u = np.unique(pts, axis=0)  # duplicate rows must not shrink the spacing
+            sub = u[:: max(1, len(u) // 2000)]
+            d = cKDTree(u).query(sub, k=2)[0][:, 1] if len(u) > 1 else np.zeros(1)
+            self.voxel_used = max(self.voxel, 2.0 * float(np.median(d)))
+        q = np.floor(pts / self.voxel_used).astype(np.int64)
+        key = self._key(q, lab)
+        nodes, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+        nq = np.zeros((len(nodes), 3), np.int64)
+        nq[inv] = q
+        nlab = nodes % 64
+        # known segment of each node
+        known = np.full(len(nodes), -1, np.int64)
+        if len(self.keys):
+            p = np.clip(np.searchsorted(self.keys, nodes), 0, len(self.keys) - 1)
+            hit = self.keys[p] == nodes
+            known[hit] = self.seg[p[hit]]
+        if not update:
+            return _scatter(out, idx, known[inv])
+        # connected components over 26-neighbour voxels of one label
+        nb = self._key(nq[:, None, :] + self._OFF[None], nlab[:, None])  # (V, 13)
+        p = np.clip(np.searchsorted(nodes, nb), 0, len(nodes) - 1)
+        e = nodes[p] == nb
+        src = np.broadcast_to(np.arange(len(nodes))[:, None], nb.shape)[e]
+        g = coo_matrix((np.ones(len(src)), (src, p[e])), shape=(len(nodes),) * 2)
+        ncomp, comp = connected_components(g, directed=False)
+        node_seg = np.full(len(nodes), -1, np.int64)
+        csize = np.bincount(comp, weights=cnt, minlength=ncomp)
+        for c in np.argsort(-csize):
+            sel = comp == c
+            ks = known[sel]
+            ks = ks[ks >= 0]
+            if len(ks):
+                s = int(np.bincount(ks).argmax())
+            elif csize[c] < self.min_count and np.any(self.seg_label == nlab[sel][0]):
+                continue  # a small fragment; the label's first segment needs no minimum
+            elif self.n < self.max_segments:
+                s = self.n
+                self.n += 1
+                self.seg_label = np.append(self.seg_label, nlab[sel][0])
+                self.seg_count = np.append(self.seg_count, 0.0)
+            else:
+                same = np.flatnonzero(self.seg_label == nlab[sel][0])
+                if len(same) == 0:
+                    continue
+                s = int(same[np.argmax(self.seg_count[same])])
+            node_seg[sel] = s
+        good = node_seg >= 0
+        np.add.at(self.seg_count, node_seg[good], cnt[good])
+        # write the voxel -> segment map (new keys inserted, known keys take the new segment)
+        nk, ns = nodes[good], node_seg[good]
+        if len(self.keys):
+            p = np.clip(np.searchsorted(self.keys, nk), 0, len(self.keys) - 1)
+            hit = self.keys[p] == nk
+            self.seg[p[hit]] = ns[hit]
+            nk, ns = nk[~hit], ns[~hit]
+        if len(nk):
+            keys = np.concatenate([self.keys, nk])
+            seg = np.concatenate([self.seg, ns])
+            o = np.argsort(keys, kind="stable")
+            self.keys, self.seg = keys[o], seg[o]
+        return _scatter(out, idx, node_seg[inv])
+
+
+def _scatter(out: np.ndarray, idx: np.ndarray, vals: np.ndarray) -> np.ndarray:
+    out[idx] = vals
+    return out
