@@ -169,7 +169,7 @@ class LightConfig:
     #: a new albedo cluster needs at least this fraction of a frame's samples.
     cluster_min_fraction: float = 0.03
     #: albedo prior weight, relative to the cluster's own data term (0 = free albedo).
-    albedo_prior: float = 0.3
+    albedo_prior: float = 0.05
     #: alternating least-squares iterations (light <-> albedo) per IRLS pass.
     als_iterations: int = 8
     #: normal spread 1 - |mean normal| below which a cluster cannot separate albedo from light.
@@ -191,25 +191,12 @@ class LightConfig:
     #: a band is used when the visible normals give it at least this fraction of the information
     #: of normals covering the whole sphere (mean normalised eigenvalue of its Schur block).
     band_min_info: float = 0.02
-    #: ... bands 2 and 3 need this much (their coefficients trade off against band 1's direction
-    #: when the normals constrain them weakly: synthetic varied room 0.45 -> 0.94 dot product).
-    band_min_info_high: float = 0.2
-    #: cell size (metres) of the plane fit that re-estimates the samples' normals from their
-    #: points before the solve (0 = use the given normals).
-    normal_cell: float = 0.1
-    #: voxel size (metres) of the spatial split of albedo clusters into connected segments
-    #: (0 = chromaticity clusters only); at most max_segments segments (albedos).
-    segment_voxel: float = 0.05
-    max_segments: int = 32
 
     def validate(self, src: str) -> None:
         _require(1 <= self.bands <= 4, src, "bands", f"must be in 1..4, got {self.bands}")
         _require(self.mean_albedo > 0, src, "mean_albedo", "must be > 0")
         _require(len(self.ridge) == 4 and all(r >= 0 for r in self.ridge), src, "ridge", "4 values >= 0")
         _require(self.huber_delta > 0, src, "huber_delta", "must be > 0")
-        _require(self.normal_cell >= 0, src, "normal_cell", "must be >= 0 (0 = off)")
-        _require(self.segment_voxel >= 0, src, "segment_voxel", "must be >= 0 (0 = off)")
-        _require(self.max_segments >= 1, src, "max_segments", "must be >= 1")
         _require(self.irls_iterations >= 0, src, "irls_iterations", "must be >= 0")
         _require(0 < self.forgetting <= 1, src, "forgetting", "must be in (0, 1]")
         _require(0 < self.saturation <= 1, src, "saturation", "must be in (0, 1]")

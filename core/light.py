@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from core import sh as shm
-from core.albedo import AlbedoClusters, SpatialSegments
+from core.albedo import AlbedoClusters
 from core.config import LightConfig
 from core.tolerances import TOL
 
@@ -129,51 +129,6 @@ def frame_stats(
     return s
 
 
-def plane_normals(
-    P: np.ndarray, N: np.ndarray, cell: float, min_points: int = 6
-) -> tuple[np.ndarray, np.ndarray]:
-    """Normals re-estimated from the samples' own points: a least-squares plane (PCA) per world
-    cell of size `cell` (metres), on two grids offset by half a cell; each sample takes the normal
-    of its more planar cell. Why: the per-pixel normals of a raycast TSDF are noisy and biased
-    (depth quantisation terraces a floor seen at a grazing angle into steps facing the camera:
-    measured 6 deg bias, 7.5 deg median error on the synthetic floor), and the light solve is very
-    sensitive to normal errors; a plane fit over ~10 cm averages the terraces out (2.6 deg median).
-    Cells with fewer than `min_points` points or line-like cells keep the input normal.
-
-    P (m, 3) float64 world points, N (m, 3) float64 unit normals (orientation reference).
-    Returns (normals (m, 3) float64 unit, planarity (m,) float64: smallest / total eigenvalue of
-    the cell's scatter, inf where the input normal was kept)."""
-    m = len(P)
-    best_n = N.copy()
-    best_q = np.full(m, np.inf)
-    if m == 0 or not cell > 0:
-        return best_n, best_q
-    origin = P.min(axis=0)
-    for off in (0.0, 0.5):
-        q = np.floor((P - origin) / cell + off).astype(np.int64)
-        key = (q[:, 0] * 2_097_152 + q[:, 1]) * 2_097_152 + q[:, 2]
-        _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
-        C = len(cnt)
-        mean = np.stack([np.bincount(inv, weights=P[:, i], minlength=C) for i in range(3)], 1)
-        mean /= cnt[:, None]
-        d = P - mean[inv]
-        cov = np.empty((C, 3, 3))
-        for i in range(3):
-            for j in range(i, 3):
-                v = np.bincount(inv, weights=d[:, i] * d[:, j], minlength=C) / cnt
-                cov[:, i, j] = v
-                cov[:, j, i] = v
-        ev, V = np.linalg.eigh(cov)
-        tr = np.maximum(ev.sum(axis=1), 1e-30)
-        qual = np.where((cnt >= min_points) & (ev[:, 1] > 0.05 * tr), ev[:, 0] / tr, np.inf)
-        n = V[:, :, 0][inv]
-        n *= np.where(np.einsum("ij,ij->i", n, N) < 0, -1.0, 1.0)[:, None]
-        better = qual[inv] < best_q
-        best_n[better] = n[better]
-        best_q[better] = qual[inv][better]
-    return best_n, best_q
-
-
 def band_information(stats: _Stats, active: np.ndarray) -> np.ndarray:
     """(4,) normalised information per band: the mean eigenvalue (each clipped to 1) of band l's
     block of the pooled within-cluster transfer scatter, after the lower bands are eliminated
@@ -226,11 +181,6 @@ class LightEstimator:
             min_fraction=self.cfg.cluster_min_fraction,
             min_count=self.cfg.min_samples,
         )
-        self.segments = None
-        if K > 1 and self.cfg.segment_voxel > 0:
-            self.segments = SpatialSegments(self.cfg.segment_voxel, self.cfg.max_segments)
-            K = self.cfg.max_segments
-        self.K = K
         self.hist = _Stats(K)
         self.albedo = np.full((K, 3), self.cfg.mean_albedo)
         self.albedo_init = np.full((K, 3), self.cfg.mean_albedo)
@@ -288,20 +238,13 @@ class LightEstimator:
         T = T[keep].astype(np.float64)
         N = N[keep].astype(np.float64)
         N /= np.linalg.norm(N, axis=1, keepdims=True)
-        if cfg.normal_cell > 0 and len(N):
-            # plane-fit normals; the transfer's cosine lobe moves with them (the sampler's
-            # visibility, i.e. T minus the unoccluded transfer of its normal, is kept)
-            N2, _ = plane_normals(P[keep].astype(np.float64), N, cfg.normal_cell)
-            T += shm.unoccluded_transfer(N2) - shm.unoccluded_transfer(N)
-            N = N2
         hint = None if hint is None else hint[keep].astype(np.float64)
 
         # camera gain -----------------------------------------------------------------
-        Pk = P[keep].astype(np.float64)
-        g, gain_source, gain_jump = self._gain(c, T, Pk, hint, exposure)
+        g, gain_source, gain_jump = self._gain(c, T, hint, exposure)
         c = c / g
         key = c if hint is None else np.where(np.all(hint > 0, axis=1, keepdims=True), hint, c)
-        labels = self._labels(key, Pk, update=True)
+        labels = self.clusters.assign(key, update=True) if len(c) else np.zeros(0, np.int64)
         ok = labels >= 0
         diag["unclustered"] = int((~ok).sum())
         c, T, N, labels = c[ok], T[ok], N[ok], labels[ok]
@@ -393,16 +336,7 @@ class LightEstimator:
         """(m, 3) predicted gain-corrected colour a_k ⊙ (T · l)."""
         return self.albedo[labels] * (T @ self.l)
 
-    def _labels(self, key, P, update):
-        """Albedo cluster of each sample: chromaticity cluster, split into spatial segments."""
-        if len(key) == 0:
-            return np.zeros(0, np.int64)
-        lab = self.clusters.assign(key, update=update)
-        if self.segments is not None:
-            lab = self.segments.assign(P, lab, update=update)
-        return lab
-
-    def _gain(self, c, T, P, hint, exposure):
+    def _gain(self, c, T, hint, exposure):
         cfg = self.cfg
         prev = self.gain
         if cfg.gain_mode == "fixed":
@@ -415,7 +349,7 @@ class LightEstimator:
             return prev, "held", False
         if not self.has_model or self.frames_since_reset < cfg.gain_warmup or len(c) == 0:
             return prev, "held", False
-        labels = self._labels(c if hint is None else hint, P, update=False)
+        labels = self.clusters.assign(c if hint is None else hint, update=False)
         ok = labels >= 0
         ok[ok] = self.hist.n[labels[ok]] > 0
         if ok.sum() < cfg.min_samples:
@@ -448,7 +382,7 @@ class LightEstimator:
             return
         present = np.unique(labels)
         new = present[self.seen[present] == 0]
-        cnt = np.bincount(labels, minlength=self.K).astype(np.float64)
+        cnt = np.bincount(labels, minlength=self.cfg.albedo_clusters).astype(np.float64)
         self.seen += cnt
         if len(new) == 0:
             return
@@ -488,7 +422,7 @@ class LightEstimator:
         """IRLS over this frame on top of the decayed history, then commit. Returns (residual,
         condition number, band info, bands)."""
         cfg = self.cfg
-        K = self.K
+        K = cfg.albedo_clusters
         lam = cfg.forgetting
         w = np.ones(len(c))
         lum_obs = c @ _LUM
@@ -500,14 +434,14 @@ class LightEstimator:
             if it > 0 or self.has_model:
                 pred = self._predict(T, labels) @ _LUM
                 r = np.abs(lum_obs - pred) / np.maximum(np.abs(pred), floor)
-                w = _robust_weights(r, cfg.huber_delta)
+                w = np.where(r > cfg.huber_delta, cfg.huber_delta / np.maximum(r, 1e-300), 1.0)
             fs = frame_stats(c, T, N, labels, w, K)
             tot = self.hist.scaled_add(lam, fs)
             active = (tot.n > 0) & (self.seen > 0)
             info = band_information(tot, active)
             bands = 1
             for b in range(1, cfg.bands):
-                if info[b] >= (cfg.band_min_info if b == 1 else cfg.band_min_info_high):
+                if info[b] >= cfg.band_min_info:
                     bands = b + 1
                 else:
                     break
@@ -534,7 +468,7 @@ class LightEstimator:
         narrow = spread < cfg.min_spread
         trusted = self.trusted[ks]
         prior = np.where(trusted[:, None], self.albedo[ks], self.albedo_init[ks])
-        rho = np.where(narrow & trusted, TRUST_RHO, cfg.albedo_prior)
+        rho = np.where(narrow & trusted, 20.0, cfg.albedo_prior)
         ridge_w = np.asarray(cfg.ridge, dtype=np.float64)[shm.BAND_OF[:nb]]
         wts = np.maximum(self.seen[ks], 1.0)
         cond = float("nan")
@@ -579,7 +513,7 @@ class LightEstimator:
         self.albedo[ks] = a
         # keep the other (unseen / inactive) clusters on the same scale
         self.albedo_init[ks] = self.albedo_init[ks] * s_tot
-        inactive = np.setdiff1d(np.arange(self.K), ks)
+        inactive = np.setdiff1d(np.arange(cfg.albedo_clusters), ks)
         self.albedo[inactive] *= s_tot
         self.albedo_init[inactive] *= s_tot
         self.trusted[ks] |= (~narrow) & (st.n[ks] >= cfg.min_samples)
@@ -609,7 +543,7 @@ class LightEstimator:
             fallback = True
             reason = "non-finite solution"
         bands = int(bands or 1)
-        K = self.clusters.n if self.segments is None else self.segments.n
+        K = self.clusters.n
         diag.update(
             samples_used=int(samples_used),
             bands=bands,
@@ -655,16 +589,6 @@ class LightEstimator:
             return sh
         sh[0] = 1.0 / _Y0
         return sh
-
-
-#: prior weight that keeps a narrow (single-normal) cluster's trusted albedo.
-TRUST_RHO = 20.0
-
-
-def _robust_weights(r, delta):
-    """Huber IRLS weights of relative residuals r (Cauchy and Tukey measured worse on the
-    synthetic sequences: 0.13-0.97 vs 0.41-0.99 dot product)."""
-    return np.where(r > delta, delta / np.maximum(r, 1e-300), 1.0)
 
 
 def _joint_linear(A, b, S, ridge_w, prior, rho, wts, mean_albedo):
