@@ -383,6 +383,7 @@ def _missing_modules():
 
 
 @pytest.mark.skipif(bool(_missing_modules()), reason=f"modules not built yet: {_missing_modules()}")
+@pytest.mark.timeout(420)
 def test_eval_quick_real(tmp_path):
     """--quick end to end: files and sane numbers (RM's own MSAD is 0, every ART preset traces
     fewer rays than RM). No timing is asserted."""
