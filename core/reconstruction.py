@@ -817,7 +817,7 @@ def track_recording(
         ts.append(f.timestamp)
         poses.append(r.world_from_camera)
         states.append(r.state)
-        reasons.append(r.info.get("reason"))
+        reasons.append(r.info.get("reason") or r.info.get("first_try"))
         ok.append(r.state != "lost")
         for k in ("track", "integrate", "raycast", "mesh"):
             ms[k].append(r.ms.get(k, 0.0))
