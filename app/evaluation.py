@@ -23,6 +23,7 @@ of one method on one sequence, used by benchmarks/bench_sweep.py).
 from __future__ import annotations
 
 import dataclasses
+import faulthandler
 import hashlib
 import json
 import math
@@ -56,6 +57,10 @@ EVAL_SCENE = "eval-box-v1"
 #: per run (the frame-level mean is stable long before 100 frames on smooth sequences).
 FLIP_FRAMES = 5
 SEED = 0
+#: `probeless eval`: a frame running longer than this is stuck (a 640x480 RM frame takes ~2-5 s
+#: here); the process exits with a traceback and a rerun resumes from the cache, s.
+WATCHDOG_S = 600.0
+_WATCH = sys.stderr
 
 #: the paper's Figure 5 (GeForce 780, 640x480): radiance transfer + light estimation, ms.
 PAPER_MS = {"RM": 203.5, "REG4": 88.9, "REG8": 83.4, "ART1": 117.1, "ART4": 85.3, "ART8": 79.8}
@@ -169,6 +174,7 @@ class Runner:
         source_factory: Callable | None = None,
         pipeline_factory: Callable | None = None,
         progress=None,
+        watchdog_s: float | None = None,
     ):
         self.out_dir = Path(out_dir)
         self.cache_dir = self.out_dir / "cache"
@@ -177,6 +183,9 @@ class Runner:
         self.source_factory = source_factory or default_source_factory
         self.pipeline_factory = pipeline_factory or default_pipeline_factory
         self.progress = progress  # a tqdm bar (or None)
+        #: exit the process (traceback on stderr) when one frame takes longer, s; None = off.
+        #: Finished runs are cached, so a rerun resumes. For the CLI, not for library use.
+        self.watchdog_s = watchdog_s
         self._ctx = None
         self._uses_gl = pipeline_factory is None
 
@@ -285,7 +294,11 @@ class Runner:
         for i, frame in enumerate(src):
             if i >= n:
                 break
+            if self.watchdog_s:  # a frame stuck in native code cannot be interrupted: exit
+                faulthandler.dump_traceback_later(self.watchdog_s, exit=True, file=_WATCH)
             res = auto.step(pipe, frame) if auto is not None else pipe.step(frame)
+            if self.watchdog_s:
+                faulthandler.cancel_dump_traceback_later()
             if res.ar_image is None:
                 raise RuntimeError("the evaluation needs AR images: the pipeline must render")
             ar = np.asarray(res.ar_image, dtype=np.uint8)
@@ -541,6 +554,7 @@ def run_eval(
     source_factory: Callable | None = None,
     pipeline_factory: Callable | None = None,
     report: bool = True,
+    watchdog_s: float | None = None,
 ) -> dict:
     """Run the evaluation (see the module docstring) and write out_dir/{results.json, report.md,
     *.png}. `quick` replaces sequences/albedo/frames/size by `QUICK`. `front_json`: a sweep front
@@ -577,7 +591,9 @@ def run_eval(
             file=sys.stderr,
             dynamic_ncols=True,
         )
-    runner = Runner(out_dir, cfg, source_factory, pipeline_factory, progress=bar)
+    runner = Runner(
+        out_dir, cfg, source_factory, pipeline_factory, progress=bar, watchdog_s=watchdog_s
+    )
     t0 = time.perf_counter()
     order = ["RM"] + [m for m in spec.methods if m != "RM"]
     runs, refs = [], {}
@@ -620,13 +636,22 @@ def run_eval(
 def main_eval(args) -> int:
     """CLI entry: args.out, args.quick, args.json, args.frames, args.budget_ms, args.readme."""
     frames = args.frames if getattr(args, "frames", None) else 100
+    size = (640, 480)
+    if getattr(args, "size", None):  # optional "WxH" (the CLI may add --size)
+        size = tuple(int(v) for v in str(args.size).lower().split("x"))
+    albedo = DEFAULT_ALBEDOS
+    if getattr(args, "albedo", None):  # optional "uniform", "varied" or "both"
+        albedo = ALBEDOS if args.albedo == "both" else (args.albedo,)
     res = run_eval(
         args.out,
         quick=bool(getattr(args, "quick", False)),
         frames=frames,
+        size=size,
+        albedo=albedo,
         budget_ms=getattr(args, "budget_ms", None),
         json_out=bool(getattr(args, "json", False)),
         progress=True,
+        watchdog_s=WATCHDOG_S,
     )
     if getattr(args, "readme", False):
         from core.config import ROOT
