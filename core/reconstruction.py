@@ -236,7 +236,7 @@ class Reconstruction:
         #: numpy refinement steps after the free Newton step (module constant REFINE_STEPS).
         self.refine_steps = REFINE_STEPS
         #: vertex-map normals computed on the low-resolution raycast (True) or at full size.
-        self.lowres_normals = True
+        self.lowres_normals = False
         #: sub-voxel refinement of the raycast hits (False = Open3D's raw hits, for comparison).
         self.refine = True
         self.reset()
