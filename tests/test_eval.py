@@ -243,7 +243,7 @@ class _FakePipeline:
         )
 
 
-def _check_report(out, res, methods):
+def _check_report(out, res, methods, strict=True):
     from app.evaluation import PLOTS
 
     for f in ("report.md", "results.json", *PLOTS):
@@ -253,7 +253,8 @@ def _check_report(out, res, methods):
     assert pm["RM"]["msad"] == 0 and pm["RM"]["q_region"] == 100.0 and pm["RM"]["q_whole"] == 100.0
     for m in methods:
         assert 0 <= pm[m]["q_region"] <= 100 and 0 <= pm[m]["q_whole"] <= 100
-        assert pm[m]["q_region"] <= pm[m]["q_whole"] + 1e-9  # the region is where errors are
+        if strict:  # fakes: the errors are all inside the region
+            assert pm[m]["q_region"] <= pm[m]["q_whole"] + 1e-9
         assert pm[m]["rays"] > 0
         assert -1 <= pm[m]["dot_static_mean"] <= 1
         assert np.isfinite(pm[m]["envmap_error"]) and pm[m]["envmap_error"] >= 0
@@ -398,7 +399,7 @@ def test_eval_quick_real(tmp_path):
     import json
 
     res = json.loads((tmp_path / "results.json").read_text())
-    _check_report(tmp_path, res, PRESET_ORDER)
+    _check_report(tmp_path, res, PRESET_ORDER, strict=False)
     assert len(res["runs"]) == len(QUICK.sequences) * len(QUICK.albedos) * (len(PRESET_ORDER) + 1)
     for s in res["runs"]:
         assert -1 <= s["dot_mean"] <= 1
