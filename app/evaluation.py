@@ -87,12 +87,15 @@ class EvalSpec:
     seed: int = SEED
 
 
-#: `--quick`: three short, small sequences, one albedo, all six presets (+ auto).
+#: `--quick`: three short, small sequences, one albedo, all six presets (+ auto). 192x144, not
+#: 160x120: the reconstruction raycasts at half resolution with Open3D's range map 8x coarser,
+#: and 60 rows / 8 is not whole (observed: VoxelBlockGrid.ray_cast intermittently spinning forever
+#: at 160x120; 72 / 8 = 9 rows is whole).
 QUICK = EvalSpec(
     sequences=("static", "cam-move", "light-switch"),
     albedos=("uniform",),
     frames=8,
-    size=(160, 120),
+    size=(192, 144),
     flip_frames=2,
 )
 
