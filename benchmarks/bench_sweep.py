@@ -229,13 +229,17 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=20)
     ap.add_argument("--size", default="320x240")
     ap.add_argument("--budget-ms", type=float, default=None)
-    ap.add_argument("--quick", action="store_true", help="a few points, 6 frames at 160x120")
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help="a few points, 6 frames at 192x144 (160x120 hangs Open3D raycast, see app.evaluation.QUICK)",
+    )
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     w, h = (int(v) for v in a.size.lower().split("x"))
     grid, frames = (QUICK, 6) if a.quick else (FULL, a.frames)
     if a.quick:
-        w, h = 160, 120
+        w, h = 192, 144
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     res = run_sweep(out, a.sequence, a.albedo, frames, (w, h), grid, a.budget_ms)
