@@ -150,6 +150,10 @@ class LightConfig:
     ridge: tuple[float, float, float, float] = (1e-4, 1e-3, 1e-2, 1e-1)
     #: Huber threshold, relative residual.
     huber_delta: float = 0.1
+    #: Huber threshold for samples darker than predicted (asymmetric Huber; = huber_delta is the
+    #: symmetric one. Measured on ART4 synthetic replays: 1.0 gives one-albedo 0.99 but several
+    #: albedos 0.87-0.88, so it is not the default).
+    huber_delta_dark: float = 0.1
     #: IRLS iterations.
     irls_iterations: int = 3
     #: exponential forgetting factor per frame (1 = never forget).
@@ -167,7 +171,7 @@ class LightConfig:
     #: albedo clusters: chromaticity radius of a cluster centre, (r, g) chromaticity units.
     cluster_radius: float = 0.05
     #: a new albedo cluster needs at least this fraction of a frame's samples.
-    cluster_min_fraction: float = 0.03
+    cluster_min_fraction: float = 0.01
     #: albedo prior weight, relative to the cluster's own data term (0 = free albedo).
     albedo_prior: float = 0.05
     #: alternating least-squares iterations (light <-> albedo) per IRLS pass.
@@ -197,6 +201,7 @@ class LightConfig:
         _require(self.mean_albedo > 0, src, "mean_albedo", "must be > 0")
         _require(len(self.ridge) == 4 and all(r >= 0 for r in self.ridge), src, "ridge", "4 values >= 0")
         _require(self.huber_delta > 0, src, "huber_delta", "must be > 0")
+        _require(self.huber_delta_dark > 0, src, "huber_delta_dark", "must be > 0")
         _require(self.irls_iterations >= 0, src, "irls_iterations", "must be >= 0")
         _require(0 < self.forgetting <= 1, src, "forgetting", "must be in (0, 1]")
         _require(0 < self.saturation <= 1, src, "saturation", "must be in (0, 1]")

@@ -433,8 +433,8 @@ class LightEstimator:
         for it in range(cfg.irls_iterations + 1):
             if it > 0 or self.has_model:
                 pred = self._predict(T, labels) @ _LUM
-                r = np.abs(lum_obs - pred) / np.maximum(np.abs(pred), floor)
-                w = np.where(r > cfg.huber_delta, cfg.huber_delta / np.maximum(r, 1e-300), 1.0)
+                rs = (lum_obs - pred) / np.maximum(np.abs(pred), floor)
+                w = _robust_weights(rs, cfg.huber_delta, cfg.huber_delta_dark)
             fs = frame_stats(c, T, N, labels, w, K)
             tot = self.hist.scaled_add(lam, fs)
             active = (tot.n > 0) & (self.seen > 0)
@@ -589,6 +589,16 @@ class LightEstimator:
             return sh
         sh[0] = 1.0 / _Y0
         return sh
+
+
+def _robust_weights(r, delta, delta_dark):
+    """Asymmetric Huber IRLS weights of signed relative residuals r = (obs - pred) / pred:
+    threshold `delta` above the prediction, `delta_dark` below it. Samples much darker than their
+    cluster's prediction are more likely shadowed by geometry the short visibility rays cannot see
+    (walls, a table) than brighter ones are lit by something unmodelled."""
+    d = np.where(r < 0, delta_dark, delta)
+    a = np.abs(r)
+    return np.where(a > d, d / np.maximum(a, 1e-300), 1.0)
 
 
 def _joint_linear(A, b, S, ridge_w, prior, rho, wts, mean_albedo):

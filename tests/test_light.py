@@ -254,3 +254,16 @@ def test_albedo_clusters_shading_invariant(rng):
     other = np.array([0.2, 0.3, 0.5]) * shade
     lab2 = ac.assign(np.concatenate([base * shade, other]))
     assert ac.n == 2 and np.all(lab2[:5000] == 0) and np.all(lab2[5000:] == 1)
+
+
+def test_asymmetric_huber_weights():
+    """_robust_weights: 1 inside each side's threshold, delta/|r| outside; the dark side (r < 0)
+    uses its own threshold; equal thresholds are the symmetric Huber."""
+    from core.light import _robust_weights
+
+    r = np.array([-0.5, -0.15, -0.05, 0.0, 0.05, 0.15, 0.5])
+    w = _robust_weights(r, 0.1, 0.2)
+    np.testing.assert_allclose(w, [0.4, 1.0, 1.0, 1.0, 1.0, 0.1 / 0.15, 0.2], rtol=1e-12)
+    ws = _robust_weights(r, 0.1, 0.1)
+    np.testing.assert_allclose(ws, _robust_weights(-r, 0.1, 0.1), rtol=1e-12)
+    assert np.all((w > 0) & (w <= 1))
