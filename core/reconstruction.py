@@ -100,6 +100,21 @@ _METHODS = {
 }
 
 
+def range_map_factor(width: int, height: int) -> int:
+    """Down factor of Open3D's raycast range map that divides both image sides.
+
+    Open3D 0.20's CPU ray_cast reads the range map at (x // f, y // f) but sizes it
+    (w // f, h // f): with a side not divisible by f the last rows/columns read past the map,
+    garbage (t, t_max) pairs follow and a ray can march forever (t + voxel == t in float32).
+    Measured here: an 80x60 raycast with f = 8 hung on about 1 frame in 25-40 (as in
+    isl-org/Open3D#6821); with f = 4 it never did. So take the largest of 8, 4, 2, 1 that
+    divides both."""
+    for f in (8, 4, 2, 1):
+        if width % f == 0 and height % f == 0:
+            return f
+    return 1
+
+
 class ReconstructionError(RuntimeError):
     """A configuration the reconstruction cannot run with (e.g. CUDA asked for, not there)."""
 
@@ -500,7 +515,7 @@ class Reconstruction:
             self.cfg.depth_max,
             RAYCAST_WEIGHT_THRESHOLD,
             self.cfg.trunc_voxels,
-            8,
+            range_map_factor(w, h),
         )
         depth = out["depth"].cpu().numpy()[..., 0].astype(np.float32)
         n = out["normal"].cpu().numpy().astype(np.float32)  # camera frame (Open3D rotates w2c)
