@@ -13,13 +13,20 @@ from __future__ import annotations
 import numpy as np
 
 
-def _pick(fwd: np.ndarray, bwd: np.ndarray) -> np.ndarray:
-    """Per pixel the difference vector (forward or backward) with the smaller length; NaN when
-    both are NaN."""
-    nf = np.linalg.norm(fwd, axis=-1)
-    nb = np.linalg.norm(bwd, axis=-1)
-    use_b = np.isnan(nf) | (~np.isnan(nb) & (nb < nf))
-    return np.where(use_b[..., None], bwd, fwd)
+def _sq(v: np.ndarray) -> np.ndarray:
+    """(..., 3) -> (...,) squared length (NaN stays NaN)."""
+    return v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1] + v[..., 2] * v[..., 2]
+
+
+def _pick(fwd: np.ndarray, bwd: np.ndarray, lim2: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per pixel the difference vector (forward or backward) with the smaller length, and
+    whether it is shorter than sqrt(lim2) (NaN compares False: both missing -> not ok)."""
+    nf, nb = _sq(fwd), _sq(bwd)
+    with np.errstate(invalid="ignore"):
+        use_b = np.isnan(nf) | (nb < nf)
+        d = np.where(use_b[..., None], bwd, fwd)
+        ok = np.where(use_b, nb, nf) < lim2
+    return d, ok
 
 
 def normals_from_points(points: np.ndarray, valid: np.ndarray, camera_centre: np.ndarray,
@@ -32,26 +39,26 @@ def normals_from_points(points: np.ndarray, valid: np.ndarray, camera_centre: np
     Returns (normals (H, W, 3) float32, 0 where undefined; ok (H, W) bool).
     """
     h, w = valid.shape
-    P = np.where(valid[..., None], points, np.nan).astype(np.float32)
     s = step
     pad = np.full((h + 2 * s, w + 2 * s, 3), np.nan, np.float32)
-    pad[s : s + h, s : s + w] = P
+    pad[s : s + h, s : s + w] = np.where(valid[..., None], points, np.float32(np.nan))
     c = pad[s : s + h, s : s + w]
-    dxf = pad[s : s + h, 2 * s : 2 * s + w] - c
-    dxb = c - pad[s : s + h, 0:w]
-    dyf = pad[2 * s : 2 * s + h, s : s + w] - c
-    dyb = c - pad[0:h, s : s + w]
-    dx = _pick(dxf, dxb)
-    dy = _pick(dyf, dyb)
-    lim = max_jump * s
+    lim2 = (max_jump * s) ** 2
+    dx, okx = _pick(pad[s : s + h, 2 * s : 2 * s + w] - c, c - pad[s : s + h, 0:w], lim2)
+    dy, oky = _pick(pad[2 * s : 2 * s + h, s : s + w] - c, c - pad[0:h, s : s + w], lim2)
+    n = np.empty((h, w, 3), np.float32)  # every element written below
+    n[..., 0] = dy[..., 1] * dx[..., 2] - dy[..., 2] * dx[..., 1]
+    n[..., 1] = dy[..., 2] * dx[..., 0] - dy[..., 0] * dx[..., 2]
+    n[..., 2] = dy[..., 0] * dx[..., 1] - dy[..., 1] * dx[..., 0]
+    nn2 = _sq(n)
     with np.errstate(invalid="ignore"):
-        ok = (np.linalg.norm(dx, axis=-1) < lim) & (np.linalg.norm(dy, axis=-1) < lim)
-    n = np.cross(dy, dx)
-    nn = np.linalg.norm(n, axis=-1)
+        ok = okx & oky & valid & (nn2 > 1e-24)
+    inv = np.zeros((h, w), np.float32)
+    inv[ok] = 1.0 / np.sqrt(nn2[ok])
+    cc = np.asarray(camera_centre, np.float32)
+    view = (c[..., 0] - cc[0]) * n[..., 0] + (c[..., 1] - cc[1]) * n[..., 1] + (c[..., 2] - cc[2]) * n[..., 2]
     with np.errstate(invalid="ignore"):
-        ok &= valid & np.isfinite(nn) & (nn > 1e-12)
-    n = np.where(ok[..., None], n / np.where(ok, nn, 1.0)[..., None], 0.0)
-    view = np.where(ok[..., None], c - np.asarray(camera_centre, np.float32), 0.0)
-    flip = np.einsum("hwc,hwc->hw", n, view) > 0
-    n[flip] *= -1
-    return n.astype(np.float32), ok
+        inv[view > 0] *= -1.0  # face the camera
+    n *= inv[..., None]
+    n[~ok] = 0.0  # NaN differences of invalid pixels
+    return n, ok
