@@ -57,13 +57,17 @@ class ThreadGrabber:
 
 
 def _child(make_source, kwargs, conn, stop):
+    """Read in a thread, send the newest: while a send blocks (the consumer is busy) the reader
+    keeps replacing the pending frame, so stale frames are dropped here, not queued in the pipe."""
     src = make_source()
+    grab = ThreadGrabber(src.frames(**kwargs))
     try:
-        for f in src.frames(**kwargs):
+        for f in grab:
             if stop.is_set():
                 break
             conn.send(f)
     finally:
+        conn.send(("dropped", grab.dropped))
         conn.send(None)
         src.close()
 
@@ -86,12 +90,18 @@ class ProcessGrabber:
             f = self._recv.recv()  # block for at least one
             if f is None:
                 return
+            if isinstance(f, tuple):  # ("dropped", n) from the child's reader
+                self.dropped += f[1]
+                continue
             self.read += 1
             while self._recv.poll():  # drain: keep only the newest
                 g = self._recv.recv()
                 if g is None:
                     yield f
                     return
+                if isinstance(g, tuple):
+                    self.dropped += g[1]
+                    continue
                 self.read += 1
                 self.dropped += 1
                 f = g

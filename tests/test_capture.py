@@ -49,3 +49,12 @@ def test_process_grabber_reads_a_recording():
     g.close()
     assert got == sorted(got) and got[-1] == 11
     assert len(got) + g.dropped == 12
+
+
+def test_process_grabber_drops_when_the_consumer_is_slow():
+    make = functools.partial(open_recording, ROOT / "recordings" / "sample")
+    g = ProcessGrabber(make, start=0, count=24, realtime=True)  # 30 fps from the timestamps
+    got = [f.index for f in _slow_consumer(g, 0.2)]  # a 5 fps pipeline
+    g.close()
+    assert got == sorted(got) and got[-1] == 23
+    assert g.dropped >= 10
