@@ -141,6 +141,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, default=None, metavar="N")
     p.add_argument("--budget-ms", type=float, default=None, metavar="B",
                    help="frame-time budget for the auto preset")
+    p.add_argument("--size", default=None, metavar="WxH", help="sequence size (default 640x480)")
+    p.add_argument("--albedo", choices=("uniform", "varied", "both"), default=None,
+                   help="albedo variants (default uniform, the paper's protocol)")
     p.add_argument("--readme", action="store_true", help="write the tables into README.md")
     return ap
 
