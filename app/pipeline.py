@@ -156,6 +156,10 @@ class Pipeline:
         keep = ~vbuf.mask[y, x]
         x, y = x[keep], y[keep]
         idx = np.flatnonzero(real)[keep]
+        cap = self.cfg.light.max_samples
+        if cap and len(idx) > cap:  # an even stride keeps the spatial spread of the samples
+            sel = np.linspace(0, len(idx) - 1, cap).astype(np.int64)
+            idx, x, y = idx[sel], x[sel], y[sel]
         colour = _SRGB_LUT[frame.color[y, x]]
         hint = tr.maps.colors[y, x] if getattr(tr.maps, "colors", None) is not None else None
         return self.estimator.update(

@@ -168,6 +168,9 @@ class LightConfig:
     albedo_clusters: int = 8
     #: minimum samples before an estimate is trusted (else neutral fallback, flagged).
     min_samples: int = 64
+    #: at most this many real samples per frame go to the estimator (an even stride over the
+    #: sample list; 0 = all): 48 unknowns need thousands, not the 20k+ of a 640x480 ART4 frame.
+    max_samples: int = 6000
     #: albedo clusters: chromaticity radius of a cluster centre, (r, g) chromaticity units.
     cluster_radius: float = 0.05
     #: a new albedo cluster needs at least this fraction of a frame's samples.
@@ -209,6 +212,7 @@ class LightConfig:
         _require(0 <= self.min_view_cosine < 1, src, "min_view_cosine", "must be in [0, 1)")
         _require(self.albedo_clusters >= 1, src, "albedo_clusters", "must be >= 1")
         _require(self.min_samples >= 1, src, "min_samples", "must be >= 1")
+        _require(self.max_samples >= 0, src, "max_samples", "must be >= 0 (0 = all)")
         _require(self.cluster_radius > 0, src, "cluster_radius", "must be > 0")
         _require(0 <= self.cluster_min_fraction <= 1, src, "cluster_min_fraction", "must be in [0, 1]")
         _require(self.albedo_prior >= 0, src, "albedo_prior", "must be >= 0")
