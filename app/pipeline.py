@@ -48,6 +48,18 @@ class FrameResult:
     ms: dict = field(default_factory=dict)
 
 
+def light_sample_indices(transfer, virtual_mask: np.ndarray, cap: int) -> np.ndarray:
+    """Indices into the transfer result of the samples the light estimator sees: real surface
+    points not covered by virtual content, at most `cap` (0 = all) by an even stride (which keeps
+    their spatial spread). virtual_mask : (H, W) bool. Returns (K,) int64."""
+    real = np.flatnonzero(~transfer.is_virtual)
+    px = transfer.pixels[real]
+    idx = real[~virtual_mask[px[:, 1], px[:, 0]]]
+    if cap and len(idx) > cap:
+        idx = idx[np.linspace(0, len(idx) - 1, cap).astype(np.int64)]
+    return idx
+
+
 class _Timer:
     def __init__(self):
         self.ms: dict[str, float] = {}
@@ -150,16 +162,8 @@ class Pipeline:
         return VirtualBuffers(d, n, m, mid)
 
     def _estimate(self, frame, tr, transfer, vbuf):
-        real = ~transfer.is_virtual
-        px = transfer.pixels[real]
-        x, y = px[:, 0], px[:, 1]
-        keep = ~vbuf.mask[y, x]
-        x, y = x[keep], y[keep]
-        idx = np.flatnonzero(real)[keep]
-        cap = self.cfg.light.max_samples
-        if cap and len(idx) > cap:  # an even stride keeps the spatial spread of the samples
-            sel = np.linspace(0, len(idx) - 1, cap).astype(np.int64)
-            idx, x, y = idx[sel], x[sel], y[sel]
+        idx = light_sample_indices(transfer, vbuf.mask, self.cfg.light.max_samples)
+        x, y = transfer.pixels[idx, 0], transfer.pixels[idx, 1]
         colour = _SRGB_LUT[frame.color[y, x]]
         hint = tr.maps.colors[y, x] if getattr(tr.maps, "colors", None) is not None else None
         return self.estimator.update(

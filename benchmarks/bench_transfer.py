@@ -23,8 +23,11 @@ import open3d as o3d
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from app.pipeline import light_sample_indices  # noqa: E402
+from core import sh  # noqa: E402
 from core.caches import _look_at  # noqa: E402
-from core.config import PRESET_ORDER, VisibilityConfig, get_method  # noqa: E402
+from core.config import PRESET_ORDER, VisibilityConfig, get_method, load_config  # noqa: E402
+from core.light import LightEstimator  # noqa: E402
 from core.directions import fibonacci_sphere  # noqa: E402
 from core.frames import Intrinsics  # noqa: E402
 from core.scene import VirtualMesh, box  # noqa: E402
@@ -73,13 +76,29 @@ def frames(n, intr, mesh, vms):
     return out
 
 
+#: the light the synthetic observations are made from (a key light from above-left + ambient).
+TRUE_LIGHT = sh.directional_light(np.array([-0.4, -0.8, -0.45]), (2.0, 1.8, 1.5))
+TRUE_LIGHT[0] += (0.6, 0.6, 0.7)
+
+
 def run_preset(method, vis, intr, mesh, vms, seq, warm):
+    """RT sampler and, on its real samples, the light estimator (the pipeline's sample choice;
+    observations = 0.5 x T_real . TRUE_LIGHT): the paper's rt + light figure in one run."""
     smp = RadianceTransferSampler(method, vis, VOXEL)
+    cfg = load_config()
+    est = LightEstimator(cfg.light)
     rows = []
     for i, (T, maps, vb) in enumerate(seq):
         res = smp.process(i, intr, T, maps, vb, mesh, vms, real_mesh_version=0)
+        t0 = time.perf_counter()
+        idx = light_sample_indices(res, vb.mask, cfg.light.max_samples)
+        obs = np.clip(0.5 * (res.T_real[idx] @ TRUE_LIGHT.astype(np.float32)), 0, 1).astype(np.float32)
+        L = est.update(i, obs, res.T_real[idx], res.points[idx], res.normals[idx], T[:3, 3])
+        light_ms = (time.perf_counter() - t0) * 1e3
         if i >= warm:
-            rows.append((res.ms, res.rays_traced, len(res.pixels), len(res.dense_pixels), res.stats.get("world_flagged", 0)))
+            dot = float(np.dot(L.dominant_direction, sh.dominant_direction(TRUE_LIGHT)))
+            rows.append((res.ms, res.rays_traced, len(res.pixels), len(res.dense_pixels),
+                         res.stats.get("world_flagged", 0), light_ms, dot))
     return smp, res, rows
 
 
@@ -108,7 +127,11 @@ def main(argv=None) -> int:
         med = float(np.median(tot))
         share = {k: float(np.median([r[0][k] / r[0]["total"] for r in rows])) for k in ("trace", "fusion", "projection", "selection")}
         rays = int(np.median([r[1] for r in rows]))
+        light = float(np.median([r[5] for r in rows]))
+        both = float(np.median([r[0]["total"] + r[5] for r in rows]))
         rec = {
+            "light_ms_median": light, "rt_light_ms_median": both,
+            "light_dot_median": float(np.median([r[6] for r in rows])),
             "rt_ms_median": med, "rays_traced": rays, "samples": int(np.median([r[2] for r in rows])),
             "dense": int(np.median([r[3] for r in rows])), "world_flagged": int(np.median([r[4] for r in rows])),
             "share": share, "ms_median": {k: float(np.median([r[0][k] for r in rows])) for k in rows[0][0]},
@@ -116,9 +139,10 @@ def main(argv=None) -> int:
         out["presets"][name] = rec
         print(f"{name:7s} {med:8.1f} {rays:9d} {rec['samples']:8d} {rec['dense']:6d} {rec['world_flagged']:8d} "
               f"{100*share['trace']:6.0f}% {100*share['fusion']:7.0f}% {100*share['projection']:5.0f}% {100*share['selection']:7.0f}%")
-    rm, art4 = out["presets"]["RM"]["rt_ms_median"], out["presets"]["ART4"]["rt_ms_median"]
+    rm, art4 = out["presets"]["RM"]["rt_light_ms_median"], out["presets"]["ART4"]["rt_light_ms_median"]
     out["RM_over_ART4"] = rm / art4
-    print(f"RM / ART4 = {rm / art4:.1f}x (target >= 10x); ART4 {art4:.1f} ms (target <= 60 ms incl. light)")
+    print("rt + light ms (median): " + ", ".join(f"{k} {v['rt_light_ms_median']:.1f} (light {v['light_ms_median']:.1f})" for k, v in out["presets"].items()))
+    print(f"RM / ART4 (rt + light) = {rm / art4:.1f}x (target >= 10x); ART4 {art4:.1f} ms (target <= 60 ms)")
 
     # tester modes: rays from the RM samples of frame 0 (all front directions)
     T, maps, vb = seq[0]
