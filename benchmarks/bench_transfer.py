@@ -27,9 +27,9 @@ from app.pipeline import light_sample_indices  # noqa: E402
 from core import sh  # noqa: E402
 from core.caches import _look_at  # noqa: E402
 from core.config import PRESET_ORDER, VisibilityConfig, get_method, load_config  # noqa: E402
-from core.light import LightEstimator  # noqa: E402
 from core.directions import fibonacci_sphere  # noqa: E402
 from core.frames import Intrinsics  # noqa: E402
+from core.light import LightEstimator  # noqa: E402
 from core.scene import VirtualMesh, box  # noqa: E402
 from core.transfer import RadianceTransferSampler, VirtualBuffers, brute_force_transfer  # noqa: E402
 from core.visibility import VisibilityTester, offset_origins, primary_raycast  # noqa: E402
