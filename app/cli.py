@@ -149,16 +149,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def load_cfg(args):
-    from core.config import ConfigError, get_method, load_config, parse_overrides
+    from core.config import get_method, load_config, parse_overrides
 
     ov = parse_overrides(getattr(args, "set", []) or [])
     if getattr(args, "method", None):
         get_method(args.method)  # raises ConfigError listing the known presets
         ov["method"] = args.method
-    try:
-        return load_config(getattr(args, "config", None), ov)
-    except ConfigError:
-        raise
+    return load_config(getattr(args, "config", None), ov)
 
 
 def open_source(args, path=None):

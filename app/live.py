@@ -236,33 +236,25 @@ class LiveApp:
 
     # ------------------------------------------------------------ loop
     def display_image(self, res) -> np.ndarray:
+        import cv2
+
         from app.playback import env_inset, hud
+        from app.render import outputs
 
         view = DEBUG_VIEWS[self.view]
         img = res.ar_image
         if view == "side-by-side":
-            import cv2
-
-            both = np.concatenate([res.camera_image, res.ar_image], 1)
-            img = cv2.resize(both, (res.ar_image.shape[1], res.ar_image.shape[0] // 2))
-            img = np.concatenate([img, np.zeros_like(img)], 0)
+            both = outputs.side_by_side(res.camera_image, res.ar_image)
+            h, w = res.ar_image.shape[:2]
+            img = np.zeros_like(res.ar_image)
+            img[: h // 2] = cv2.resize(both, (w, h // 2))
         elif view == "samples":
-            img = res.camera_image.copy() // 2
-            px = res.transfer.pixels
-            img[px[:, 1], px[:, 0]] = np.where(res.transfer.is_virtual[:, None], [255, 80, 80], [80, 255, 80])
+            img = outputs.sample_pattern_view(res.camera_image, res.transfer)
         elif view == "shading":
-            from core import sh as shm
-
-            T = res.transfer.T_full
-            s = T @ np.asarray(res.light.sh, np.float32)[:, :]
-            img = res.camera_image.copy() // 4
-            px = res.transfer.pixels
-            m = float(np.percentile(s, 99)) or 1.0
-            img[px[:, 1], px[:, 0]] = np.clip(s / m * 255, 0, 255).astype(np.uint8)
-            _ = shm
+            maps = self.pipe.renderer.shading_maps()
+            img = outputs.shading_view(maps["full"], maps["known"])
         elif view == "mask":
-            img = res.camera_image.copy()
-            img[res.virtual_mask] = [255, 0, 255]
+            img = outputs.mask_view(res.camera_image, res.virtual_mask, color=(255, 0, 255))
         fl = self.pipe.floor.normal if self.pipe.floor is not None else None
         return hud(img, res, f"{self.pipe.method.name} [{view}]", self.fps, env_inset(res.light, 128, fl))
 

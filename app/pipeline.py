@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from core.config import Config, MethodConfig, get_method
-from core.frames import Intrinsics, RGBDFrame, srgb_to_linear
+from core.frames import SRGB8_TO_LINEAR, Intrinsics, RGBDFrame
 from core.scene import VirtualScene, raycast_virtual_buffers
 from core.scene_config import (
     SceneSpec,
@@ -25,8 +25,7 @@ from core.scene_config import (
     free_floor_spot,
 )
 
-#: sRGB uint8 -> linear float32 lookup table (per-sample colour conversion without a full image).
-_SRGB_LUT = srgb_to_linear(np.arange(256, dtype=np.uint8))
+_SRGB_LUT = SRGB8_TO_LINEAR  # per-sample colour conversion without a full linear image
 
 STAGES = ("read", "track", "integrate", "raycast", "gbuffer", "rt", "light", "render", "total")
 

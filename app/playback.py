@@ -158,41 +158,35 @@ def env_inset(light, width=128, floor_normal=None) -> np.ndarray:
 
 
 class FrameSink:
-    """AR frames to PNG (every `png_every`-th and the last) and MP4 (OpenCV VideoWriter)."""
+    """AR frames to PNG (every `png_every`-th and the last) and MP4 (app.render.outputs)."""
 
     def __init__(self, out_dir, fps: float = 15.0, png_every: int = 10, side_by_side=False):
+        from app.render.outputs import VideoWriter
+
         self.out = Path(out_dir)
         (self.out / "frames").mkdir(parents=True, exist_ok=True)
-        self.fps, self.png_every, self.sbs = fps, png_every, side_by_side
-        self.video = None
+        self.png_every, self.sbs = png_every, side_by_side
+        self.video = VideoWriter(self.out / "ar.mp4", fps=fps)
         self.count = 0
         self.last = None
 
     def write(self, res, image):
-        import cv2
+        from app.render.outputs import side_by_side, write_png
 
-        frame = np.concatenate([res.camera_image, image], 1) if self.sbs else image
-        bgr = cv2.cvtColor(frame, cv2.COLOR_RGB2BGR)
-        if self.video is None:
-            h, w = bgr.shape[:2]
-            self.video = cv2.VideoWriter(str(self.out / "ar.mp4"), cv2.VideoWriter_fourcc(*"mp4v"),
-                                         self.fps, (w, h))
-            if not self.video.isOpened():
-                raise RuntimeError(f"OpenCV could not open an MP4 writer at {self.out / 'ar.mp4'}")
-        self.video.write(bgr)
+        frame = side_by_side(res.camera_image, image) if self.sbs else image
+        self.video.write(frame)
         if self.count % self.png_every == 0:
-            cv2.imwrite(str(self.out / "frames" / f"{res.index:06d}.png"), bgr)
-        self.last = (res.index, bgr)
+            write_png(self.out / "frames" / f"{res.index:06d}.png", frame)
+        self.last = (res.index, frame)
         self.count += 1
 
     def close(self):
-        import cv2
+        from app.render.outputs import write_png
 
         if self.last is not None:
-            cv2.imwrite(str(self.out / "frames" / f"{self.last[0]:06d}.png"), self.last[1])
-            cv2.imwrite(str(self.out / "last.png"), self.last[1])
-        if self.video is not None:
-            self.video.release()
+            write_png(self.out / "frames" / f"{self.last[0]:06d}.png", self.last[1])
+            write_png(self.out / "last.png", self.last[1])
+        self.video.close()
 
 
 def play(source, cfg: Config, scene=None, headless=True, out_dir=None, start=0, count=None,

@@ -58,7 +58,7 @@ import open3d as o3d
 import open3d.core as o3c
 
 from core.config import ReconstructionConfig
-from core.frames import FrameError, Intrinsics, RGBDFrame, srgb_to_linear
+from core.frames import SRGB8_TO_LINEAR, FrameError, Intrinsics, RGBDFrame
 from core.normals import normals_from_points
 from core.tsdf import OPEN3D_VOXEL_OFFSET, BlockLookup, TSDFView, trilinear_blocks
 
@@ -90,8 +90,7 @@ REFINE_STEPS = 0
 #: half-pixel shift of the principal point handed to Open3D's integrate (see module docstring).
 INTEGRATE_PIXEL_SHIFT = 0.5
 
-#: uint8 sRGB -> float32 linear, as core.frames.srgb_to_linear (a table: 1 ms instead of 6).
-_SRGB_LUT = srgb_to_linear(np.arange(256, dtype=np.uint8))
+_SRGB_LUT = SRGB8_TO_LINEAR
 
 _METHODS = {
     "point_to_plane": o3d.t.pipelines.odometry.Method.PointToPlane,
