@@ -90,6 +90,8 @@ class ReconstructionConfig:
     mesh_every: int = 10
     #: odometry method: "point_to_plane", "hybrid" or "intensity".
     odometry: str = "point_to_plane"
+    #: keyframes kept for global relocalisation (core.relocalise); 0 = off.
+    relocalise_keyframes: int = 200
 
     def validate(self, src: str) -> None:
         _require(self.voxel_size > 0, src, "voxel_size", "must be > 0 metres")
@@ -100,6 +102,7 @@ class ReconstructionConfig:
         _require(self.weight_cap >= 1, src, "weight_cap", "must be >= 1")
         _require(0 < self.tracking_scale <= 1, src, "tracking_scale", "must be in (0, 1]")
         _require(self.mesh_every >= 1, src, "mesh_every", "must be >= 1")
+        _require(self.relocalise_keyframes >= 0, src, "relocalise_keyframes", "must be >= 0")
         _require(
             self.odometry in ("point_to_plane", "hybrid", "intensity"),
             src,

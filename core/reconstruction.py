@@ -32,7 +32,11 @@ MAX_INLIER_RMSE or a step beyond MAX_STEP_TRANSLATION / MAX_STEP_ROTATION. A fai
 re-tracked from the last good pose with the hybrid (depth + colour) term and wide, coarse
 settings ("recovered" when that passes), else "lost": not integrated, the last good pose kept, and
 each following frame is tried the same way against the model seen from the last good pose
-(relocalisation when the camera comes back near it; there is no global place recognition).
+(relocalisation when the camera comes back near it). When that fails too, global relocalisation
+(core.relocalise): the keyframes (one every 15 cm / 15 degrees of good tracking, small blurry
+grey + depth images, PTAM style) most like the frame are tried, the model raycast from each and
+the frame tracked against it; the first that passes the checks gives the pose ("recovered",
+info["relocalised_from"] = the keyframe's frame).
 
 Raycast resolution: the model is raycast at `tracking_scale` (default 0.5: 320x240 for 640x480)
 and upsampled to the frame resolution (bilinear in depth along the full-resolution pixel rays
@@ -60,6 +64,7 @@ import open3d.core as o3c
 from core.config import ReconstructionConfig
 from core.frames import SRGB8_TO_LINEAR, FrameError, Intrinsics, RGBDFrame
 from core.normals import normals_from_points
+from core.relocalise import KeyframeDB
 from core.tsdf import OPEN3D_VOXEL_OFFSET, BlockLookup, TSDFView, trilinear_blocks
 
 # -- named thresholds (each with its reason) ------------------------------------------------------
@@ -87,6 +92,12 @@ _MIN_RAY_SLOPE = 0.05
 _MAX_REFINE_SHIFT = 4.0
 #: additional refinement steps with the numpy trilinear sampler after the free Newton step.
 REFINE_STEPS = 0
+#: keyframes tried per lost frame by global relocalisation (the most similar small images).
+RELOCALISE_CANDIDATES = 3
+#: largest correction odometry may make to a keyframe's pose when relocalising, m / rad (the
+#: camera is near a keyframe, not anywhere).
+RELOCALISE_MAX_TRANSLATION = 0.3
+RELOCALISE_MAX_ROTATION = math.radians(30.0)
 #: half-pixel shift of the principal point handed to Open3D's integrate (see module docstring).
 INTEGRATE_PIXEL_SHIFT = 0.5
 
@@ -280,6 +291,7 @@ class Reconstruction:
         self.mesh_version = 0
         self.last_mesh_ms = 0.0
         self.blocks_full = False
+        self.keyframes = KeyframeDB(c.relocalise_keyframes)
 
     # -- helpers ----------------------------------------------------------------------------------
     def _prep(self, frame: RGBDFrame) -> tuple[np.ndarray, np.ndarray]:
@@ -393,8 +405,45 @@ class Reconstruction:
             if T is not None:
                 return "recovered", self.pose @ T, info
         if T is None:
+            P = self._relocalise(src, depth_low, color_low, info)
+            if P is not None:
+                return "recovered", P, info
             return "lost", self.pose.copy(), info
         return ("recovered" if was_lost else "tracking"), self.pose @ T, info
+
+    def _relocalise(self, src, depth_low, color_low, info: dict) -> np.ndarray | None:
+        """Global relocalisation (core.relocalise): track the frame against the model raycast from
+        the keyframes whose small images resemble it most (those near the last good pose were
+        already tried); -> world_from_camera or None. Sets info["relocalised_from"] (the
+        keyframe's frame number) on success, info["relocalise"] on failure."""
+        if not len(self.keyframes):
+            return None
+        cands = self.keyframes.candidates(depth_low, color_low, RELOCALISE_CANDIDATES, exclude_near=self.pose)
+        if not cands:
+            info["relocalise"] = "no similar keyframe"
+            return None
+        saved = self._target, self._src_valid
+        tried = []
+        for score, kf in cands:
+            dl, _, cl, vl = self._raycast_low(kf.pose)
+            if not vl.any():
+                continue
+            self._target = (dl, np.where(vl[..., None], cl, 0).astype(np.float32))
+            self._src_valid = float(np.mean((depth_low > 0) & (dl > 0)))
+            T, inf = self._odometry(src, np.eye(4), coarse=True, method=_METHODS["hybrid"])
+            tried.append(kf.frame)
+            if T is not None and (
+                np.linalg.norm(T[:3, 3]) <= RELOCALISE_MAX_TRANSLATION
+                and _rotation_angle(T[:3, :3]) <= RELOCALISE_MAX_ROTATION
+            ):
+                info.update(inf)
+                info.pop("reason", None)
+                info["relocalised_from"] = kf.frame
+                info["dissimilarity"] = float(score)
+                return kf.pose @ T
+        self._target, self._src_valid = saved
+        info["relocalise"] = f"tried keyframes {tried}: none tracked"
+        return None
 
     # -- integration ------------------------------------------------------------------------------
     def _integrate(self, depth: np.ndarray, color: np.ndarray, world_from_camera: np.ndarray) -> dict:
@@ -672,9 +721,12 @@ class Reconstruction:
             info.update(self._integrate(depth, color, pose))
             ms["integrate"] = (time.perf_counter() - t1) * 1e3
             self.integrated += 1
-            if self.pose is not None and state != "initial":
+            if "relocalised_from" in info:
+                self._prev_pose = None  # no motion model across a relocalisation
+            elif self.pose is not None and state != "initial":
                 self._prev_pose = self.pose
             self.pose = pose
+            self.keyframes.maybe_add(pose, depth_low, color_low, self.frames)
             self.lost_frames = 0
         else:
             self.lost_frames += 1 if state == "lost" else 0
@@ -755,6 +807,7 @@ class Reconstruction:
             "integrated": self.integrated,
         }
         (p / "state.json").write_text(json.dumps(state, indent=1))
+        np.savez_compressed(p / "keyframes.npz", **self.keyframes.to_arrays())
 
     @staticmethod
     def load(path: str | Path, cfg: ReconstructionConfig) -> Reconstruction:
@@ -777,6 +830,9 @@ class Reconstruction:
         rec._prev_pose = None if state["prev_pose"] is None else np.array(state["prev_pose"], np.float64)
         rec.frames = int(state["frames"])
         rec.integrated = int(state["integrated"])
+        if (p / "keyframes.npz").is_file():  # absent in reconstructions saved before relocalisation
+            with np.load(p / "keyframes.npz") as a:
+                rec.keyframes.load_arrays(a)
         if rec.pose is not None and rec.integrated > 0:
             dl, nl, cl, vl = rec._raycast_low(rec.pose)
             rec._target = (dl, np.where(vl[..., None], cl, 0).astype(np.float32))
