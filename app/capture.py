@@ -2,7 +2,10 @@
 
 `ThreadGrabber` reads a frame source in a thread; `ProcessGrabber` in a child process (frames
 come back through a pipe). Both keep only the latest frame, so a slow pipeline never works on an
-old image and nothing queues up. Open3D and numpy release the GIL in their heavy calls, but much
+old image and nothing queues up. `ClockedFrames` is for recordings played at their recorded
+pace: no thread, the frame due now is read when the pipeline asks for one, so frames that would
+be dropped are never read or decoded (a thread decoding every 640x480 frame at 30 fps takes
+CPU from the pipeline on 2 cores). Open3D and numpy release the GIL in their heavy calls, but much
 of the per-frame work is Python: benchmarks/bench_live.py measures the two against each other.
 """
 
@@ -112,6 +115,52 @@ class ProcessGrabber:
         self._p.join(2)
         if self._p.is_alive():
             self._p.terminate()
+
+
+class ClockedFrames:
+    """Iterate a seekable FrameSource (len, [i], timestamps) at its recorded pace, newest frame
+    first: each step returns the latest frame whose recorded time has come (waiting for the next
+    one when the pipeline is faster than the recording); the frames skipped over are counted in
+    `dropped`, not read. `loop` starts over (and restarts the clock) at the end."""
+
+    def __init__(self, source, start: int = 0, count: int | None = None, loop: bool = False):
+        import numpy as np
+
+        n = len(source)
+        if start < 0 or start >= max(n, 1):
+            raise IndexError(f"start {start} out of range (recording has {n} frames)")
+        self._src = source
+        self._start = start
+        self._stop = n if count is None else min(n, start + max(count, 0))
+        ts = np.asarray(source.timestamps[start:self._stop], dtype=float)
+        self._sched = np.maximum.accumulate(ts) - (ts[0] if len(ts) else 0.0)
+        self.loop = loop
+        self.read = 0
+        self.dropped = 0
+
+    def __iter__(self):
+        import numpy as np
+
+        m = len(self._sched)
+        while m:
+            t0 = time.monotonic()
+            k = -1
+            while True:
+                el = time.monotonic() - t0
+                due = int(np.searchsorted(self._sched, el, side="right")) - 1  # latest due
+                nxt = max(due, k + 1)
+                if nxt >= m:
+                    break
+                wait = self._sched[nxt] - el
+                if wait > 0:
+                    time.sleep(wait)
+                self.dropped += nxt - k - 1
+                k = nxt
+                self.read += 1
+                yield self._src[self._start + k]
+            self.dropped += m - 1 - k
+            if not self.loop:
+                return
 
 
 def paced(frames, fps: float):

@@ -299,12 +299,19 @@ def run_window(cfg: Config, source, scene="shop", start=0, count=None, realtime=
     app = LiveApp(cfg, source, scene=scene or "shop", poses=poses)
     mss, states = [], []
     try:
-        frames = source.frames(start=start, count=count, loop=loop, realtime=realtime) \
-            if _has_len(source) else source.frames()
-        if realtime or not _has_len(source):
+        if realtime and _has_len(source):
+            from app.capture import ClockedFrames
+
+            # a recording at its recorded pace: the frame due now is read on demand, the ones
+            # skipped over are never decoded
+            frames = ClockedFrames(source, start=start, count=count, loop=loop)
+        elif _has_len(source):
+            frames = source.frames(start=start, count=count, loop=loop)
+        else:
             from app.capture import ThreadGrabber
 
-            frames = ThreadGrabber(frames)  # capture apart from processing; stale frames dropped
+            # a live sensor: capture apart from processing; stale frames dropped
+            frames = ThreadGrabber(source.frames())
         for rgbd in frames:
             app.frame(rgbd)
             mss.append(app.last.ms)

@@ -6,8 +6,10 @@ against capture in a process.
 
 Without --rec it uses the synthetic `cam-move` (varied albedo) sequence at --size. Modes:
 serial (read then process, as fast as possible: the pipeline's own FPS, with the per-stage
-median ms), thread and process (the source paced at its recorded 30 fps in a capture thread /
-child process; the newest frame wins): processed FPS and frames dropped.
+median ms), clocked (at the recorded 30 fps, the frame due now read on demand: what
+`probeless play --realtime` and the window do with a recording), thread and process (paced at
+30 fps in a capture thread / child process, every frame read and decoded, the newest wins: what
+a live sensor does): processed FPS and frames dropped.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from app.capture import ProcessGrabber, ThreadGrabber  # noqa: E402
+from app.capture import ClockedFrames, ProcessGrabber, ThreadGrabber  # noqa: E402
 from app.pipeline import Pipeline  # noqa: E402
 from core.config import load_config  # noqa: E402
 from core.recordings import open_recording  # noqa: E402
@@ -41,6 +43,9 @@ def run(mode: str, path: str, frames: int, method: str) -> dict:
     t0 = time.perf_counter()
     if mode == "serial":
         it = src.frames(start=1, count=n - 1)
+    elif mode == "clocked":
+        grab = ClockedFrames(src, start=1, count=n - 1)
+        it = grab
     elif mode == "thread":
         grab = ThreadGrabber(src.frames(start=1, count=n - 1, realtime=True))
         it = grab
@@ -67,7 +72,7 @@ def main(argv=None):
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--method", default="ART4")
     ap.add_argument("--size", default="640x480")
-    ap.add_argument("--modes", default="serial,thread,process")
+    ap.add_argument("--modes", default="serial,clocked,thread,process")
     ap.add_argument("--json")
     a = ap.parse_args(argv)
     path = a.rec

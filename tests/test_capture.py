@@ -5,7 +5,7 @@ import time
 
 import pytest
 
-from app.capture import ProcessGrabber, ThreadGrabber, paced
+from app.capture import ClockedFrames, ProcessGrabber, ThreadGrabber, paced
 from core.recordings import open_recording
 from tests.conftest import ROOT
 
@@ -58,3 +58,48 @@ def test_process_grabber_drops_when_the_consumer_is_slow():
     g.close()
     assert got == sorted(got) and got[-1] == 23
     assert g.dropped >= 10
+
+
+class _Seekable:
+    """A recording stand-in: frames are their indices, 100 fps timestamps, reads counted."""
+
+    def __init__(self, n, fps=100.0):
+        self.timestamps = [i / fps for i in range(n)]
+        self.reads = []
+
+    def __len__(self):
+        return len(self.timestamps)
+
+    def __getitem__(self, i):
+        self.reads.append(i)
+        return i
+
+
+def test_clocked_frames_read_only_what_is_used():
+    src = _Seekable(40)  # 0.4 s at 100 fps
+    g = ClockedFrames(src)
+    got = _slow_consumer(g, 0.05)  # a 20 fps pipeline
+    assert got == sorted(got) and len(set(got)) == len(got)
+    assert got[-1] == 39  # the last frame is not lost
+    assert src.reads == got  # nothing read that was dropped
+    assert len(got) + g.dropped == 40 and g.dropped > 20
+    # newest first: after a 50 ms pause the frame taken is ~5 frames on (loaded machine: >= 3)
+    assert min(b - a for a, b in zip(got[1:-1], got[2:-1])) >= 3
+
+
+def test_clocked_frames_keep_pace_and_everything_when_fast():
+    src = _Seekable(10, fps=20.0)
+    t = time.monotonic()
+    got = _slow_consumer(ClockedFrames(src, start=2, count=6), 0.0)
+    assert got == [2, 3, 4, 5, 6, 7]
+    assert time.monotonic() - t >= 5 / 20.0 - 0.01  # at the recorded pace, never early
+
+
+def test_clocked_frames_loop_and_range_errors():
+    src = _Seekable(5, fps=1000.0)
+    it = iter(ClockedFrames(src, loop=True))
+    got = [next(it) for _ in range(12)]
+    assert got[0] == 0 and got == sorted(got[:got.index(0, 1)]) + got[got.index(0, 1):]
+    assert got.count(0) >= 2  # started over
+    with pytest.raises(IndexError):
+        ClockedFrames(src, start=5)
