@@ -204,9 +204,18 @@ def _rotation_angle(R: np.ndarray) -> float:
 
 
 def rotate(v: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """(..., 3) vectors times the (3, 3) matrix R (v @ R.T) by three fused multiply-adds: numpy's
-    matmul with an inner size of 3 measured 69 ms for 640x480 here, this 9 ms."""
-    R = R.astype(v.dtype, copy=False)
+    """(..., 3) vectors times the (3, 3) matrix R (v @ R.T). float32 / float64 go through
+    OpenCV's `transform` (SIMD): 640x480 in 0.2 ms here, against 69 ms for numpy's matmul with
+    an inner size of 3 and 7-9 ms for `rotate_reference`'s three multiply-adds."""
+    if v.dtype not in (np.float32, np.float64) or v.size == 0 or v.ndim < 1 or v.shape[-1] != 3:
+        return rotate_reference(v, R)
+    out = cv2.transform(np.ascontiguousarray(v).reshape(-1, 1, 3), np.asarray(R, v.dtype))
+    return out.reshape(v.shape)
+
+
+def rotate_reference(v: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """The reference of `rotate`: three fused multiply-adds in numpy."""
+    R = np.asarray(R).astype(v.dtype if v.dtype.kind == "f" else np.float64, copy=False)
     return v[..., 0:1] * R[:, 0] + v[..., 1:2] * R[:, 1] + v[..., 2:3] * R[:, 2]
 
 

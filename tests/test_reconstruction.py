@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import cv2
 import numpy as np
 import pytest
 
@@ -422,3 +423,19 @@ def test_floor_of_the_reconstruction(room_seq):
     assert np.degrees(np.arccos(min(1.0, fl.normal @ n_true))) < 2.0
     p_floor = world_from_room[:3, :3] @ np.array([0.0, BoxRoom().floor_y(), 0.0]) + world_from_room[:3, 3]
     assert abs(fl.normal @ p_floor - fl.offset) < 0.01
+
+
+def test_rotate_fast_path_agrees_with_reference(rng):
+    from core.reconstruction import rotate, rotate_reference
+
+    R = cv2.Rodrigues(np.array([0.3, -1.2, 0.7]))[0]
+    for shape in ((480, 640, 3), (1000, 3), (3,), (2, 5, 7, 3)):
+        for dt in (np.float32, np.float64):
+            v = rng.normal(size=shape).astype(dt)
+            got = rotate(v, R)
+            assert got.shape == v.shape and got.dtype == dt
+            np.testing.assert_allclose(got, v @ R.T.astype(dt), rtol=1e-5, atol=1e-5)
+            np.testing.assert_allclose(got, rotate_reference(v, R), rtol=1e-5, atol=1e-5)
+    v = rng.normal(size=(100, 3)).astype(np.float32)[::2]  # not contiguous
+    np.testing.assert_allclose(rotate(v, R), v @ R.T.astype(np.float32), rtol=1e-5, atol=1e-5)
+    assert rotate(np.zeros((0, 3), np.float32), R).shape == (0, 3)
