@@ -419,8 +419,9 @@ def run_summary(run: dict) -> dict:
             sw = M.light_switches(true)
             try:
                 s["frames_to_follow"] = M.frames_to_follow(run["sh"], true, sw) if len(sw) else []
+                s["frames_to_settle"] = M.frames_to_settle(run["sh"], sw) if len(sw) else []
             except ValueError as e:
-                s["frames_to_follow"] = f"n/a ({e})"
+                s["frames_to_follow"] = s["frames_to_settle"] = f"n/a ({e})"
             s["switches"] = sw.tolist()
     return s
 
@@ -481,6 +482,7 @@ def summarise(runs: list[dict], spec: EvalSpec) -> dict:
         ls = [s for s in ss if s["sequence"] == "light-switch" and "frames_to_follow" in s]
         if ls:
             pm["frames_to_follow"] = [s["frames_to_follow"] for s in ls]
+            pm["frames_to_settle"] = [s.get("frames_to_settle", []) for s in ls]
         if m in PAPER_MS:
             pm["paper_ms_rt_light"] = PAPER_MS[m]
         if m in PAPER_DOT:
@@ -726,12 +728,14 @@ def tables_markdown(results: dict) -> str:
         "",
         "**Light** (dominant-direction dot product against ground truth, mean / std over frames; "
         "the paper's Table 1) and **temporal stability** (flicker on `static`: mean relative SH "
-        "change and mean AR-image change in the affected region per frame, 8-bit levels; frames to "
-        "follow each switch on `light-switch`)",
+        "change and mean AR-image change in the affected region per frame, 8-bit levels; on "
+        "`light-switch`, per switch (off, on): frames until the estimate settles at its new level "
+        "and stays there, and frames until it also agrees with the truth, intensity within 20 % "
+        "and direction within dot 0.9, `never` when it does not before the next switch)",
         "",
         "| method | dot static | paper | dot moving | paper | light flicker | image flicker | "
-        "frames to follow |",
-        "|---|---:|---:|---:|---:|---:|---:|---|",
+        "frames to settle | frames to follow |",
+        "|---|---:|---:|---:|---:|---:|---:|---|---|",
     ]
     for m in order:
         p = pm[m]
@@ -741,22 +745,22 @@ def tables_markdown(results: dict) -> str:
                 return "-"
             return f"{_f(p[f'dot_{lbl}_mean'], '{:.3f}')} ± {_f(p[f'dot_{lbl}_std'], '{:.3f}')}"
 
-        ftf = p.get("frames_to_follow")
-        ftf_s = (
-            "; ".join(
-                ", ".join("never" if v is None else str(v) for v in x)
-                if isinstance(x, list)
-                else str(x)
-                for x in ftf
+        def per_switch(key, none, p=p):
+            v = p.get(key)
+            if not v:
+                return "-"
+            return "; ".join(
+                ", ".join(none if e is None else str(e) for e in x) if isinstance(x, list) else str(x)
+                for x in v
             )
-            if ftf
-            else "-"
-        )
+
+        ftf_s = per_switch("frames_to_follow", "never")
+        fts_s = per_switch("frames_to_settle", "n/a")
         lines.append(
             f"| {m} | {dot('static')} | {_f(p.get('paper_dot_static'), '{:.3f}')} | "
             f"{dot('moving')} | {_f(p.get('paper_dot_moving'), '{:.3f}')} | "
             f"{_f(p.get('flicker_light'), '{:.4f}')} | {_f(p.get('flicker_image'), '{:.3f}')} | "
-            f"{ftf_s} |"
+            f"{fts_s} | {ftf_s} |"
         )
     if "auto" in results:
         a = results["auto"]

@@ -13,7 +13,8 @@ images. Every function is vectorised over pixels; loops run over frames at most.
 - `dot_stats`: dominant-direction dot product against ground truth, mean and std.
 - `envmap`, `envmap_error`: DESIGN.md section 2's environment-map error (core.envmap's).
 - `sh_relative_change`, `image_change`: frame-to-frame flicker of the light and of the AR image.
-- `light_switches`, `frames_to_follow`: how many frames the estimate needs after a switch.
+- `light_switches`, `frames_to_follow`: how many frames the estimate needs after a switch to
+  agree with the truth again; `frames_to_settle`: to reach its new level and stay there.
 """
 
 from __future__ import annotations
@@ -311,6 +312,44 @@ def frames_to_follow(
     for s, e in zip(sw, ends, strict=True):
         hit = np.nonzero(good[s:e])[0]
         out.append(int(hit[0]) if len(hit) else None)
+    return out
+
+
+def frames_to_settle(
+    est_sh: np.ndarray,
+    switches: np.ndarray,
+    rel_tol: float = 0.2,
+    tail: int = 5,
+) -> list[int | None]:
+    """For each light switch at frame s: the number of frames after s until the estimate settles
+    at its new level and stays there (the settling time of a step response), whatever that level's
+    accuracy: from frame s + k to the end of the phase (the next switch or the end), every
+    estimate is within `rel_tol` (relative L2 over all 48 coefficients) of the phase's final
+    estimate (the coefficient-wise median of its last min(`tail`, phase length // 2) frames).
+    `frames_to_follow` asks for agreement with the truth as well; this measures how fast the
+    estimator responds, which is what a light switch tests. None when the phase has fewer than 2
+    frames.
+
+    est_sh : (F, 16, 3); switches : (S,) increasing frame indices in 1..F-1.
+    """
+    est_sh = np.asarray(est_sh, dtype=np.float64)
+    check_shape("est_sh", est_sh, (None, 16, 3))
+    F = len(est_sh)
+    sw = np.asarray(switches, dtype=np.int64)
+    if np.any((sw < 1) | (sw >= F)) or np.any(np.diff(sw) <= 0):
+        raise ValueError(f"switch frames must be increasing within 1..{F - 1}, got {sw.tolist()}")
+    out: list[int | None] = []
+    ends = list(sw[1:]) + [F]
+    for s, e in zip(sw, ends, strict=True):
+        if e - s < 2:
+            out.append(None)
+            continue
+        t = min(tail, (e - s) // 2)
+        ref = np.median(est_sh[e - t : e], axis=0)
+        nref = max(float(np.linalg.norm(ref)), TOL.eval_sh_norm_floor)
+        err = np.linalg.norm((est_sh[s:e] - ref).reshape(e - s, -1), axis=1) / nref
+        bad = np.nonzero(err > rel_tol)[0]
+        out.append(0 if len(bad) == 0 else int(bad[-1]) + 1)
     return out
 
 

@@ -282,6 +282,8 @@ def test_run_eval_on_fakes_writes_report_and_resumes(tmp_path):
     # frames to follow: the fake estimate lags k // 2 frames behind each switch
     assert pm["RM"]["frames_to_follow"] == [[0, 0]]
     assert pm["ART4"]["frames_to_follow"] == [[2, 2]]
+    assert pm["RM"]["frames_to_settle"] == [[0, 0]]
+    assert pm["ART4"]["frames_to_settle"] == [[2, 2]]
     # the cache: a second run computes nothing (the fake pipeline would count steps)
     cached = sorted(p.name for p in (tmp_path / "cache").glob("*.npz"))
     assert len(cached) == 3 * 7

@@ -254,6 +254,29 @@ def test_frames_to_follow_checks_direction(rng):
     assert M.frames_to_follow(est, true)[1] is None
 
 
+@pytest.mark.parametrize("lag", [0, 1, 4])
+def test_frames_to_settle_counts_the_lag_even_when_the_level_is_wrong(rng, lag):
+    est, true = _switch_sequence(rng, lag)
+    assert M.frames_to_settle(est, np.array([10, 20])) == [lag, lag]
+    # the estimate settles on a wrong direction after the second switch: still settled in `lag`
+    flipped = est.copy()
+    flipped[20 + lag :, 1:4] *= -1
+    assert M.frames_to_settle(flipped, np.array([10, 20]))[1] == lag
+    assert M.frames_to_follow(flipped, true)[1] is None  # the truth-based measure says never
+
+
+def test_frames_to_settle_late_wobble_and_short_phase(rng):
+    est, _ = _switch_sequence(rng, 0)
+    est[16] *= 2.0  # a late excursion in the off phase: settled only after it
+    assert M.frames_to_settle(est, np.array([10, 20]))[0] == 7
+    # switches given at 10 and 26: the first phase holds the real switch at 20, so it settles
+    # only 10 frames in; a 4-frame phase is judged on its last 2; a 1-frame phase cannot be
+    assert M.frames_to_settle(est, np.array([10, 26]), tail=5) == [10, 0]
+    assert M.frames_to_settle(est, np.array([10, 29]))[1] is None
+    with pytest.raises(ValueError):
+        M.frames_to_settle(est, np.array([20, 10]))
+
+
 # ---- Pareto front
 
 
