@@ -27,7 +27,8 @@ EXAMPLES = {
     "estimate": "examples:\n  probeless estimate recordings/sample --out light.json\n"
     "  probeless estimate REC --method RM --poses recording --scene config/scenes/shop.toml",
     "eval": "examples:\n  probeless eval --quick --out out/eval-quick\n"
-    "  probeless eval --out out/eval --frames 300\n  probeless eval --json --budget-ms 150",
+    "  probeless eval --out out/eval --frames 300\n  probeless eval --json --budget-ms 150\n"
+    "  probeless eval --out out/eval --from-cache --readme   # report again, nothing rerun",
 }
 
 
@@ -145,6 +146,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--albedo", choices=("uniform", "varied", "both"), default=None,
                    help="albedo variants (default uniform, the paper's protocol)")
     p.add_argument("--readme", action="store_true", help="write the tables into README.md")
+    p.add_argument("--from-cache", action="store_true",
+                   help="run nothing: redo the report from the runs cached in DIR/cache")
     return ap
 
 

@@ -560,11 +560,15 @@ def run_eval(
     pipeline_factory: Callable | None = None,
     report: bool = True,
     watchdog_s: float | None = None,
+    from_cache: bool = False,
 ) -> dict:
     """Run the evaluation (see the module docstring) and write out_dir/{results.json, report.md,
     *.png}. `quick` replaces sequences/albedo/frames/size by `QUICK`. `front_json`: a sweep front
     (benchmarks/bench_sweep.py) for `auto`; default: the front of the measured presets.
-    Returns the results dict (also printed as JSON when `json_out`)."""
+    `from_cache`: run nothing; summarise the runs already in out_dir/cache for this spec (the
+    newest file per sequence, albedo and method, whatever its config hash: to redo the report and
+    tables after a change to the metrics or the report only). Returns the results dict (also
+    printed as JSON when `json_out`)."""
     out_dir = Path(out_dir)
     if quick:
         spec = dataclasses.replace(QUICK, methods=tuple(methods), auto=auto, budget_ms=budget_ms)
@@ -596,6 +600,10 @@ def run_eval(
             file=sys.stderr,
             dynamic_ncols=True,
         )
+    if from_cache:
+        if bar is not None:
+            bar.close()
+        return _results_from_cache(out_dir, spec, report, json_out)
     runner = Runner(
         out_dir, cfg, source_factory, pipeline_factory, progress=bar, watchdog_s=watchdog_s
     )
@@ -638,6 +646,45 @@ def run_eval(
     return results
 
 
+def _results_from_cache(out_dir: Path, spec: EvalSpec, report: bool, json_out: bool) -> dict:
+    """`run_eval(from_cache=True)`: the newest cached run per (sequence, albedo, method)."""
+    cache = out_dir / "cache"
+    labels = list(dict.fromkeys(["RM", *spec.methods])) + (["auto"] if spec.auto else [])
+    runs, missing = [], []
+    for seq in spec.sequences:
+        for alb in spec.albedos:
+            for m in labels:
+                files = sorted(cache.glob(f"{seq}__{alb}__{m}__*.npz"), key=lambda p: p.stat().st_mtime)
+                files = [f for f in files if not f.name.endswith(".tmp.npz")]
+                if not files:
+                    missing.append(f"{seq}/{alb}/{m}")
+                    continue
+                run = _load_run(files[-1])
+                if run.get("frames") != spec.frames or list(run.get("size", [])) != list(spec.size):
+                    missing.append(f"{seq}/{alb}/{m} (cached with {run.get('frames')} frames at "
+                                   f"{run.get('size')})")
+                    continue
+                runs.append(run)
+    if missing:
+        more = f" and {len(missing) - 4} more" if len(missing) > 4 else ""
+        raise FileNotFoundError(f"{cache}: no cached run for {', '.join(missing[:4])}{more}; run "
+                                "the evaluation without --from-cache first")
+    results = summarise(runs, spec)
+    prev = out_dir / "results.json"
+    old = json.loads(prev.read_text()) if prev.is_file() else {}
+    if spec.auto:
+        results["auto"] = old.get("auto") or {"budget_ms": float("nan"), "front": [],
+                                              "front_source": "unknown (report from the cache)"}
+    results["wall_s"] = old.get("wall_s", float("nan"))
+    results["from_cache"] = True
+    (out_dir / "results.json").write_text(json.dumps(_jsonable(results), indent=1))
+    if report:
+        write_report(out_dir, results, runs)
+    if json_out:
+        print(json.dumps(_jsonable({k: v for k, v in results.items() if k != "runs"}), indent=1))
+    return results
+
+
 def main_eval(args) -> int:
     """CLI entry: args.out, args.quick, args.json, args.frames, args.budget_ms, args.readme."""
     frames = args.frames if getattr(args, "frames", None) else 100
@@ -655,8 +702,9 @@ def main_eval(args) -> int:
         albedo=albedo,
         budget_ms=getattr(args, "budget_ms", None),
         json_out=bool(getattr(args, "json", False)),
-        progress=True,
+        progress=not getattr(args, "from_cache", False),
         watchdog_s=WATCHDOG_S,
+        from_cache=bool(getattr(args, "from_cache", False)),
     )
     if getattr(args, "readme", False):
         from core.config import ROOT

@@ -74,7 +74,7 @@ def frame_samples(frame, spacing: int):
 def run_source(src, cfg: LightConfig, spacing: int, frames: int | None, env_size=(64, 32)):
     est = LightEstimator(cfg)
     rows = []
-    for i, frame in enumerate(src.frames(0, frames)):
+    for frame in src.frames(0, frames):
         col, T, P, N, cc = frame_samples(frame, spacing)
         t0 = time.perf_counter()
         e = est.update(frame.index, col, T, P, N, cc, exposure=frame.exposure)

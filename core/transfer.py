@@ -29,7 +29,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from core import sh
-from core.caches import CODE_REAL, CODE_VIRTUAL, ChangeRegion, CacheValidator, ImageCache, WorldVisibilityCache
+from core.caches import (
+    CODE_REAL,
+    CODE_VIRTUAL,
+    CacheValidator,
+    ChangeRegion,
+    ImageCache,
+    WorldVisibilityCache,
+)
 from core.config import MethodConfig, VisibilityConfig, get_method
 from core.directions import fibonacci_sphere, interleaved_subsets
 from core.frames import Intrinsics, check_shape

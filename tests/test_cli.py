@@ -31,6 +31,13 @@ def test_missing_recording_is_one_line():
     assert len(lines) == 1 and "/nonexistent/rec" in lines[0] and "TUM" in lines[0]
 
 
+def test_eval_from_an_empty_cache_is_one_line(tmp_path):
+    rc, out, err = _run("eval", "--from-cache", "--out", str(tmp_path / "none"))
+    assert rc == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "no cached run for static/uniform/RM" in lines[0], err
+
+
 def test_unknown_preset_lists_known(tmp_path):
     rc, out, err = _run("estimate", str(ROOT / "recordings" / "sample"), "--method", "FAST",
                         "--out", str(tmp_path / "l.json"))

@@ -297,6 +297,18 @@ def test_run_eval_on_fakes_writes_report_and_resumes(tmp_path):
     res2 = run_eval(tmp_path, **{**kw, "pipeline_factory": Counting})
     assert not calls
     assert res2["methods"]["ART4"]["msad"] == pm["ART4"]["msad"]
+    # the report again from the cache (after a metric change): nothing runs, the same numbers,
+    # whatever the config hash of the cached runs
+    (tmp_path / "report.md").unlink()
+    res3 = run_eval(tmp_path, from_cache=True, **{**kw, "pipeline_factory": Counting})
+    assert not calls and res3["from_cache"]
+    for m in PRESET_ORDER:
+        assert res3["methods"][m]["msad"] == pm[m]["msad"]
+        assert res3["methods"][m]["dot_static_mean"] == pytest.approx(pm[m]["dot_static_mean"])
+    assert res3["auto"] == res2["auto"]
+    _check_report(tmp_path, res3, PRESET_ORDER)
+    with pytest.raises(FileNotFoundError, match="no cached run for static/uniform/RM"):
+        run_eval(tmp_path / "empty", from_cache=True, **kw)
 
 
 def test_run_eval_bad_input(tmp_path):

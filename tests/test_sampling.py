@@ -10,7 +10,14 @@ import numpy as np
 from core.directions import fibonacci_sphere
 from core.sampling import grid_pixels, select_samples, virtual_edge_mask
 from core.transfer import VirtualBuffers
-from tests.test_visibility import VIRT_BOX, make_intr, make_maps, make_pose, make_real_mesh, make_virtual
+from tests.test_visibility import (
+    VIRT_BOX,
+    make_intr,
+    make_maps,
+    make_pose,
+    make_real_mesh,
+    make_virtual,
+)
 
 L = 0.10
 DIRS = fibonacci_sphere(81)

@@ -16,7 +16,12 @@ import pytest
 from core import sh
 from core.config import VisibilityConfig, get_method
 from core.directions import fibonacci_sphere
-from core.transfer import RadianceTransferSampler, TransferResult, VirtualBuffers, brute_force_transfer
+from core.transfer import (
+    RadianceTransferSampler,
+    TransferResult,
+    VirtualBuffers,
+    brute_force_transfer,
+)
 from core.visibility import VisibilityTester
 from tests.test_visibility import make_intr, make_maps, make_pose, make_real_mesh, make_virtual
 
