@@ -15,6 +15,8 @@ import multiprocessing as mp
 import threading
 import time
 
+import numpy as np
+
 
 class ThreadGrabber:
     """Iterate the newest frames of `frames` (an iterator of RGBDFrame) read in a thread."""
@@ -124,8 +126,6 @@ class ClockedFrames:
     `dropped`, not read. `loop` starts over (and restarts the clock) at the end."""
 
     def __init__(self, source, start: int = 0, count: int | None = None, loop: bool = False):
-        import numpy as np
-
         n = len(source)
         if start < 0 or start >= max(n, 1):
             raise IndexError(f"start {start} out of range (recording has {n} frames)")
@@ -139,8 +139,6 @@ class ClockedFrames:
         self.dropped = 0
 
     def __iter__(self):
-        import numpy as np
-
         m = len(self._sched)
         while m:
             t0 = time.monotonic()

@@ -638,9 +638,14 @@ def run_eval(
     if bar is not None:
         bar.close()
     results["wall_s"] = time.perf_counter() - t0
+    return _finish(out_dir, results, runs + auto_runs, report, json_out)
+
+
+def _finish(out_dir: Path, results: dict, runs: list[dict], report: bool, json_out: bool) -> dict:
+    """Write results.json (and the report), print the JSON when asked; returns `results`."""
     (out_dir / "results.json").write_text(json.dumps(_jsonable(results), indent=1))
     if report:
-        write_report(out_dir, results, runs + auto_runs)
+        write_report(out_dir, results, runs)
     if json_out:
         print(json.dumps(_jsonable({k: v for k, v in results.items() if k != "runs"}), indent=1))
     return results
@@ -677,12 +682,7 @@ def _results_from_cache(out_dir: Path, spec: EvalSpec, report: bool, json_out: b
                                               "front_source": "unknown (report from the cache)"}
     results["wall_s"] = old.get("wall_s", float("nan"))
     results["from_cache"] = True
-    (out_dir / "results.json").write_text(json.dumps(_jsonable(results), indent=1))
-    if report:
-        write_report(out_dir, results, runs)
-    if json_out:
-        print(json.dumps(_jsonable({k: v for k, v in results.items() if k != "runs"}), indent=1))
-    return results
+    return _finish(out_dir, results, runs, report, json_out)
 
 
 def main_eval(args) -> int:

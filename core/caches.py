@@ -121,33 +121,6 @@ class ImageCache:
         self.virtual_version = -1
         self.virtual_bounds = np.zeros((0, 2, 3), np.float32)
 
-    def fill(
-        self,
-        frame: int,
-        intr: Intrinsics,
-        world_from_camera: np.ndarray,
-        index_image: np.ndarray,
-        spacing: int,
-        grid_index: np.ndarray,
-        depth: np.ndarray,
-        points: np.ndarray,
-        is_virtual: np.ndarray,
-        blocked_real: np.ndarray,
-        blocked_virtual: np.ndarray,
-        resolved: np.ndarray,
-        virtual_version: int,
-        virtual_bounds: np.ndarray,
-    ) -> None:
-        """Store one frame's samples.
-
-        index_image : (H, W) int32 sample index per sampled pixel (-1 none); grid_index :
-        (Hg, Wg) int32; spacing : n; depth (M,) f32 camera z; points (M, 3) f32 world;
-        is_virtual (M,) bool; blocked_real / blocked_virtual / resolved : (M, n_s) bool flags of
-        this cache's subset (resolved = the flag is known; False for n·ω <= 0)."""
-        codes = np.ascontiguousarray(encode_flags(blocked_real, blocked_virtual, resolved).T)
-        self.fill_codes(frame, intr, world_from_camera, index_image, spacing, grid_index, depth, points,
-                        is_virtual, codes, virtual_version, virtual_bounds)
-
     def fill_codes(
         self,
         frame: int,
@@ -163,9 +136,14 @@ class ImageCache:
         virtual_version: int,
         virtual_bounds: np.ndarray,
     ) -> None:
-        """As `fill` with the flags already encoded, direction-major: codes (n_s, M) uint8
-        (CODE_* bits), kept without a copy (the caller hands it over). index_image and grid_index are kept by
-        reference too: the sampler builds new ones every frame."""
+        """Store one frame's samples.
+
+        index_image : (H, W) int32 sample index per sampled pixel (-1 none); grid_index :
+        (Hg, Wg) int32; spacing : n; depth (M,) f32 camera z; points (M, 3) f32 world;
+        is_virtual (M,) bool; codes : (n_s, M) uint8 flags of this cache's subset, direction-major
+        (`encode_flags(blocked_real, blocked_virtual, resolved).T`, CODE_* bits), kept without a
+        copy (the caller hands it over). index_image and grid_index are kept by reference too:
+        the sampler builds new ones every frame."""
         # nearest entry: a dense pixel maps to itself, every other pixel of a grid cell to the
         # cell's sample (resolved in `lookup`: index_image first, then grid_index[v // n, u // n]).
         self.index_image = index_image

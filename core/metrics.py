@@ -264,6 +264,14 @@ def light_switches(true_sh: np.ndarray, rel: float = 0.2) -> np.ndarray:
     return np.nonzero(sh_relative_change(true_sh) > rel)[0].astype(np.int64) + 1
 
 
+def _switch_phases(sw: np.ndarray, F: int) -> list[tuple[int, int]]:
+    """Switch frames (S,) -> [(start, end)] of each phase (end = the next switch or F); raises
+    ValueError unless the switches increase within 1..F-1."""
+    if np.any((sw < 1) | (sw >= F)) or np.any(np.diff(sw) <= 0):
+        raise ValueError(f"switch frames must be increasing within 1..{F - 1}, got {sw.tolist()}")
+    return list(zip(sw.tolist(), sw[1:].tolist() + [F], strict=True))
+
+
 def frames_to_follow(
     est_sh: np.ndarray,
     true_sh: np.ndarray,
@@ -292,8 +300,7 @@ def frames_to_follow(
     sw = light_switches(true_sh) if switches is None else np.asarray(switches, dtype=np.int64)
     if len(sw) == 0:
         return []
-    if np.any((sw < 1) | (sw >= F)) or np.any(np.diff(sw) <= 0):
-        raise ValueError(f"switch frames must be increasing within 1..{F - 1}, got {sw.tolist()}")
+    phases = _switch_phases(sw, F)
     ie, it = sh_intensity(est_sh), sh_intensity(true_sh)
     pre = np.arange(min(5, sw[0] // 2), sw[0])
     ok = it[pre] > TOL.eval_sh_norm_floor
@@ -308,8 +315,7 @@ def frames_to_follow(
     err_i = np.abs(ie / max(scale, TOL.eval_sh_norm_floor) - it) / np.maximum(it, 0.25 * i_ref)
     good = (err_i <= rel_tol) & (~directional | (np.einsum("fi,fi->f", de, dt) >= dot_tol))
     out: list[int | None] = []
-    ends = list(sw[1:]) + [F]
-    for s, e in zip(sw, ends, strict=True):
+    for s, e in phases:
         hit = np.nonzero(good[s:e])[0]
         out.append(int(hit[0]) if len(hit) else None)
     return out
@@ -334,13 +340,8 @@ def frames_to_settle(
     """
     est_sh = np.asarray(est_sh, dtype=np.float64)
     check_shape("est_sh", est_sh, (None, 16, 3))
-    F = len(est_sh)
-    sw = np.asarray(switches, dtype=np.int64)
-    if np.any((sw < 1) | (sw >= F)) or np.any(np.diff(sw) <= 0):
-        raise ValueError(f"switch frames must be increasing within 1..{F - 1}, got {sw.tolist()}")
     out: list[int | None] = []
-    ends = list(sw[1:]) + [F]
-    for s, e in zip(sw, ends, strict=True):
+    for s, e in _switch_phases(np.asarray(switches, dtype=np.int64), len(est_sh)):
         if e - s < 2:
             out.append(None)
             continue

@@ -333,9 +333,17 @@ class Reconstruction:
         )
 
     # -- tracking ---------------------------------------------------------------------------------
-    def _odometry(self, src, init: np.ndarray, coarse: bool, method=None) -> tuple[np.ndarray | None, dict]:
-        """Odometry of `src` against the stored target; returns (target_from_source or None, info)."""
+    @staticmethod
+    def _as_target(depth_l, color_l, valid_l):
+        """A low-res raycast as an odometry target: (depth, colour zeroed where invalid)."""
+        return depth_l, np.where(valid_l[..., None], color_l, 0).astype(np.float32)
+
+    def _odometry(self, src, src_depth, init: np.ndarray, coarse: bool, method=None,
+                  target=None) -> tuple[np.ndarray | None, dict]:
+        """Odometry of `src` (low-res depth `src_depth`) against `target` (default: the stored
+        one); returns (target_from_source or None, info)."""
         method = self.method if method is None else method
+        target = self._target if target is None else target
         crit = o3d.t.pipelines.odometry.OdometryConvergenceCriteria
         if coarse:
             criteria = [crit(20), crit(20), crit(10)]
@@ -343,7 +351,7 @@ class Reconstruction:
         else:
             criteria = [crit(10), crit(6), crit(4)]
             params = o3d.t.pipelines.odometry.OdometryLossParams(0.07, 0.05, 0.1)
-        tgt = self._rgbd(*self._target)
+        tgt = self._rgbd(*target)
         info: dict = {}
         try:
             res = o3d.t.pipelines.odometry.rgbd_odometry_multi_scale(
@@ -362,7 +370,8 @@ class Reconstruction:
             return None, info
         T = res.transformation.cpu().numpy().astype(np.float64)
         # Open3D's fitness counts inliers over all pixels: normalise by the valid ones
-        fit = float(res.fitness) / max(self._src_valid, 1e-6)
+        overlap = float(np.mean((src_depth > 0) & (target[0] > 0)))
+        fit = float(res.fitness) / max(overlap, 1e-6)
         info["fitness"] = fit
         info["inlier_rmse"] = float(res.inlier_rmse)
         if not _is_rigid(T):
@@ -379,7 +388,6 @@ class Reconstruction:
     def _track(self, depth_low, color_low) -> tuple[str, np.ndarray, dict]:
         """-> (state, world_from_camera, info); the pose is the last good one when lost."""
         src = self._rgbd(depth_low, color_low)
-        self._src_valid = float(np.mean((depth_low > 0) & (self._target[0] > 0)))
         # constant-velocity prediction, as a target_from_source initial guess
         init = np.eye(4)
         if self._prev_pose is not None and self.lost_frames == 0:
@@ -392,7 +400,7 @@ class Reconstruction:
         # 0/17 with hybrid), while point-to-plane is the more accurate on well-conditioned
         # geometry (synthetic cam-move ATE 2.7 mm vs 4.5 mm hybrid)
         rec_method = _METHODS["hybrid"] if self.cfg.odometry == "point_to_plane" else self.method
-        T, info = self._odometry(src, init, coarse=was_lost, method=rec_method if was_lost else None)
+        T, info = self._odometry(src, depth_low, init, coarse=was_lost, method=rec_method if was_lost else None)
         if T is not None:
             if (
                 np.linalg.norm(T[:3, 3]) > MAX_STEP_TRANSLATION * (1 + self.lost_frames)
@@ -402,7 +410,7 @@ class Reconstruction:
                 T = None
         if T is None and not was_lost:
             # recovery: re-track from the last good pose with coarse, wide-basin settings
-            T, info2 = self._odometry(src, np.eye(4), coarse=True, method=rec_method)
+            T, info2 = self._odometry(src, depth_low, np.eye(4), coarse=True, method=rec_method)
             info2["first_try"] = info.get("reason")
             info = info2
             if T is not None and (
@@ -431,15 +439,13 @@ class Reconstruction:
         if not cands:
             info["relocalise"] = "no similar keyframe"
             return None
-        saved = self._target, self._src_valid
         tried = []
         for score, kf in cands:
             dl, _, cl, vl = self._raycast_low(kf.pose)
             if not vl.any():
                 continue
-            self._target = (dl, np.where(vl[..., None], cl, 0).astype(np.float32))
-            self._src_valid = float(np.mean((depth_low > 0) & (dl > 0)))
-            T, inf = self._odometry(src, np.eye(4), coarse=True, method=_METHODS["hybrid"])
+            T, inf = self._odometry(src, depth_low, np.eye(4), coarse=True, method=_METHODS["hybrid"],
+                                    target=self._as_target(dl, cl, vl))
             tried.append(kf.frame)
             if T is not None and (
                 np.linalg.norm(T[:3, 3]) <= RELOCALISE_MAX_TRANSLATION
@@ -450,7 +456,6 @@ class Reconstruction:
                 info["relocalised_from"] = kf.frame
                 info["dissimilarity"] = float(score)
                 return kf.pose @ T
-        self._target, self._src_valid = saved
         info["relocalise"] = f"tried keyframes {tried}: none tracked"
         return None
 
@@ -746,7 +751,7 @@ class Reconstruction:
         ray_pose = self.pose
         dl, nl, cl, vl = self._raycast_low(ray_pose)
         if use:
-            self._target = (dl, np.where(vl[..., None], cl, 0).astype(np.float32))
+            self._target = self._as_target(dl, cl, vl)
 
         maps = self._upsample(dl, nl, cl, vl, ray_pose)
         ms["raycast"] = (time.perf_counter() - t2) * 1e3
@@ -844,7 +849,7 @@ class Reconstruction:
                 rec.keyframes.load_arrays(a)
         if rec.pose is not None and rec.integrated > 0:
             dl, nl, cl, vl = rec._raycast_low(rec.pose)
-            rec._target = (dl, np.where(vl[..., None], cl, 0).astype(np.float32))
+            rec._target = rec._as_target(dl, cl, vl)
         return rec
 
 

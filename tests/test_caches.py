@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from core.caches import CacheValidator, ChangeRegion, ImageCache, WorldVisibilityCache
+from core.caches import CacheValidator, ChangeRegion, ImageCache, WorldVisibilityCache, encode_flags
 from core.directions import fibonacci_sphere
 from core.sampling import select_samples
 from core.transfer import VirtualBuffers
@@ -24,8 +24,9 @@ def _filled_cache(pose, w=80, h=60):
     c = ImageCache(np.arange(20, dtype=np.int32))
     rng = np.random.default_rng(0)
     flags = rng.random((len(s), 20)) < 0.3
-    c.fill(0, intr, pose, s.index_image, 4, s.grid_index, s.depth, s.points, s.is_virtual,
-           flags, ~flags, np.ones_like(flags), 0, np.zeros((0, 2, 3), np.float32))
+    codes = np.ascontiguousarray(encode_flags(flags, ~flags, np.ones_like(flags)).T)
+    c.fill_codes(0, intr, pose, s.index_image, 4, s.grid_index, s.depth, s.points, s.is_virtual,
+                 codes, 0, np.zeros((0, 2, 3), np.float32))
     return c, s, intr, maps
 
 
