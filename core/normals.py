@@ -31,7 +31,16 @@ def _pick(fwd: np.ndarray, bwd: np.ndarray, lim2: float) -> tuple[np.ndarray, np
 
 def normals_from_points(points: np.ndarray, valid: np.ndarray, camera_centre: np.ndarray,
                         step: int = 2, max_jump: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
-    """Unit normals facing the camera from an organised point map.
+    """Unit normals facing the camera from an organised point map: the compiled kernel
+    (core.kernels) of `normals_from_points_reference`, which documents the arguments."""
+    from core.kernels import normals_from_points as fast
+
+    return fast(points, valid, camera_centre, step, max_jump)
+
+
+def normals_from_points_reference(points: np.ndarray, valid: np.ndarray, camera_centre: np.ndarray,
+                                  step: int = 2, max_jump: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """Unit normals facing the camera from an organised point map (numpy reference).
 
     points : (H, W, 3) float32 world metres; valid : (H, W) bool; camera_centre : (3,) world.
     step : pixel distance of the differences (2 averages over noise at 640x480).

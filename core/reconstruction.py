@@ -23,8 +23,13 @@ Open3D 0.20 fixes applied here (measured, see tests/test_reconstruction.py):
   allocated blocks seen in front of the observed depth are fused as free space as well (carving),
   and with the weight cap a removed object vanishes within a few frames (tested).
 - The raycast's `normal` output is returned in the camera frame (rotated to world here); on noisy
-  depth it is poor, so normals come from the raycast vertex map (core.normals), computed on the
-  low-resolution map (`lowres_normals`).
+  depth it is poor, so normals come from the raycast vertex map (core.normals) after upsampling to
+  the frame's resolution (`lowres_normals` = True computes them on the low-resolution map: cheaper,
+  but measured worse for the light estimate).
+
+Hot per-pixel loops (the Newton refinement, the vertex-map normals) run as compiled kernels
+(core.kernels, numba); their numpy references (`_refine_reference`,
+`core.normals.normals_from_points_reference`) are tested to agree.
 
 Tracking: frame-to-model point-to-plane (cfg.odometry); a frame fails on a singular system,
 non-rigid result, fitness (inliers / overlapping valid pixels) < MIN_FITNESS, inlier RMSE >
@@ -63,6 +68,7 @@ import open3d.core as o3c
 
 from core.config import ReconstructionConfig
 from core.frames import SRGB8_TO_LINEAR, FrameError, Intrinsics, RGBDFrame
+from core.kernels import refine_hits
 from core.normals import normals_from_points
 from core.relocalise import KeyframeDB
 from core.tsdf import OPEN3D_VOXEL_OFFSET, BlockLookup, TSDFView, trilinear_blocks
@@ -608,7 +614,20 @@ class Reconstruction:
         return depth, n.astype(np.float32), color, valid
 
     def _refine(self, depth, valid, out, world_from_camera) -> np.ndarray:
-        """Sub-voxel zero crossing along each pixel ray (see the module docstring).
+        """Sub-voxel zero crossing along each pixel ray: the compiled kernel (core.kernels) of
+        `_refine_reference`'s Newton step; the reference itself when refine_steps > 0."""
+        if self.refine_steps > 0:
+            return self._refine_reference(depth, valid, out, world_from_camera)
+        return refine_hits(
+            depth, valid, out["index"].cpu().numpy(), out["mask"].cpu().numpy(),
+            self.vbg.attribute("tsdf").cpu().numpy(), self.vbg.hashmap().key_tensor().cpu().numpy(),
+            self._rays_low, world_from_camera[:3, :3], world_from_camera[:3, 3],
+            self.cfg.voxel_size, self.cfg.block_resolution, OPEN3D_VOXEL_OFFSET, self.trunc,
+            _MIN_RAY_SLOPE, _MAX_REFINE_SHIFT,
+        )
+
+    def _refine_reference(self, depth, valid, out, world_from_camera) -> np.ndarray:
+        """Sub-voxel zero crossing along each pixel ray (see the module docstring; numpy).
 
         The 8 trilinear corners of Open3D's hit come from its `index` output (corner k at
         dx = k & 1, dy = k >> 1 & 1, dz = k >> 2 & 1); the cell origin is decoded from corner 0's
