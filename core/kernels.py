@@ -6,6 +6,9 @@ against it (tests/test_kernels.py):
 - `normals_from_points` <- `core.normals.normals_from_points_reference`: vertex-map normals, one
   pass over the pixels instead of about 20 full-image numpy temporaries (640x480: 17-23 ms ->
   see the test's printout / benchmarks/bench_reconstruction.py).
+- `points_from_depth` <- `points_from_depth_reference`: the raycast's world-space vertex map.
+- `cap_weights` <- `cap_weights_reference` (TSDF weight cap on the blocks a frame touched) and
+  `unique_keys` (block keys packed to one integer) <- `np.unique(keys, axis=0)`.
 - `refine_hits` <- `Reconstruction._refine_reference`: the raycast's sub-voxel Newton step from
   the 8 trilinear corners Open3D reports per hit (about 13-16 ms of numpy gathers at 320x240).
 
@@ -46,7 +49,7 @@ def _pick(points, valid, y, x, sy, sx, lim, h, w, p0, p1, p2):
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _normals_kernel(points, valid, cc, step, lim2, out, ok):
+def _normals_kernel(points, valid, cc, step, lim2, keep, out, ok):
     h, w = valid.shape
     lim = np.float32(lim2)
     zero = np.float32(0.0)
@@ -63,29 +66,80 @@ def _normals_kernel(points, valid, cc, step, lim2, out, ok):
             inv = np.float32(1.0) / np.sqrt(max(nn2, np.float32(1e-30)))
             view = (p0 - cc[0]) * n0 + (p1 - cc[1]) * n1 + (p2 - cc[2]) * n2
             inv = -inv if view > 0 else inv  # face the camera
+            if keep and not good:
+                # out holds the caller's fallback normal: ok says whether there is one
+                ok[y, x] = valid[y, x] & ((out[y, x, 0] != 0) | (out[y, x, 1] != 0) | (out[y, x, 2] != 0))
+                continue
+            ok[y, x] = good
             out[y, x, 0] = n0 * inv if good else zero  # (NaN points where not valid)
             out[y, x, 1] = n1 * inv if good else zero
             out[y, x, 2] = n2 * inv if good else zero
-            ok[y, x] = good
 
 
 def normals_from_points(points: np.ndarray, valid: np.ndarray, camera_centre: np.ndarray,
-                        step: int = 2, max_jump: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
-    """Compiled `core.normals.normals_from_points_reference` (same arguments and results)."""
+                        step: int = 2, max_jump: float = 0.05,
+                        fallback: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Compiled `core.normals.normals_from_points_reference` (same arguments and results).
+
+    fallback : optional (H, W, 3) float32 normals, overwritten in place where a normal is
+    defined and returned as the normals (its values stay where not: no copy, no select); ok is
+    then "valid and a normal from either" (a non-zero fallback counts)."""
     points = np.ascontiguousarray(points, np.float32)
     valid = np.ascontiguousarray(valid, np.bool_)
     h, w = valid.shape
-    n = np.empty((h, w, 3), np.float32)
+    keep = fallback is not None
+    if keep:
+        if fallback.shape != (h, w, 3) or fallback.dtype != np.float32 or not fallback.flags.c_contiguous:
+            raise ValueError(f"fallback normals must be C-contiguous float32 {(h, w, 3)}")
+        n = fallback
+    else:
+        n = np.empty((h, w, 3), np.float32)
     ok = np.empty((h, w), np.bool_)
     if h and w:
         _normals_kernel(points, valid, np.asarray(camera_centre, np.float32).reshape(3), int(step),
-                        float((max_jump * step) ** 2), n, ok)
+                        float((max_jump * step) ** 2), keep, n, ok)
     return n, ok
 
 
 @njit(cache=True, nogil=True, parallel=True)
+def _points_kernel(depth, rays, R, C, out):
+    h, w = depth.shape
+    for y in prange(h):
+        for x in range(w):
+            d = depth[y, x]
+            if d > 0:
+                rx, ry, rz = rays[y, x, 0] * d, rays[y, x, 1] * d, rays[y, x, 2] * d
+                out[y, x, 0] = R[0, 0] * rx + R[0, 1] * ry + R[0, 2] * rz + C[0]
+                out[y, x, 1] = R[1, 0] * rx + R[1, 1] * ry + R[1, 2] * rz + C[1]
+                out[y, x, 2] = R[2, 0] * rx + R[2, 1] * ry + R[2, 2] * rz + C[2]
+            else:
+                out[y, x, 0] = 0.0
+                out[y, x, 1] = 0.0
+                out[y, x, 2] = 0.0
+
+
+def points_from_depth(depth: np.ndarray, rays: np.ndarray, R: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """World points R @ (rays * depth) + C, 0 where depth <= 0: (H, W, 3) float32 in one pass
+    (reference: `points_from_depth_reference`). rays : (H, W, 3) camera rays with z = 1."""
+    depth = np.ascontiguousarray(depth, np.float32)
+    out = np.empty(depth.shape + (3,), np.float32)
+    _points_kernel(depth, np.ascontiguousarray(rays, np.float32), np.asarray(R, np.float32),
+                   np.asarray(C, np.float32).reshape(3), out)
+    return out
+
+
+def points_from_depth_reference(depth, rays, R, C) -> np.ndarray:
+    """numpy reference of `points_from_depth`."""
+    R = np.asarray(R, np.float32)
+    rw = rays[..., 0:1] * R[:, 0] + rays[..., 1:2] * R[:, 1] + rays[..., 2:3] * R[:, 2]
+    pts = (rw * depth[..., None] + np.asarray(C, np.float32)).astype(np.float32)
+    pts[~(depth > 0)] = 0
+    return pts
+
+
+@njit(cache=True, nogil=True, parallel=True)
 def _refine_kernel(depth, valid, index, mask, tsdf, keys, rays, Rw, C, vs, res, offset, trunc,
-                   min_slope, max_shift, out):
+                   min_slope, max_shift, out, normals):
     h, w = depth.shape
     r3 = res * res * res
     scale = trunc / vs
@@ -93,6 +147,9 @@ def _refine_kernel(depth, valid, index, mask, tsdf, keys, rays, Rw, C, vs, res, 
         for x in range(w):
             z0 = np.float64(depth[y, x])
             out[y, x] = depth[y, x]
+            normals[y, x, 0] = 0.0
+            normals[y, x, 1] = 0.0
+            normals[y, x, 2] = 0.0
             if not valid[y, x]:
                 continue
             observed = True
@@ -138,6 +195,14 @@ def _refine_kernel(depth, valid, index, mask, tsdf, keys, rays, Rw, C, vs, res, 
             gx = (((v001 - v000) * (1 - fy) + (v011 - v010) * fy) * (1 - fz)
                   + ((v101 - v100) * (1 - fy) + (v111 - v110) * fy) * fz)
             slope = (gx * d0 + gy * d1 + gz * d2) * scale
+            gn = np.sqrt(gx * gx + gy * gy + gz * gz)
+            if gn > 1e-12:
+                # the TSDF gradient (world axes = voxel axes) is the surface normal; facing the
+                # camera: against the ray
+                gs = -1.0 / gn if slope > 0 else 1.0 / gn
+                normals[y, x, 0] = gx * gs
+                normals[y, x, 1] = gy * gs
+                normals[y, x, 2] = gz * gs
             if not slope < -min_slope:
                 continue
             z = z0 - s0 * trunc / slope
@@ -147,14 +212,18 @@ def _refine_kernel(depth, valid, index, mask, tsdf, keys, rays, Rw, C, vs, res, 
 
 
 def refine_hits(depth, valid, index, mask, tsdf, keys, rays, Rw, C, voxel_size, block_resolution,
-                voxel_offset, trunc, min_slope, max_shift) -> np.ndarray:
-    """Compiled `Reconstruction._refine_reference`'s Newton step (refine_steps = 0).
+                voxel_offset, trunc, min_slope, max_shift) -> tuple[np.ndarray, np.ndarray]:
+    """Compiled `Reconstruction._refine_reference`'s Newton step (refine_steps = 0), and the
+    normal from the same trilinear TSDF gradient.
 
     depth, valid : (h, w) low-res raycast; index (h, w, 8) int64 and mask (h, w, 8) bool:
     Open3D's trilinear corners of each hit; tsdf : flat float32 TSDF buffer (tsdf / trunc);
     keys : (B, 3) int32 block keys by buffer index; rays : (h, w, 3) camera rays (z = 1);
-    Rw, C : world_from_camera rotation and centre. Returns the refined (h, w) float32 depth."""
+    Rw, C : world_from_camera rotation and centre. Returns the refined (h, w) float32 depth and
+    (h, w, 3) float32 world normals facing the camera (0 where a hit's cell is not fully
+    observed: Open3D's mask)."""
     out = np.empty(depth.shape, np.float32)
+    normals = np.empty(depth.shape + (3,), np.float32)
     _refine_kernel(np.ascontiguousarray(depth, np.float32), np.ascontiguousarray(valid, np.bool_),
                    np.ascontiguousarray(index, np.int64).reshape(depth.shape + (8,)),
                    np.ascontiguousarray(mask, np.bool_).reshape(depth.shape + (8,)),
@@ -162,5 +231,42 @@ def refine_hits(depth, valid, index, mask, tsdf, keys, rays, Rw, C, voxel_size, 
                    np.ascontiguousarray(keys, np.int32), np.ascontiguousarray(rays, np.float32),
                    np.ascontiguousarray(Rw, np.float64), np.ascontiguousarray(C, np.float64).reshape(3),
                    float(voxel_size), int(block_resolution), float(voxel_offset), float(trunc),
-                   float(min_slope), float(max_shift), out)
-    return out
+                   float(min_slope), float(max_shift), out, normals)
+    return out, normals
+
+
+@njit(cache=True, nogil=True)
+def _cap_kernel(weight, rows, cap):
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        for j in range(weight.shape[1]):
+            if weight[r, j] > cap:
+                weight[r, j] = cap
+
+
+def cap_weights(weight: np.ndarray, rows: np.ndarray, cap: float) -> None:
+    """weight[rows] = min(weight[rows], cap) in place, weight (N, V) float32 (the TSDF weight
+    buffer by block), rows : block buffer indices (reference: `cap_weights_reference`)."""
+    _cap_kernel(weight, np.ascontiguousarray(rows, np.int64), np.float32(cap))
+
+
+def cap_weights_reference(weight: np.ndarray, rows: np.ndarray, cap: float) -> None:
+    """numpy reference of `cap_weights` (a gather, a minimum and a scatter)."""
+    ii = np.asarray(rows, np.int64)
+    weight[ii] = np.minimum(weight[ii], np.float32(cap))
+
+
+def unique_keys(keys: np.ndarray) -> np.ndarray:
+    """Unique rows of (K, 3) int32 block keys (sorted like np.unique(keys, axis=0)): packed into
+    one int64 per key (21 bits per axis, keys within +-2^20 blocks), a 1-D unique instead of the
+    row-wise sort of np.unique(axis=0)."""
+    k = np.asarray(keys, np.int64)
+    if len(k) == 0:
+        return np.zeros((0, 3), np.int32)
+    off = 1 << 20
+    if k.min() < -off or k.max() >= off:
+        return np.unique(keys, axis=0).astype(np.int32)
+    p = ((k[:, 0] + off) << 42) | ((k[:, 1] + off) << 21) | (k[:, 2] + off)
+    u = np.unique(p)
+    mask = (1 << 21) - 1
+    return np.stack([(u >> 42) - off, ((u >> 21) & mask) - off, (u & mask) - off], axis=1).astype(np.int32)

@@ -68,8 +68,8 @@ import open3d.core as o3c
 
 from core.config import ReconstructionConfig
 from core.frames import SRGB8_TO_LINEAR, FrameError, Intrinsics, RGBDFrame
-from core.kernels import refine_hits
-from core.normals import normals_from_points
+from core.kernels import cap_weights, points_from_depth, refine_hits, unique_keys
+from core.kernels import normals_from_points
 from core.relocalise import KeyframeDB
 from core.tsdf import OPEN3D_VOXEL_OFFSET, BlockLookup, TSDFView, trilinear_blocks
 
@@ -490,7 +490,7 @@ class Reconstruction:
             # existing blocks in front of the observed surface: fused as free space, so that
             # removed or moved geometry fades (with the weight cap) instead of staying forever
             allk = np.concatenate([bc.cpu().numpy().astype(np.int32), carve], axis=0)
-            bc = o3c.Tensor(np.unique(allk, axis=0)).to(self.device)
+            bc = o3c.Tensor(unique_keys(allk)).to(self.device)
             info["carve_blocks"] = int(len(carve))
         self.vbg.integrate(bc, di, ci, self._K_int, self._K_int, extr, 1.0, self.cfg.depth_max, tv)
         # weight cap on the blocks touched by this frame (the only ones whose weight grew)
@@ -498,10 +498,9 @@ class Reconstruction:
         w = self.vbg.attribute("weight")
         cap = float(self.cfg.weight_cap)
         if self.device.get_type() == o3c.Device.DeviceType.CPU:
-            # numpy on the shared buffer: 10-17 ms for ~1000 blocks (Open3D IndexSet: ~500 ms)
-            wn = w.numpy().reshape(w.shape[0], -1)
-            ii = buf.numpy().astype(np.int64)
-            wn[ii] = np.minimum(wn[ii], np.float32(cap))
+            # in place on the shared buffer (compiled; numpy's gather/scatter: 10-17 ms for ~1000
+            # blocks, Open3D's IndexSet: ~500 ms)
+            cap_weights(w.numpy().reshape(w.shape[0], -1), buf.numpy(), cap)
         else:
             w2 = w.reshape((w.shape[0], -1))  # a view of the same buffer
             idx = buf.to(o3c.int64)
@@ -571,13 +570,17 @@ class Reconstruction:
         if keys.shape[0] == 0:
             z = np.zeros((h, w), np.float32)
             return z, np.zeros((h, w, 3), np.float32), np.zeros((h, w, 3), np.float32), z > 0
+        # the compiled refinement gives the normals too (Open3D's "normal" output costs a third of
+        # the raycast); the reference path and the raw hits take Open3D's
+        fast = self.refine and self.refine_steps == 0
+        attrs = ["depth", "color", "index", "mask"] if fast else ["depth", "normal", "color", "index", "mask"]
         out = self.vbg.ray_cast(
             keys,
             self._K_low,
             extr,
             w,
             h,
-            ["depth", "normal", "color", "index", "mask"],
+            attrs,
             1.0,
             self.cfg.depth_min,
             self.cfg.depth_max,
@@ -586,38 +589,45 @@ class Reconstruction:
             range_map_factor(w, h),
         )
         depth = out["depth"].cpu().numpy()[..., 0].astype(np.float32)
-        n = out["normal"].cpu().numpy().astype(np.float32)  # camera frame (Open3D rotates w2c)
         color = out["color"].cpu().numpy().astype(np.float32)  # fused linear RGB, 0..1
-        valid = (depth > 0) & np.isfinite(depth) & np.all(np.isfinite(n), axis=-1)
-        depth = np.where(valid, depth, 0).astype(np.float32)
-        if valid.any() and self.refine:
-            depth = self._refine(depth, valid, out, world_from_camera)
-        valid &= depth > 0
-        # face the camera: n . ray < 0 (camera frame), then rotate to world
-        flip = np.einsum("hwc,hwc->hw", n, self._rays_low) > 0
-        n = np.where(flip[..., None], -n, n)
-        nn = np.linalg.norm(n, axis=-1)
-        valid &= nn > 0.5
-        n = n / np.maximum(nn, 1e-6)[..., None]
-        n = rotate(n, world_from_camera[:3, :3])
+        valid = (depth > 0) & np.isfinite(depth)
+        if fast:
+            depth = np.where(valid, depth, 0).astype(np.float32)
+            depth, n = self._refine(depth, valid, out, world_from_camera)  # n: world
+            valid &= depth > 0
+            # a hit in a cell that is not fully observed has no gradient normal: it stays valid
+            # with n = 0 and gets the vertex-map normal (or is dropped) in _upsample
+        else:
+            n = out["normal"].cpu().numpy().astype(np.float32)  # camera frame (Open3D rotates w2c)
+            valid &= np.all(np.isfinite(n), axis=-1)
+            depth = np.where(valid, depth, 0).astype(np.float32)
+            if valid.any() and self.refine:
+                depth = self._refine_reference(depth, valid, out, world_from_camera)
+            valid &= depth > 0
+            # face the camera: n . ray < 0 (camera frame), then rotate to world
+            flip = np.einsum("hwc,hwc->hw", n, self._rays_low) > 0
+            n = np.where(flip[..., None], -n, n)
+            nn = np.linalg.norm(n, axis=-1)
+            valid &= nn > 0.5
+            n = n / np.maximum(nn, 1e-6)[..., None]
+            n = rotate(n, world_from_camera[:3, :3])
         if self._down != 1 and self.lowres_normals:
             # vertex-map normals (core.normals) on the low-res map, the same metric baseline as
             # step width/107 at full resolution, a quarter of the pixels (39 vs 217 ms under load)
             C = world_from_camera[:3, 3].astype(np.float32)
-            pts = rotate(self._rays_low, world_from_camera[:3, :3]) * depth[..., None] + C
+            pts = points_from_depth(depth, self._rays_low, world_from_camera[:3, :3], C)
             step = max(1, round(self.intrinsics.width / 107 * il.width / self.intrinsics.width))
-            nv, okv = normals_from_points(pts, valid, C, step=step)
-            n = np.where(okv[..., None], nv, n)
+            n = np.ascontiguousarray(n, np.float32)
+            n, okv = normals_from_points(pts, valid, C, step=step, fallback=n)
+            valid &= okv  # counts the fallback
         depth[~valid] = 0
         n[~valid] = 0
         color[~valid] = 0
-        return depth, n.astype(np.float32), color, valid
+        return depth, n.astype(np.float32, copy=False), color, valid
 
-    def _refine(self, depth, valid, out, world_from_camera) -> np.ndarray:
-        """Sub-voxel zero crossing along each pixel ray: the compiled kernel (core.kernels) of
-        `_refine_reference`'s Newton step; the reference itself when refine_steps > 0."""
-        if self.refine_steps > 0:
-            return self._refine_reference(depth, valid, out, world_from_camera)
+    def _refine(self, depth, valid, out, world_from_camera) -> tuple[np.ndarray, np.ndarray]:
+        """Sub-voxel zero crossing along each pixel ray, the compiled kernel (core.kernels) of
+        `_refine_reference`'s Newton step -> (depth, world normals from the TSDF gradient)."""
         return refine_hits(
             depth, valid, out["index"].cpu().numpy(), out["mask"].cpu().numpy(),
             self.vbg.attribute("tsdf").cpu().numpy(), self.vbg.hashmap().key_tensor().cpu().numpy(),
@@ -707,16 +717,25 @@ class Reconstruction:
             n = cv2.resize(normals_l, size, interpolation=cv2.INTER_NEAREST)
             c = cv2.resize(color_l, size, interpolation=cv2.INTER_NEAREST)
         v = d > 0
-        rays_w = rotate(self._rays_full, R)
-        pts = rays_w * d[..., None] + C
-        pts[~v] = 0
+        pts = points_from_depth(d, self._rays_full, R, C)
+        n = np.ascontiguousarray(n, np.float32)
         if self._down == 1 or not self.lowres_normals:
-            # normals from the vertex map (core.normals: Open3D's TSDF-gradient normals measured
-            # a median 28 degrees off on noisy depth); Open3D's where the vertex map has none
+            # normals from the vertex map (core.normals: the TSDF-gradient normals measured a
+            # median 28 degrees off on noisy depth); the gradient's where the vertex map has none
             step = max(1, round(intr.width / 107))
-            nv, okv = normals_from_points(pts, v, C, step=step)
-            n = np.where(okv[..., None], nv, n)
-        return RaycastMaps(d, pts.astype(np.float32), n.astype(np.float32), v, c.astype(np.float32))
+            if n is normals_l:
+                n = n.copy()  # written in place below
+            n, okv = normals_from_points(pts, v, C, step=step, fallback=n)
+            none = v & ~okv  # no normal from either (okv counts the fallback): not a surface
+            if none.any():
+                if d is depth_l:
+                    d, c = d.copy(), c.copy()  # the low-res maps are the caller's
+                d[none] = 0
+                c[none] = 0
+                pts[none] = 0
+                v &= ~none
+        c = c.astype(np.float32, copy=False)
+        return RaycastMaps(d, pts, n, v, c)
 
     # -- public -----------------------------------------------------------------------------------
     def process(self, frame: RGBDFrame, pose: np.ndarray | None = None) -> TrackResult:

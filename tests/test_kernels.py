@@ -7,6 +7,13 @@ import numpy as np
 from core.config import ReconstructionConfig
 from core.frames import Intrinsics, backproject
 from core.kernels import normals_from_points as normals_fast
+from core.kernels import (
+    cap_weights,
+    cap_weights_reference,
+    points_from_depth,
+    points_from_depth_reference,
+    unique_keys,
+)
 from core.normals import normals_from_points_reference
 from core.reconstruction import Reconstruction
 from core.reconstruction_scene import BoxRoom, arc_path, sequence
@@ -60,11 +67,15 @@ def test_refine_kernel_matches_reference(monkeypatch):
     diffs, moved = [], []
 
     def both(depth, valid, out, pose):
-        a = fast(depth, valid, out, pose)
+        a, n = fast(depth, valid, out, pose)
         b = rec._refine_reference(depth, valid, out, pose)
+        nn = np.linalg.norm(n[valid], axis=-1)
+        # unit where the hit's cell is fully observed (90-99 % of hits measured here), else 0
+        assert np.mean(np.abs(nn - 1) < 1e-4) > 0.85
+        assert np.all((np.abs(nn - 1) < 1e-4) | (nn == 0))
         diffs.append(float(np.abs(a - b).max()))
         moved.append(float(np.abs(a - depth)[valid].mean()))
-        return a
+        return a, n
 
     monkeypatch.setattr(rec, "_refine", both)
     for f in frames:
@@ -72,3 +83,76 @@ def test_refine_kernel_matches_reference(monkeypatch):
     assert len(diffs) == len(frames)
     assert max(diffs) < DEPTH_TOL, diffs
     assert min(moved) > 0.1 * rec.cfg.voxel_size, moved
+
+
+def test_normals_fallback_is_kept_where_undefined(rng):
+    P, valid, C = _edgy_points(rng)
+    fb = rng.normal(size=P.shape).astype(np.float32)
+    keep = fb.copy()
+    nr, okr = normals_from_points_reference(P, valid, C, step=2)
+    n, ok = normals_fast(P, valid, C, step=2, fallback=fb)
+    assert n is fb and np.array_equal(ok, valid)  # every valid pixel has a normal from either
+    assert np.array_equal(n[~okr], keep[~okr])
+    assert np.abs(n[okr] - nr[okr]).max() < NORMAL_TOL
+    fb = np.zeros_like(P)  # zero fallback: ok only where the vertex map gives one
+    n, ok = normals_fast(P, valid, C, step=2, fallback=fb)
+    assert np.array_equal(ok, okr) and np.all(n[~ok] == 0)
+
+
+def test_points_from_depth_matches_reference(rng):
+    h, w = 48, 64
+    depth = rng.uniform(0.2, 3.0, (h, w)).astype(np.float32)
+    depth[rng.random((h, w)) < 0.2] = 0
+    depth[0, 0] = -1.0  # not a surface either
+    rays = np.concatenate([rng.normal(0, 0.5, (h, w, 2)), np.ones((h, w, 1))], -1).astype(np.float32)
+    R, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    C = rng.normal(size=3)
+    a = points_from_depth(depth, rays, R, C)
+    b = points_from_depth_reference(depth, rays, R, C)
+    assert a.dtype == np.float32 and a.shape == (h, w, 3)
+    assert np.abs(a - b).max() < 1e-5
+    assert np.all(a[~(depth > 0)] == 0)
+
+
+def test_cap_weights_matches_reference(rng):
+    w = rng.uniform(0, 40, (300, 512)).astype(np.float32)
+    rows = rng.choice(300, 120, replace=False)
+    a, b = w.copy(), w.copy()
+    cap_weights(a, rows, 20.0)
+    cap_weights_reference(b, rows, 20.0)
+    assert np.array_equal(a, b)
+    untouched = np.setdiff1d(np.arange(300), rows)
+    assert np.array_equal(a[untouched], w[untouched]) and a[rows].max() <= 20.0
+
+
+def test_unique_keys_matches_numpy(rng):
+    k = rng.integers(-300, 300, (5000, 3)).astype(np.int32)
+    k = np.concatenate([k, k[:1000]])  # duplicates
+    assert np.array_equal(unique_keys(k), np.unique(k, axis=0))
+    far = np.array([[1 << 21, 0, 0], [0, 0, 0], [1 << 21, 0, 0]], np.int32)  # beyond the packing
+    assert np.array_equal(unique_keys(far), np.unique(far, axis=0))
+    assert unique_keys(np.zeros((0, 3), np.int32)).shape == (0, 3)
+
+
+def test_refine_kernel_normals_match_open3d_on_tilted_planes():
+    """The gradient normals the compiled refinement returns (Open3D's "normal" output is not
+    requested on that path) face the camera and agree with Open3D's own normal output (the
+    reference path, refine_steps > 0). Both are the projective TSDF's gradient, 4-8 degrees off
+    a tilted plane's true normal (measured), which is why the maps use vertex-map normals."""
+    from tests.test_reconstruction import INTR_S, _interior, _plane_frame
+
+    for tilt in (0.0, 17.0, 35.0):
+        a = np.radians(tilt)
+        n = np.array([np.sin(a) * 0.8, np.sin(a) * 0.6, np.cos(a)])
+        got = []
+        for steps in (0, 1):
+            rec = Reconstruction(ReconstructionConfig(block_count=1500, tracking_scale=1.0), INTR_S)
+            rec.refine_steps = steps
+            rec.process(_plane_frame(n, 0.6), pose=np.eye(4))
+            got.append(rec._raycast_low(np.eye(4)))
+        (_, nk, _, vk), (_, no, _, vo) = got
+        m = vk & vo & _interior(120, 160)
+        assert m.mean() > 0.6
+        assert np.median(nk[m] @ -n) > np.cos(np.radians(10.0))  # facing the camera
+        angle = np.degrees(np.arccos(np.clip(np.sum(nk[m] * no[m], -1), -1, 1)))
+        assert np.percentile(angle, 95) < 0.5, (tilt, np.percentile(angle, [50, 95]))
