@@ -260,6 +260,8 @@ class LiveApp:
 
     def frame(self, rgbd) -> None:
         t0 = time.perf_counter()
+        if self.pipe.renderer is not None:  # the shading view shows the maps everywhere
+            self.pipe.renderer.upsample_region = DEBUG_VIEWS[self.view] != "shading"
         res = self.pipe.step(rgbd)
         self.last = res
         if self.recording is not None:

@@ -110,6 +110,7 @@ class Pipeline:
 
             self.ctx = ctx or create_context(headless=True)
             self.renderer = Renderer(self.ctx, intrinsics.width, intrinsics.height, cfg.render)
+            self.renderer.upsample_region = True  # the AR image only needs the affected region
         self._pending_method: MethodConfig | None = None
         self.frame_count = 0
 

@@ -449,3 +449,56 @@ def test_render_without_transfer(renderer, box_case):
     assert_images_close("no_transfer", out, ref, level=2, fraction=0.99, exclude=e, max_level=4)
     d = np.abs(out.astype(int) - c.camera.astype(int)).max(-1)
     assert d[~gb.mask & ~e].max() <= 1
+
+
+@pytest.mark.parametrize("msaa", [0, 4])
+def test_upsampling_in_the_affected_region_only_gives_the_same_image(gl_ctx, box_case, msaa):
+    """upsample_region (the pipeline's setting): the upsampling pass runs in the box around the
+    virtual object and the samples it shades; the AR image equals the whole-frame pass's (the
+    reference) within 1 level, and the region is smaller than the frame. With nothing virtual
+    and no shading change the pass is skipped and the image is the camera's."""
+    c = box_case
+    outs, regions = [], []
+    for region in (False, True):
+        r = Renderer(gl_ctx, W, H, RenderConfig(msaa=msaa))
+        r.upsample_region = region
+        gb = r.gbuffer(c.scene, c.intr, c.world_from_camera, c.real.depth)
+        outs.append(r.render(c.camera, gb, c.transfer, c.light, c.real))
+        regions.append(r.last_region)
+        if region:
+            known = r.shading_maps()["known"]
+            x, y, w, h = r.last_region
+            assert not known[:y].any() and not known[y + h:].any()
+            assert not known[:, :x].any() and not known[:, x + w:].any()
+            gb0 = r.gbuffer(None, c.intr, c.world_from_camera, c.real.depth)
+            same = Transfer(c.transfer.spacing, c.transfer.grid_T_real, c.transfer.grid_T_real.copy(),
+                            c.transfer.grid_valid)
+            out0 = r.render(c.camera, gb0, same, c.light, c.real)
+            assert r.last_region == (0, 0, 0, 0)
+            assert np.abs(out0.astype(int) - c.camera.astype(int)).max() <= 1
+        r.release()
+    assert regions[0] == (0, 0, W, H)
+    x, y, w, h = regions[1]
+    assert 0 < w * h < 0.9 * W * H
+    assert np.abs(outs[0].astype(int) - outs[1].astype(int)).max() <= 1
+
+
+def test_affected_region_box():
+    from app.render.renderer import UPSAMPLE_RADIUS, affected_region
+
+    n, Hg, Wg = 4, 30, 40
+    T = np.zeros((Hg, Wg, 16), np.float32)
+    Tf = T.copy()
+    Tf[10, 20, 0] = -0.1  # one grid sample shaded differently, at pixel (20 * 4 + 2, 10 * 4 + 2)
+    tr = Transfer(n, T, Tf, np.ones((Hg, Wg), bool))
+    reach = int(np.ceil(n * UPSAMPLE_RADIUS)) + 1
+    assert affected_region(tr, None, 160, 120) == (82 - reach, 42 - reach, 2 * reach + 1, 2 * reach + 1)
+    # the virtual pixels' box joins it; clipped to the image
+    assert affected_region(tr, (150, 0, 170, 5), 160, 120) == (82 - reach, 0, 160 - 82 + reach, 42 + reach + 1)
+    tr0 = Transfer(n, T, T.copy(), np.ones((Hg, Wg), bool))
+    assert affected_region(tr0, None, 160, 120) == (0, 0, 0, 0)
+    Tf[10, 20, 0] = 0.0
+    Tf[0, 0, 3] = 1.0
+    invalid = np.ones((Hg, Wg), bool)
+    invalid[0, 0] = False  # a differing entry where there is no sample does not count
+    assert affected_region(Transfer(n, T, Tf, invalid), None, 160, 120) == (0, 0, 0, 0)

@@ -158,6 +158,13 @@ class Renderer:
             )
         self.samples = samples
         self.timing = timing
+        #: joint bilateral upsampling only inside the affected region (the box around the pixels
+        #: a virtual object covers or shades, `affected_region`); outside it the shading maps
+        #: stay "unknown" (ratio 1: the camera image), which is what the full pass gives there
+        #: (equal L.T_real and L.T_full), so the AR image agrees (tested). False = the whole
+        #: frame, for complete shading_maps() (the live app's shading view, tests).
+        self.upsample_region = False
+        self.last_region: tuple[int, int, int, int] | None = None
         self.ms: dict[str, float] = {}
         t0 = time.perf_counter()
         P = Program
@@ -357,6 +364,7 @@ class Renderer:
         alb = alb.reshape(H, W, 4)
         depth = np.ascontiguousarray(geo[..., 3])
         mask = depth > 0
+        frame["virtual_box"] = _mask_box(mask)
         gb = GBuffer(
             depth=depth,
             normals=np.ascontiguousarray(geo[..., :3]),
@@ -501,7 +509,11 @@ class Renderer:
                 self._dense_vao.render(moderngl.POINTS, vertices=D)
             t0 = self._tick("shading", t0)
 
-            # joint bilateral upsampling
+            # joint bilateral upsampling (only in the affected region: see upsample_region)
+            region = (0, 0, W, H)
+            if self.upsample_region:
+                region = affected_region(transfer, frame.get("virtual_box"), W, H)
+            self.last_region = region
             pu = self.p_upsample
             pu["u_spacing"] = n
             pu["u_grid_size"] = (Wg, Hg)
@@ -515,7 +527,13 @@ class Renderer:
             self.t_geometry.use(5)
             self.t_real_depth.use(6)
             self.t_real_normal.use(7)
-            self._fullscreen["upsample"].render(moderngl.TRIANGLES, vertices=3)
+            if region != (0, 0, W, H):
+                self.fbo_up.clear(0.0, 0.0, 0.0, 0.0)
+            if region[2] > 0 and region[3] > 0:
+                if region != (0, 0, W, H):
+                    ctx.scissor = region
+                self._fullscreen["upsample"].render(moderngl.TRIANGLES, vertices=3)
+                ctx.scissor = None
             t0 = self._tick("upsampling", t0)
 
         # compositing: real pixels, then virtual meshes (multisampled)
@@ -582,3 +600,43 @@ class Renderer:
         for g in self._meshes.values():
             g.release()
         self._meshes.clear()
+
+
+def _mask_box(mask: np.ndarray) -> tuple[int, int, int, int] | None:
+    """Inclusive pixel box (x0, y0, x1, y1) of a (H, W) bool mask, None when empty."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    if len(rows) == 0:
+        return None
+    cols = np.flatnonzero(mask.any(axis=0))
+    return int(cols[0]), int(rows[0]), int(cols[-1]), int(rows[-1])
+
+
+def affected_region(transfer, virtual_box, width: int, height: int) -> tuple[int, int, int, int]:
+    """(x, y, w, h) pixel box (GL scissor order; rows are image rows here) outside which no
+    virtual object changes the shading: the union of the virtual pixels' box, the dense samples
+    and the reach (the upsampling tent, UPSAMPLE_RADIUS grid cells) of every grid sample whose
+    T_full differs from its T_real. (0, 0, 0, 0) when nothing is affected."""
+    n = int(transfer.spacing)
+    boxes = [virtual_box] if virtual_box is not None else []
+    diff = np.any(np.asarray(transfer.grid_T_real) != np.asarray(transfer.grid_T_full), axis=-1)
+    valid = getattr(transfer, "grid_valid", None)
+    if valid is not None:
+        diff &= np.asarray(valid, bool)
+    box = _mask_box(diff)
+    if box is not None:
+        reach = int(np.ceil(n * UPSAMPLE_RADIUS)) + 1
+        half = n // 2
+        boxes.append((box[0] * n + half - reach, box[1] * n + half - reach,
+                      box[2] * n + half + reach, box[3] * n + half + reach))
+    px = getattr(transfer, "dense_pixels", None)
+    if px is not None and len(px):
+        px = np.asarray(px)
+        boxes.append((int(px[:, 0].min()), int(px[:, 1].min()), int(px[:, 0].max()), int(px[:, 1].max())))
+    if not boxes:
+        return (0, 0, 0, 0)
+    b = np.array(boxes)
+    x0, y0 = max(0, int(b[:, 0].min())), max(0, int(b[:, 1].min()))
+    x1, y1 = min(width - 1, int(b[:, 2].max())), min(height - 1, int(b[:, 3].max()))
+    if x1 < x0 or y1 < y0:
+        return (0, 0, 0, 0)
+    return (x0, y0, x1 - x0 + 1, y1 - y0 + 1)
