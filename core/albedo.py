@@ -35,8 +35,15 @@ class AlbedoClusters:
     and moved slowly by a capped running mean.
 
     radius : chromaticity distance within which a sample belongs to a centre (also the minimum
-        spacing of centres); samples up to `assign_factor * radius` from the nearest centre are
-        assigned to it, farther ones are "unclustered" (label -1) and seed new centres.
+        spacing of centres); samples farther than `radius` from every centre seed new centres
+        when there are enough of them. Each sample is then labelled with its nearest centre when
+        within `assign_factor * radius`, else "unclustered" (label -1). The default (infinity)
+        labels every sample: the few samples at the tail of one albedo's chromaticity, where a
+        warm key light and a cool fill move it with the normal, are the most informative ones.
+        Measured (synthetic sequences, ART4, 30 frames at 320x240, the recording's poses): factor
+        2 left 0.1 % (one albedo) to 1.4 % (several) of the samples unclustered, and dropping them
+        cost 0.005-0.055 of dot product on all 12 sequence x albedo pairs (e.g. static 0.904 ->
+        0.880, light-move 0.843 -> 0.819 with one albedo).
     min_fraction : a new centre needs this fraction of the frame's samples (and `min_count`).
     """
 
@@ -46,7 +53,7 @@ class AlbedoClusters:
         radius: float = 0.05,
         min_fraction: float = 0.03,
         min_count: int = 64,
-        assign_factor: float = 2.0,
+        assign_factor: float = float("inf"),
         count_cap: float = 1e6,
     ):
         if max_clusters < 1:

@@ -267,3 +267,25 @@ def test_asymmetric_huber_weights():
     ws = _robust_weights(r, 0.1, 0.1)
     np.testing.assert_allclose(ws, _robust_weights(-r, 0.1, 0.1), rtol=1e-12)
     assert np.all((w > 0) & (w <= 1))
+
+
+def test_albedo_clusters_label_the_chromaticity_tail(rng):
+    """One albedo under a warm key light and a cool fill: the few samples lit by the fill alone
+    sit far out in chromaticity (beyond twice the radius) but are too few to seed a centre; they
+    are the most informative about the light, so they keep the one centre's label instead of
+    being dropped as unclustered (measured: dropping 0.1 % of the samples cost up to 0.03 of
+    dot product on the synthetic sequences)."""
+    base = np.array([0.5, 0.5, 0.5])
+    key = np.array([1.0, 0.86, 0.70])
+    fill = np.array([0.45, 0.70, 1.0]) * 0.2  # a bluish sky
+    lit = rng.uniform(0.2, 1.0, (5000, 1))  # key-light cosine of most samples
+    tail = np.zeros((20, 1))  # facing away from the key: fill only
+    cos = np.concatenate([lit, tail])
+    rgb = base * (cos * key + fill)
+    ac = AlbedoClusters(8, radius=0.05, min_count=64)
+    lab = ac.assign(rgb)
+    d = np.linalg.norm(chromaticity(rgb[-20:]) - ac.centres[0], axis=1)
+    assert ac.n == 1 and d.min() > 2 * ac.radius  # the tail is far out ...
+    assert np.all(lab == 0)  # ... and still labelled
+    strict = AlbedoClusters(8, radius=0.05, min_count=64, assign_factor=2.0)
+    assert np.all(strict.assign(rgb)[-20:] == -1)  # the old rule dropped it
