@@ -64,16 +64,22 @@ def test_refine_kernel_matches_reference(monkeypatch):
     frames, _ = sequence(BoxRoom(), arc_path(6), intr, noise=0.001, seed=3)
     rec = Reconstruction(ReconstructionConfig(block_count=8000, tracking_scale=1.0), intr)
     fast = rec._refine
-    diffs, moved = [], []
+    diffs, moved, flips = [], [], []
 
     def both(depth, valid, out, pose):
         a, n = fast(depth, valid, out, pose)
         b = rec._refine_reference(depth, valid, out, pose)
+        # a step within float rounding of the 4-voxel limit may be taken by one and not the
+        # other (seen once in a fresh clone: 0.02999997 m): such pixels differ by the step itself
+        vs = rec.cfg.voxel_size
+        at_limit = (np.abs(np.abs(a - depth) - 4 * vs) < 1e-5) | (np.abs(np.abs(b - depth) - 4 * vs) < 1e-5)
+        flips.append(int((at_limit & (np.abs(a - b) > DEPTH_TOL)).sum()))
+        a_cmp = np.where(at_limit, b, a)
         nn = np.linalg.norm(n[valid], axis=-1)
         # unit where the hit's cell is fully observed (90-99 % of hits measured here), else 0
         assert np.mean(np.abs(nn - 1) < 1e-4) > 0.85
         assert np.all((np.abs(nn - 1) < 1e-4) | (nn == 0))
-        diffs.append(float(np.abs(a - b).max()))
+        diffs.append(float(np.abs(a_cmp - b).max()))
         moved.append(float(np.abs(a - depth)[valid].mean()))
         return a, n
 
@@ -82,6 +88,7 @@ def test_refine_kernel_matches_reference(monkeypatch):
         rec.process(f)
     assert len(diffs) == len(frames)
     assert max(diffs) < DEPTH_TOL, diffs
+    assert sum(flips) <= 3, flips  # out of about 50,000 refined hits per frame
     assert min(moved) > 0.1 * rec.cfg.voxel_size, moved
 
 
