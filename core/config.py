@@ -151,8 +151,11 @@ class LightConfig:
     mean_albedo: float = 0.5
     #: ridge weight per band l = 0..3 (relative to the data term's trace).
     ridge: tuple[float, float, float, float] = (1e-4, 1e-3, 1e-2, 1e-1)
-    #: Huber threshold, relative residual.
-    huber_delta: float = 0.1
+    #: Huber threshold, relative residual, for samples brighter than predicted. Measured (ART4,
+    #: synthetic sequences, 30 frames at 320x240, the recording's poses) 0.05 against 0.1: one
+    #: albedo +0.016 to +0.10 on all seven sequences (static 0.904 -> 0.978, light-move 0.843 ->
+    #: 0.944), several albedos -0.021 to +0.009 (static 0.962 -> 0.941, light-move 0.982 -> 0.965).
+    huber_delta: float = 0.05
     #: Huber threshold for samples darker than predicted (asymmetric Huber; = huber_delta is the
     #: symmetric one. Measured on ART4 synthetic replays: 1.0 gives one-albedo 0.99 but several
     #: albedos 0.87-0.88, so it is not the default).
