@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from core import kernels
+
 
 def _sq(v: np.ndarray) -> np.ndarray:
     """(..., 3) -> (...,) squared length (NaN stays NaN)."""
@@ -33,9 +35,7 @@ def normals_from_points(points: np.ndarray, valid: np.ndarray, camera_centre: np
                         step: int = 2, max_jump: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
     """Unit normals facing the camera from an organised point map: the compiled kernel
     (core.kernels) of `normals_from_points_reference`, which documents the arguments."""
-    from core.kernels import normals_from_points as fast
-
-    return fast(points, valid, camera_centre, step, max_jump)
+    return kernels.normals_from_points(points, valid, camera_centre, step, max_jump)
 
 
 def normals_from_points_reference(points: np.ndarray, valid: np.ndarray, camera_centre: np.ndarray,

@@ -27,9 +27,9 @@ Open3D 0.20 fixes applied here (measured, see tests/test_reconstruction.py):
   the frame's resolution (`lowres_normals` = True computes them on the low-resolution map: cheaper,
   but measured worse for the light estimate).
 
-Hot per-pixel loops (the Newton refinement, the vertex-map normals) run as compiled kernels
-(core.kernels, numba); their numpy references (`_refine_reference`,
-`core.normals.normals_from_points_reference`) are tested to agree.
+Hot per-pixel loops (the Newton refinement, the vertex map and its normals, the weight cap) run
+as compiled kernels (core.kernels, numba); their numpy references (`_refine_reference`,
+`core.normals.normals_from_points_reference`, ...) are tested to agree.
 
 Tracking: frame-to-model point-to-plane (cfg.odometry); a frame fails on a singular system,
 non-rigid result, fitness (inliers / overlapping valid pixels) < MIN_FITNESS, inlier RMSE >
@@ -68,8 +68,13 @@ import open3d.core as o3c
 
 from core.config import ReconstructionConfig
 from core.frames import SRGB8_TO_LINEAR, FrameError, Intrinsics, RGBDFrame
-from core.kernels import cap_weights, points_from_depth, refine_hits, unique_keys
-from core.kernels import normals_from_points
+from core.kernels import (
+    cap_weights,
+    normals_from_points,
+    points_from_depth,
+    refine_hits,
+    unique_keys,
+)
 from core.relocalise import KeyframeDB
 from core.tsdf import OPEN3D_VOXEL_OFFSET, BlockLookup, TSDFView, trilinear_blocks
 
@@ -591,19 +596,18 @@ class Reconstruction:
         depth = out["depth"].cpu().numpy()[..., 0].astype(np.float32)
         color = out["color"].cpu().numpy().astype(np.float32)  # fused linear RGB, 0..1
         valid = (depth > 0) & np.isfinite(depth)
-        if fast:
-            depth = np.where(valid, depth, 0).astype(np.float32)
-            depth, n = self._refine(depth, valid, out, world_from_camera)  # n: world
-            valid &= depth > 0
-            # a hit in a cell that is not fully observed has no gradient normal: it stays valid
-            # with n = 0 and gets the vertex-map normal (or is dropped) in _upsample
-        else:
+        if not fast:
             n = out["normal"].cpu().numpy().astype(np.float32)  # camera frame (Open3D rotates w2c)
             valid &= np.all(np.isfinite(n), axis=-1)
-            depth = np.where(valid, depth, 0).astype(np.float32)
-            if valid.any() and self.refine:
-                depth = self._refine_reference(depth, valid, out, world_from_camera)
-            valid &= depth > 0
+        depth = np.where(valid, depth, 0).astype(np.float32)
+        if fast:
+            # n: world; a hit in a cell that is not fully observed has no gradient normal: it
+            # stays valid with n = 0 and gets the vertex-map normal (or is dropped) in _upsample
+            depth, n = self._refine(depth, valid, out, world_from_camera)
+        elif valid.any() and self.refine:
+            depth = self._refine_reference(depth, valid, out, world_from_camera)
+        valid &= depth > 0
+        if not fast:
             # face the camera: n . ray < 0 (camera frame), then rotate to world
             flip = np.einsum("hwc,hwc->hw", n, self._rays_low) > 0
             n = np.where(flip[..., None], -n, n)

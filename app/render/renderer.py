@@ -528,12 +528,11 @@ class Renderer:
             self.t_real_depth.use(6)
             self.t_real_normal.use(7)
             if region != (0, 0, W, H):
-                self.fbo_up.clear(0.0, 0.0, 0.0, 0.0)
+                self.fbo_up.clear(0.0, 0.0, 0.0, 0.0)  # "unknown" outside the region
+                ctx.scissor = region
             if region[2] > 0 and region[3] > 0:
-                if region != (0, 0, W, H):
-                    ctx.scissor = region
                 self._fullscreen["upsample"].render(moderngl.TRIANGLES, vertices=3)
-                ctx.scissor = None
+            ctx.scissor = None
             t0 = self._tick("upsampling", t0)
 
         # compositing: real pixels, then virtual meshes (multisampled)
