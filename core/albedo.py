@@ -158,3 +158,72 @@ class AlbedoClusters:
                 continue
             return c
         return None
+
+
+class WorldLabels:
+    """Albedo-cluster labels of world-space cells (cubes of `cell` metres), so a surface keeps its
+    cluster when the light's colour changes (a warm lamp switched off under a cool sky moves every
+    surface's chromaticity by more than a cluster radius) and from frame to frame.
+
+    A cell is relabelled from its key colour each time it is seen until it has been seen labelled
+    in `settle` frames; after that its label is kept (settle 0: never, labels come from each
+    frame's colour). Sorted packed int64 keys (21 bits per axis)
+    with their labels and counts; lookups are binary searches, insertions one merge per frame.
+    """
+
+    def __init__(self, cell: float = 0.02, settle: int = 5):
+        if not cell > 0:
+            raise ValueError(f"cell must be > 0 metres, got {cell!r}")
+        self.cell = float(cell)
+        self.settle = int(settle)
+        self.reset()
+
+    def reset(self) -> None:
+        self.keys = np.zeros(0, np.int64)
+        self.labels = np.zeros(0, np.int64)
+        self.seen = np.zeros(0, np.int32)
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    def cell_keys(self, points: np.ndarray) -> np.ndarray:
+        """(M, 3) world points (metres) -> (M,) packed int64 cell keys; cells beyond +-2^20
+        cells of the origin are clamped to the border cell."""
+        off = 1 << 20
+        q = np.floor(np.asarray(points, np.float64) / self.cell)
+        q = np.clip(np.nan_to_num(q, nan=0.0), -off, off - 1).astype(np.int64) + off
+        return (q[:, 0] << 42) | (q[:, 1] << 21) | q[:, 2]
+
+    def lookup(self, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(M,) keys -> (labels (M,) int64, -1 where unknown; settled (M,) bool)."""
+        if len(self.keys) == 0 or len(keys) == 0 or self.settle <= 0:
+            return np.full(len(keys), -1, np.int64), np.zeros(len(keys), bool)
+        i = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
+        hit = self.keys[i] == keys
+        lab = np.where(hit, self.labels[i], -1)
+        return lab, hit & (self.seen[i] >= self.settle)
+
+    def update(self, keys: np.ndarray, labels: np.ndarray) -> None:
+        """Record this frame's labels (M,) of cells (M,) that are not settled yet (label -1 rows
+        are ignored): each cell takes the label of its last row and counts one more frame."""
+        ok = labels >= 0
+        if not ok.any() or self.settle <= 0:
+            return
+        uk, last = np.unique(keys[ok][::-1], return_index=True)
+        ul = labels[ok][::-1][last]
+        if len(self.keys):
+            i = np.minimum(np.searchsorted(self.keys, uk), len(self.keys) - 1)
+            hit = self.keys[i] == uk
+        else:
+            i = np.zeros(len(uk), np.int64)
+            hit = np.zeros(len(uk), bool)
+        j = i[hit]
+        fresh = self.seen[j] < self.settle
+        self.labels[j[fresh]] = ul[hit][fresh]
+        self.seen[j[fresh]] += 1
+        new = ~hit
+        if new.any():
+            pos = np.searchsorted(self.keys, uk[new])
+            self.keys = np.insert(self.keys, pos, uk[new])
+            self.labels = np.insert(self.labels, pos, ul[new])
+            self.seen = np.insert(self.seen, pos, np.ones(int(new.sum()), np.int32))

@@ -181,8 +181,15 @@ class LightConfig:
     cluster_radius: float = 0.05
     #: a new albedo cluster needs at least this fraction of a frame's samples.
     cluster_min_fraction: float = 0.01
+    #: world-space cells (metres) that keep their albedo cluster once settled ...
+    label_cell: float = 0.02
+    #: ... after this many frames seen (0 = clusters from the colour of each frame only).
+    label_settle: int = 5
     #: albedo prior weight, relative to the cluster's own data term (0 = free albedo).
     albedo_prior: float = 0.05
+    #: prior weight (relative to the data term) holding the albedos estimated before a detected
+    #: light change (surfaces keep their albedo when the light switches; 0 = re-estimate them).
+    albedo_carry: float = 20.0
     #: alternating least-squares iterations (light <-> albedo) per IRLS pass.
     als_iterations: int = 8
     #: normal spread 1 - |mean normal| below which a cluster cannot separate albedo from light.
@@ -221,7 +228,10 @@ class LightConfig:
         _require(self.max_samples >= 0, src, "max_samples", "must be >= 0 (0 = all)")
         _require(self.cluster_radius > 0, src, "cluster_radius", "must be > 0")
         _require(0 <= self.cluster_min_fraction <= 1, src, "cluster_min_fraction", "must be in [0, 1]")
+        _require(self.label_cell > 0, src, "label_cell", "must be > 0 metres")
+        _require(self.label_settle >= 0, src, "label_settle", "must be >= 0")
         _require(self.albedo_prior >= 0, src, "albedo_prior", "must be >= 0")
+        _require(self.albedo_carry >= 0, src, "albedo_carry", "must be >= 0")
         _require(self.als_iterations >= 1, src, "als_iterations", "must be >= 1")
         _require(0 <= self.min_spread <= 1, src, "min_spread", "must be in [0, 1]")
         _require(

@@ -27,7 +27,15 @@ Camera response: a per-frame gain from the recorded exposure, or estimated as th
 the frame to the accumulated model (dead band against random walk; a sudden large ratio is read
 as a light change, not as exposure). Light changes: the median relative prediction error of the
 new frame against the accumulated model; `change_confirm` frames above threshold reset the memory
-(albedos and clusters are kept), so the estimate follows a light switch within a few frames.
+(clusters are kept), so the estimate follows a light switch within a few frames. The albedos
+estimated before the change are carried over as a strong prior (`albedo_carry`): a surface keeps
+its albedo when the lamp is switched, and re-fitting every albedo to the new light alone lets them
+absorb its direction.
+
+Cluster labels live in world space (core.albedo.WorldLabels): a world cell takes its cluster from
+its key colour in its first `label_settle` frames and keeps it afterwards, so a change of the
+light's colour (warm lamp off, cool daylight on: every chromaticity moves by more than a cluster
+radius) does not move surfaces between clusters.
 """
 
 from __future__ import annotations
@@ -38,7 +46,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from core import sh as shm
-from core.albedo import AlbedoClusters
+from core.albedo import AlbedoClusters, WorldLabels
 from core.config import LightConfig
 from core.tolerances import TOL
 
@@ -181,10 +189,13 @@ class LightEstimator:
             min_fraction=self.cfg.cluster_min_fraction,
             min_count=self.cfg.min_samples,
         )
+        self.world_labels = WorldLabels(self.cfg.label_cell, self.cfg.label_settle)
         self.hist = _Stats(K)
         self.albedo = np.full((K, 3), self.cfg.mean_albedo)
         self.albedo_init = np.full((K, 3), self.cfg.mean_albedo)
         self.trusted = np.zeros(K, dtype=bool)
+        self.carried = np.zeros(K, dtype=bool)  # albedo held from before a light change
+        self.albedo_carried = np.full((K, 3), self.cfg.mean_albedo)
         self.seen = np.zeros(K)  # samples ever seen per cluster (normalisation weights)
         self.l = np.zeros((16, 3))
         self.has_model = False
@@ -239,12 +250,21 @@ class LightEstimator:
         N = N[keep].astype(np.float64)
         N /= np.linalg.norm(N, axis=1, keepdims=True)
         hint = None if hint is None else hint[keep].astype(np.float64)
+        # cluster key colour (chromaticity: gain-invariant); settled world cells keep their label
+        key = c if hint is None else np.where(np.all(hint > 0, axis=1, keepdims=True), hint, c)
+        cells = self.world_labels.cell_keys(P[keep])
+        cell_label, settled = self.world_labels.lookup(cells)
+        known = np.where(settled, cell_label, self.clusters.assign(key, update=False))
 
         # camera gain -----------------------------------------------------------------
-        g, gain_source, gain_jump = self._gain(c, T, hint, exposure)
+        g, gain_source, gain_jump = self._gain(c, T, known, exposure)
         c = c / g
-        key = c if hint is None else np.where(np.all(hint > 0, axis=1, keepdims=True), hint, c)
-        labels = self.clusters.assign(key, update=True) if len(c) else np.zeros(0, np.int64)
+        labels = cell_label.copy()
+        young = ~settled
+        if young.any():
+            labels[young] = self.clusters.assign(key[young], update=True)
+            self.world_labels.update(cells[young], labels[young])
+        diag["settled"] = int(settled.sum())
         ok = labels >= 0
         diag["unclustered"] = int((~ok).sum())
         c, T, N, labels = c[ok], T[ok], N[ok], labels[ok]
@@ -336,7 +356,7 @@ class LightEstimator:
         """(m, 3) predicted gain-corrected colour a_k ⊙ (T · l)."""
         return self.albedo[labels] * (T @ self.l)
 
-    def _gain(self, c, T, hint, exposure):
+    def _gain(self, c, T, labels, exposure):
         cfg = self.cfg
         prev = self.gain
         if cfg.gain_mode == "fixed":
@@ -349,7 +369,6 @@ class LightEstimator:
             return prev, "held", False
         if not self.has_model or self.frames_since_reset < cfg.gain_warmup or len(c) == 0:
             return prev, "held", False
-        labels = self.clusters.assign(c if hint is None else hint, update=False)
         ok = labels >= 0
         ok[ok] = self.hist.n[labels[ok]] > 0
         if ok.sum() < cfg.min_samples:
@@ -412,6 +431,11 @@ class LightEstimator:
         return e if np.isfinite(e) else None
 
     def _reset_memory(self):
+        if self.has_model:
+            # the surfaces keep their albedo when the light changes: hold what was estimated
+            seen = self.hist.n > 0
+            self.albedo_carried[seen] = self.albedo[seen]
+            self.carried |= seen
         self.hist.clear()
         self.has_model = False
         self.err_level = None
@@ -469,6 +493,9 @@ class LightEstimator:
         trusted = self.trusted[ks]
         prior = np.where(trusted[:, None], self.albedo[ks], self.albedo_init[ks])
         rho = np.where(narrow & trusted, 20.0, cfg.albedo_prior)
+        carried = self.carried[ks] & (cfg.albedo_carry > 0)
+        prior = np.where(carried[:, None], self.albedo_carried[ks], prior)
+        rho = np.where(carried, max(cfg.albedo_carry, cfg.albedo_prior), rho)
         ridge_w = np.asarray(cfg.ridge, dtype=np.float64)[shm.BAND_OF[:nb]]
         wts = np.maximum(self.seen[ks], 1.0)
         cond = float("nan")
@@ -516,6 +543,7 @@ class LightEstimator:
         inactive = np.setdiff1d(np.arange(cfg.albedo_clusters), ks)
         self.albedo[inactive] *= s_tot
         self.albedo_init[inactive] *= s_tot
+        self.albedo_carried *= s_tot
         self.trusted[ks] |= (~narrow) & (st.n[ks] >= cfg.min_samples)
         self.has_model = True
         return cond

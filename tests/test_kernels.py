@@ -6,7 +6,6 @@ import numpy as np
 
 from core.config import ReconstructionConfig
 from core.frames import Intrinsics, backproject
-from core.kernels import normals_from_points as normals_fast
 from core.kernels import (
     cap_weights,
     cap_weights_reference,
@@ -14,6 +13,7 @@ from core.kernels import (
     points_from_depth_reference,
     unique_keys,
 )
+from core.kernels import normals_from_points as normals_fast
 from core.normals import normals_from_points_reference
 from core.reconstruction import Reconstruction
 from core.reconstruction_scene import BoxRoom, arc_path, sequence

@@ -289,3 +289,99 @@ def test_albedo_clusters_label_the_chromaticity_tail(rng):
     assert np.all(lab == 0)  # ... and still labelled
     strict = AlbedoClusters(8, radius=0.05, min_count=64, assign_factor=2.0)
     assert np.all(strict.assign(rgb)[-20:] == -1)  # the old rule dropped it
+
+
+def _colour_switch_run(cfg, seed=7):
+    """Fixed sample points (a still camera) on a beige floor and a grey wall (chromaticities 0.14
+    apart), lit by a warm key light for 10 frames, then by a cool light from elsewhere (the warm
+    lamp off, a blue sky on): the floor's observed chromaticity moves next to where the wall's
+    was. Returns (estimator, labels before, labels after, last estimate, the cool light)."""
+    albedo = {"floor": (0.60, 0.42, 0.25), "wall": (0.45, 0.45, 0.45),
+              "table": (0.60, 0.42, 0.25), "sofa": (0.45, 0.45, 0.45)}
+    warm = room_light(direction=LIGHT_DIR, radiance=(1.6, 1.3, 1.0), ambient=0.2)
+    cool = room_light(direction=(-0.3, -0.9, -0.3), radiance=(1.0, 1.3, 1.6), ambient=0.2)
+    est = LightEstimator(cfg)
+    before = after = e = None
+    for f in range(20):
+        o = room_observations(3000, warm if f < 10 else cool, albedo, np.random.default_rng(seed))
+        e = est.update(f, o.colour, o.T, o.points, o.normals, o.camera_centre)
+        lab = est.world_labels.lookup(est.world_labels.cell_keys(o.points))[0]
+        if f == 9:
+            before = lab
+        after = lab
+    return est, before, after, e, cool
+
+
+def test_world_cells_keep_their_cluster_when_the_light_colour_changes():
+    est, before, after, e, cool = _colour_switch_run(LightConfig())
+    assert est.clusters.n == 2
+    known = before >= 0
+    assert known.mean() > 0.9
+    assert np.array_equal(before[known], after[known])
+    assert e.diagnostics["settled"] > 0.9 * e.diagnostics["samples_in"]
+    assert _dot(e, cool) > DOT_VARIED
+    # the contrast: clusters from each frame's colour alone split the two surfaces into four
+    est0, _, _, e0, _ = _colour_switch_run(LightConfig(label_settle=0))
+    assert est0.clusters.n > 2 and e0.diagnostics["settled"] == 0
+
+
+def test_albedos_held_across_a_detected_light_change():
+    """After a confirmed light change the memory is reset, but the surfaces' albedos are kept
+    (albedo_carry): they stay within 3 % of their values before the change, while re-estimating
+    them from the new light alone lets them move."""
+    l_on = _light()
+    l_off = room_light(direction=(-0.5, -0.6, 0.6), radiance=(0.8, 0.8, 0.8), ambient=0.2)
+
+    def run(cfg):
+        est = LightEstimator(cfg)
+        rng = np.random.default_rng(11)
+        a_before = None
+        reset = False
+        for f in range(25):
+            o = room_observations(2000, l_on if f < 12 else l_off, "varied", rng)
+            e = est.update(f, o.colour, o.T, o.points, o.normals, o.camera_centre)
+            reset |= e.diagnostics["reset"]
+            if f == 11:
+                a_before = est.albedo[: est.clusters.n].copy()
+        a_after = est.albedo[: est.clusters.n]
+        return reset, float(np.max(np.abs(a_after / a_before - 1))), e
+
+    reset, drift, e = run(LightConfig())
+    assert reset and drift < 0.03
+    assert _dot(e, l_off) > DOT_VARIED
+    reset0, drift0, _ = run(LightConfig(albedo_carry=0.0))
+    assert reset0 and drift0 > drift
+
+
+def test_world_labels_agree_with_a_dict_reference(rng):
+    """WorldLabels (sorted packed keys, binary search, one merge per frame) against a plain dict
+    of cell -> [label, frames seen] over 30 frames of points that revisit, leave and find cells."""
+    from core.albedo import WorldLabels
+
+    wl = WorldLabels(cell=0.05, settle=3)
+    ref: dict[tuple, list] = {}
+    for f in range(30):
+        P = rng.uniform(-1.0, 1.0, (400, 3)) * (0.2 if f % 2 else 1.0) + rng.uniform(-0.1, 0.1, 3)
+        labels = rng.integers(-1, 4, len(P))
+        keys = wl.cell_keys(P)
+        got, settled = wl.lookup(keys)
+        cells = [tuple(np.floor(p / 0.05).astype(int)) for p in P]
+        want = np.array([ref[c][0] if c in ref else -1 for c in cells])
+        want_settled = np.array([c in ref and ref[c][1] >= 3 for c in cells])
+        assert np.array_equal(got, want) and np.array_equal(settled, want_settled)
+        young = ~settled
+        wl.update(keys[young], labels[young])
+        last: dict[tuple, int] = {}
+        for c, lab, y in zip(cells, labels, young):
+            if y and lab >= 0:
+                last[c] = int(lab)  # the cell's last row wins
+        for c, lab in last.items():
+            if c not in ref:
+                ref[c] = [lab, 1]
+            elif ref[c][1] < 3:
+                ref[c] = [lab, ref[c][1] + 1]
+    assert len(wl) == len(ref)
+    assert np.all(np.diff(wl.keys) > 0)
+    # far and non-finite points do not break the packing (clamped to the border cell)
+    k = wl.cell_keys(np.array([[1e9, -1e9, 0.0], [np.nan, 0.0, 0.0]]))
+    assert k.dtype == np.int64 and len(np.unique(k)) == 2
