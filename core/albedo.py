@@ -167,7 +167,8 @@ class WorldLabels:
 
     A cell is relabelled from its key colour each time it is seen until it has been seen labelled
     in `settle` frames; after that its label is kept (settle 0: never, labels come from each
-    frame's colour). Sorted packed int64 keys (21 bits per axis)
+    frame's colour). A settled cell keeps its label when another surface later takes its place
+    (an object moved away); `LightEstimator.reset` clears them. Sorted packed int64 keys (21 bits per axis)
     with their labels and counts; lookups are binary searches, insertions one merge per frame.
     """
 
