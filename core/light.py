@@ -23,9 +23,12 @@ of SH bands is chosen from the information the visible normals carry (per-band n
 eigenvalues of the within-cluster transfer scatter, so normals that only separate albedos count
 for nothing); before there is enough evidence a neutral ambient fallback is returned and flagged.
 
-Camera response: a per-frame gain from the recorded exposure, or estimated as the robust ratio of
-the frame to the accumulated model (dead band against random walk; a sudden large ratio is read
-as a light change, not as exposure). Light changes: the median relative prediction error of the
+Camera response: a per-frame gain from the recorded exposure, or estimated as the scale of the
+accumulated model's prediction that best fits the frame under the light fit's own robust weights
+and loss (so a model that cannot explain every sample, e.g. shadows beyond the visibility rays,
+has its fixed point at the same scale and the gain does not walk), with a dead band; a sudden
+large ratio is read as a light change, not as exposure. The estimate is in gain-corrected units:
+renderers multiply the virtual radiance by the frame's gain (`at_camera_gain`). Light changes: the median relative prediction error of the
 new frame against the accumulated model; `change_confirm` frames above threshold reset the memory
 (clusters are kept), so the estimate follows a light switch within a few frames. The albedos
 estimated before the change are carried over as a strong prior (`albedo_carry`): a surface keeps
@@ -42,6 +45,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -84,6 +88,20 @@ class LightEstimate:
     def intensity(self) -> float:
         """Luminance of the dominant light's radiance."""
         return float(self.dominant_color @ _LUM)
+
+
+def at_camera_gain(light) -> SimpleNamespace:
+    """The light at the camera's gain (`light.gain`, 1 when absent or not a positive number):
+    sh and dominant_color multiplied by it (the estimate is in gain-corrected units, the camera
+    image is not)."""
+    g = float(getattr(light, "gain", 1.0))
+    g = g if np.isfinite(g) and g > 0 else 1.0
+    return SimpleNamespace(
+        sh=np.asarray(light.sh, np.float32) * np.float32(g),
+        dominant_direction=np.asarray(light.dominant_direction),
+        dominant_color=np.asarray(light.dominant_color, np.float64) * g,
+    )
+
 
 
 class _Stats:
@@ -373,20 +391,28 @@ class LightEstimator:
         ok[ok] = self.hist.n[labels[ok]] > 0
         if ok.sum() < cfg.min_samples:
             return prev, "held", False
-        pred = self._predict(T[ok], labels[ok]) @ _LUM
+        P = self._predict(T[ok], labels[ok])  # (m, 3) at the previous gain's scale
+        pred = P @ _LUM
         obs = c[ok] @ _LUM
         good = pred > 1e-3 * max(float(np.median(np.abs(pred))), 1e-300)
         if good.sum() < cfg.min_samples:
             return prev, "held", False
-        r = obs[good] / pred[good]
-        g0 = float(np.median(r))
+        g0 = float(np.median(obs[good] / pred[good]))
         if not np.isfinite(g0) or g0 <= 0:
             return prev, "held", False
-        inl = np.abs(r / g0 - 1.0) < 0.2
-        pg, og = pred[good][inl], obs[good][inl]
-        g1 = float(og @ pg / max(pg @ pg, 1e-300)) if inl.any() else g0
-        if not np.isfinite(g1) or g1 <= 0:
-            return prev, "held", False
+        # refine with the light fit's own robust weights and loss (a scale of the prediction
+        # fitted to the colours): at a steady state the fit itself satisfies this equation at
+        # ratio 1, so a model that cannot explain everything (unmodelled shadows, the samples
+        # the robust fit down-weights) does not make the gain walk. A plain ratio over the
+        # inliers would: it sits above 1 when the fit is pulled down by weighted dark samples.
+        Pg, Cg, pl, ol = P[good], c[ok][good], pred[good], obs[good]
+        g1 = g0
+        for _ in range(3):
+            w = _robust_weights(ol / (g1 * pl) - 1.0, cfg.huber_delta, cfg.huber_delta_dark)
+            den = float(np.einsum("i,ij,ij->", w, Pg, Pg))
+            g1 = float(np.einsum("i,ij,ij->", w, Cg, Pg)) / max(den, 1e-300)
+            if not np.isfinite(g1) or g1 <= 0:
+                return prev, "held", False
         step = abs(np.log(g1 / prev))
         if step > cfg.gain_max_step:
             return prev, "held (jump: light change?)", True

@@ -324,6 +324,23 @@ def test_glsl_matches_numpy_reference_box(gl_ctx, box_case, msaa):
     r.release()
 
 
+def test_glsl_matches_numpy_reference_at_a_camera_gain(gl_ctx, box_case):
+    """Both apply the frame's camera gain to the virtual radiance the same way."""
+    from types import SimpleNamespace
+
+    c = box_case
+    cfg = RenderConfig(msaa=0)
+    L = SimpleNamespace(sh=c.light.sh, dominant_direction=c.light.dominant_direction,
+                        dominant_color=c.light.dominant_color, gain=0.6)
+    r = Renderer(gl_ctx, W, H, cfg)
+    gb = r.gbuffer(c.scene, c.intr, c.world_from_camera, c.real.depth)
+    out = r.render(c.camera, gb, c.transfer, L, c.real)
+    ref = render_reference(c.camera, gb, c.transfer, L, c.real, c.intr, c.world_from_camera,
+                           c.scene, cfg)
+    assert_images_close("reference_box_gain", out, ref, level=2, fraction=0.99, max_level=4)
+    r.release()
+
+
 def test_glsl_matches_numpy_reference_specular_textured(renderer):
     intr, scene, real, light = _sphere_scene((-1, -1, -1))
     tr = _unoccluded_case(intr, scene, real)
@@ -502,3 +519,35 @@ def test_affected_region_box():
     invalid = np.ones((Hg, Wg), bool)
     invalid[0, 0] = False  # a differing entry where there is no sample does not count
     assert affected_region(Transfer(n, T, Tf, invalid), None, 160, 120) == (0, 0, 0, 0)
+
+
+def test_virtual_radiance_follows_the_camera_gain(renderer, box_case):
+    """The light estimate is in gain-corrected units; with the camera at gain g (auto exposure)
+    the virtual pixels are g times as bright in linear units and the real ones (a ratio) stay."""
+    from types import SimpleNamespace
+
+    from core.frames import srgb_to_linear
+
+    c = box_case
+    out = {}
+    for g in (None, 1.0, 0.6):
+        L = SimpleNamespace(sh=c.light.sh, dominant_direction=c.light.dominant_direction,
+                            dominant_color=c.light.dominant_color)
+        if g is not None:
+            L.gain = g
+        gb = renderer.gbuffer(c.scene, c.intr, c.world_from_camera, c.real.depth)
+        out[g] = renderer.render(c.camera, gb, c.transfer, L, c.real)
+    assert np.array_equal(out[1.0], out[None])  # no gain attribute = gain 1
+    vm = c.extra["virtual_mask"]
+    lin1 = srgb_to_linear(out[1.0])
+    lin2 = srgb_to_linear(out[0.6])
+    inner = vm & (lin1.min(-1) > 0.08) & (lin1.max(-1) < 0.99)  # not dark, not clipped
+    assert inner.sum() > 200
+    assert abs(np.median(lin2[inner] / lin1[inner]) - 0.6) < 0.02
+    # real pixels: a ratio of two shadings under the same light, the gain cancels (away from
+    # the multisampled silhouette, where virtual coverage blends in)
+    import cv2
+
+    near = cv2.dilate(vm.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    d = np.abs(out[0.6].astype(int) - out[1.0].astype(int)).max(-1)
+    assert d[~near].max() <= 1

@@ -29,6 +29,7 @@ import numpy as np
 from core import sh as shm
 from core.config import RenderConfig
 from core.frames import Intrinsics, linear_to_srgb8, srgb_to_linear
+from core.light import at_camera_gain
 from core.tolerances import TOL
 
 #: tent radius of the upsampling filter, grid cells (same value as the renderer's).
@@ -192,6 +193,7 @@ def render_reference(
     """The whole shading + compositing chain in numpy: (H, W, 3) uint8 sRGB, and with
     `return_maps` also the dict of upsampled maps (real, full, known) like Renderer.shading_maps()."""
     cfg = cfg or RenderConfig()
+    light = at_camera_gain(light)
     sh = np.asarray(light.sh, np.float32)
     if transfer is None:  # no samples: shading unknown everywhere
         h, w = camera_color.shape[:2]

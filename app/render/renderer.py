@@ -27,6 +27,7 @@ import numpy as np
 from app.render.programs import Program
 from core.config import RenderConfig
 from core.frames import Intrinsics, check_shape
+from core.light import at_camera_gain
 from core.scene import VirtualMesh, VirtualScene
 from core.tolerances import TOL
 
@@ -459,7 +460,8 @@ class Renderer:
             TransferResult (spacing, grid_T_real/grid_T_full (Hg, Wg, 16), grid_valid,
             dense_pixels (D, 2) (x, y), dense_T_real/dense_T_full (D, 16))
         light : LightEstimate (sh (16, 3) linear RGB world, dominant_direction (3,),
-            dominant_color (3,))
+            dominant_color (3,), optional gain: the camera gain of this frame, by which the
+            virtual radiance is multiplied to match the image; 1 when absent)
         real_maps : RaycastMaps (normals (H, W, 3) world; depth was given to gbuffer())
         """
         W, H = self.width, self.height
@@ -469,8 +471,11 @@ class Renderer:
         check_shape("camera_color", camera_color, (H, W, 3), np.uint8)
         normals = np.asarray(real_maps.normals, dtype=np.float32)
         check_shape("real_maps.normals", normals, (H, W, 3))
-        sh = np.asarray(light.sh, dtype=np.float32)
-        check_shape("light.sh", sh, (16, 3))
+        check_shape("light.sh", np.asarray(light.sh), (16, 3))
+        # the estimate is in gain-corrected units (core.light); the camera image is at this
+        # frame's gain, so the virtual radiance is too (real pixels use a ratio: unaffected)
+        light = at_camera_gain(light)
+        sh = light.sh
         ctx = self.ctx
         t0 = time.perf_counter()
         self.t_camera.write(np.ascontiguousarray(camera_color).tobytes())
@@ -547,7 +552,7 @@ class Renderer:
             pv.uniforms["u_light"].write(light_bytes)
             d = np.asarray(light.dominant_direction, dtype=np.float64)
             pv["u_light_direction"] = tuple(float(x) for x in d)
-            pv["u_light_color"] = tuple(float(x) for x in np.asarray(light.dominant_color))
+            pv["u_light_color"] = tuple(float(x) for x in light.dominant_color)
             ctx.enable(moderngl.DEPTH_TEST)
             ctx.depth_func = "<"
             self.t_real_depth.use(0)
