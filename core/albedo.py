@@ -195,14 +195,19 @@ class WorldLabels:
         q = np.clip(np.nan_to_num(q, nan=0.0), -off, off - 1).astype(np.int64) + off
         return (q[:, 0] << 42) | (q[:, 1] << 21) | q[:, 2]
 
+    def _find(self, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(M,) keys -> (index into the stored cells, hit (M,) bool: the key is stored there)."""
+        if len(self.keys) == 0:
+            return np.zeros(len(keys), np.int64), np.zeros(len(keys), bool)
+        i = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
+        return i, self.keys[i] == keys
+
     def lookup(self, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(M,) keys -> (labels (M,) int64, -1 where unknown; settled (M,) bool)."""
-        if len(self.keys) == 0 or len(keys) == 0 or self.settle <= 0:
+        if self.settle <= 0 or len(self.keys) == 0:
             return np.full(len(keys), -1, np.int64), np.zeros(len(keys), bool)
-        i = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
-        hit = self.keys[i] == keys
-        lab = np.where(hit, self.labels[i], -1)
-        return lab, hit & (self.seen[i] >= self.settle)
+        i, hit = self._find(keys)
+        return np.where(hit, self.labels[i], -1), hit & (self.seen[i] >= self.settle)
 
     def update(self, keys: np.ndarray, labels: np.ndarray) -> None:
         """Record this frame's labels (M,) of cells (M,) that are not settled yet (label -1 rows
@@ -212,12 +217,7 @@ class WorldLabels:
             return
         uk, last = np.unique(keys[ok][::-1], return_index=True)
         ul = labels[ok][::-1][last]
-        if len(self.keys):
-            i = np.minimum(np.searchsorted(self.keys, uk), len(self.keys) - 1)
-            hit = self.keys[i] == uk
-        else:
-            i = np.zeros(len(uk), np.int64)
-            hit = np.zeros(len(uk), bool)
+        i, hit = self._find(uk)
         j = i[hit]
         fresh = self.seen[j] < self.settle
         self.labels[j[fresh]] = ul[hit][fresh]

@@ -28,8 +28,9 @@ accumulated model's prediction that best fits the frame under the light fit's ow
 and loss (so a model that cannot explain every sample, e.g. shadows beyond the visibility rays,
 has its fixed point at the same scale and the gain does not walk), with a dead band; a sudden
 large ratio is read as a light change, not as exposure. The estimate is in gain-corrected units:
-renderers multiply the virtual radiance by the frame's gain (`at_camera_gain`). Light changes: the median relative prediction error of the
-new frame against the accumulated model; `change_confirm` frames above threshold reset the memory
+renderers multiply the virtual radiance by the frame's gain (`at_camera_gain`).
+
+Light changes: the median relative prediction error of the new frame against the accumulated model; `change_confirm` frames above threshold reset the memory
 (clusters are kept), so the estimate follows a light switch within a few frames. The albedos
 estimated before the change are carried over as a strong prior (`albedo_carry`): a surface keeps
 its albedo when the lamp is switched, and re-fitting every albedo to the new light alone lets them
@@ -101,7 +102,6 @@ def at_camera_gain(light) -> SimpleNamespace:
         dominant_direction=np.asarray(light.dominant_direction),
         dominant_color=np.asarray(light.dominant_color, np.float64) * g,
     )
-
 
 
 class _Stats:
@@ -268,21 +268,20 @@ class LightEstimator:
         N = N[keep].astype(np.float64)
         N /= np.linalg.norm(N, axis=1, keepdims=True)
         hint = None if hint is None else hint[keep].astype(np.float64)
-        # cluster key colour (chromaticity: gain-invariant); settled world cells keep their label
+        # albedo clusters: settled world cells keep their label, the others take it from their
+        # key colour (chromaticity, so the camera gain does not matter and it comes first)
         key = c if hint is None else np.where(np.all(hint > 0, axis=1, keepdims=True), hint, c)
         cells = self.world_labels.cell_keys(P[keep])
-        cell_label, settled = self.world_labels.lookup(cells)
-        known = np.where(settled, cell_label, self.clusters.assign(key, update=False))
-
-        # camera gain -----------------------------------------------------------------
-        g, gain_source, gain_jump = self._gain(c, T, known, exposure)
-        c = c / g
-        labels = cell_label.copy()
+        labels, settled = self.world_labels.lookup(cells)
         young = ~settled
         if young.any():
             labels[young] = self.clusters.assign(key[young], update=True)
             self.world_labels.update(cells[young], labels[young])
         diag["settled"] = int(settled.sum())
+
+        # camera gain -----------------------------------------------------------------
+        g, gain_source, gain_jump = self._gain(c, T, labels, exposure)
+        c = c / g
         ok = labels >= 0
         diag["unclustered"] = int((~ok).sum())
         c, T, N, labels = c[ok], T[ok], N[ok], labels[ok]
