@@ -4,7 +4,7 @@ Table 1 and Figure 8 measures).
 
     .venv/bin/python benchmarks/bench_accuracy.py [--frames 60] [--size 320x240]
         [--methods RM,ART4] [--sequences static,cam-move,...] [--albedo uniform,varied]
-        [--poses track|recording] [--json out.json]
+        [--poses track|recording] [--set light.key=value ...] [--json out.json]
 
 Prints a table (dominant-direction dot product mean and std against ground truth, env-map error
 median, frames where tracking was lost, ms per frame of rt + light) and the JSON.
@@ -24,16 +24,17 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from app.pipeline import Pipeline  # noqa: E402
 from core import sh  # noqa: E402
-from core.config import load_config  # noqa: E402
+from core.config import load_config, parse_overrides  # noqa: E402
 from core.envmap import env_error, equirect  # noqa: E402
 from core.recordings import open_recording  # noqa: E402
 from core.synth import SEQUENCES, ensure_sequence  # noqa: E402
 
 
-def run_one(seq: str, albedo: str, method: str, frames: int, size, poses: str, skip: int = 5) -> dict:
+def run_one(seq: str, albedo: str, method: str, frames: int, size, poses: str, skip: int = 5,
+            overrides: dict | None = None) -> dict:
     path = ensure_sequence(seq, albedo, frames, size, 0, progress=False)
     src = open_recording(path)
-    cfg = load_config(overrides={"method": method})
+    cfg = load_config(overrides={**(overrides or {}), "method": method})
     pipe = Pipeline(cfg, src.intrinsics, None, poses=poses, render=False)
     dots, errs, ms, lost, bands = [], [], [], 0, []
     for f in src.frames():
@@ -65,8 +66,11 @@ def main(argv=None):
     ap.add_argument("--sequences", default=",".join(SEQUENCES))
     ap.add_argument("--albedo", default="uniform,varied")
     ap.add_argument("--poses", default="track", choices=("track", "recording"))
+    ap.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                    help="config override, e.g. --set light.use_saturated=false (repeatable)")
     ap.add_argument("--json", metavar="FILE")
     a = ap.parse_args(argv)
+    overrides = parse_overrides(a.set)
     size = tuple(int(v) for v in a.size.split("x"))
     rows = []
     t0 = time.time()
@@ -75,12 +79,12 @@ def main(argv=None):
     for seq in a.sequences.split(","):
         for alb in a.albedo.split(","):
             for m in a.methods.split(","):
-                r = run_one(seq, alb, m, a.frames, size, a.poses)
+                r = run_one(seq, alb, m, a.frames, size, a.poses, overrides=overrides)
                 rows.append(r)
                 print(f"{seq:<13}{alb:<9}{m:<7}{r['dot_mean']:>9.3f}{r['dot_std']:>7.3f}"
                       f"{r['env_err_median']:>9.3f}{r['lost']:>6}{r['bands_median']:>6.0f}"
                       f"{r['rt_light_ms']:>12.1f}", flush=True)
-    out = {"frames": a.frames, "size": list(size), "poses": a.poses, "rows": rows,
+    out = {"frames": a.frames, "size": list(size), "poses": a.poses, "set": a.set, "rows": rows,
            "wall_s": time.time() - t0}
     if a.json:
         Path(a.json).write_text(json.dumps(out, indent=1))

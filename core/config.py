@@ -166,6 +166,10 @@ class LightConfig:
     forgetting: float = 0.9
     #: linear-RGB values above this (any channel) are saturated and excluded.
     saturation: float = 0.95
+    #: saturated samples enter the fit as lower bounds (each clipped channel at max(observed,
+    #: predicted)) instead of being dropped: a window or a sunlit wall that clips is where the
+    #: light comes from.
+    use_saturated: bool = True
     #: linear-RGB luminance below this is near-black and excluded.
     black_level: float = 0.004
     #: n·view cosine below this is grazing and excluded.

@@ -36,6 +36,12 @@ estimated before the change are carried over as a strong prior (`albedo_carry`):
 its albedo when the lamp is switched, and re-fitting every albedo to the new light alone lets them
 absorb its direction.
 
+Saturated samples (`use_saturated`) are censored, not dropped: the true colour is at least the
+clipping level in the clipped channels, so each enters the IRLS at max(observed, predicted), a
+one-sided bound that pulls a too-dim light up and never down. Only rows whose albedo is known
+take part (a settled world cell, one clipped channel consistent with a cluster, or an unclipped
+rim of the same surface within a few centimetres): a bound at the wrong albedo biases the light.
+
 Cluster labels live in world space (core.albedo.WorldLabels): a world cell takes its cluster from
 its key colour in its first `label_settle` frames and keeps it afterwards, so a change of the
 light's colour (warm lamp off, cool daylight on: every chromaticity moves by more than a cluster
@@ -261,8 +267,9 @@ class LightEstimator:
             diag["rejected"] = {"lost": m_in}
             return self._output(diag, t0, samples_used=0, reason="tracking lost (frame not used)")
 
-        keep, rejected = self._filter(colour, T, P, N, cc, hint)
+        keep, censored, rejected = self._filter(colour, T, P, N, cc, hint)
         diag["rejected"] = rejected
+        T_in, N_in = T, N
         c = colour[keep].astype(np.float64)
         T = T[keep].astype(np.float64)
         N = N[keep].astype(np.float64)
@@ -282,6 +289,9 @@ class LightEstimator:
         # camera gain -----------------------------------------------------------------
         g, gain_source, gain_jump = self._gain(c, T, labels, exposure)
         c = c / g
+        cz = self._censored_samples(colour, T_in, P, N_in, censored, P[keep], N, labels)
+        cz = (cz[0] / g, *cz[1:])
+        diag["censored"] = int(len(cz[0]))
         ok = labels >= 0
         diag["unclustered"] = int((~ok).sum())
         c, T, N, labels = c[ok], T[ok], N[ok], labels[ok]
@@ -303,7 +313,7 @@ class LightEstimator:
                 and pred_err > max(cfg.change_abs, cfg.change_ratio * lvl)
             )
             if suspect:
-                self.pending.append((c, T, N, labels))
+                self.pending.append((c, T, N, labels, cz))
                 if len(self.pending) < cfg.change_confirm:
                     diag["change_suspected"] = True
                     self.gain = g
@@ -315,14 +325,14 @@ class LightEstimator:
                 self._reset_memory()
                 for fr in frames[:-1]:
                     self._accumulate(*fr)
-                c, T, N, labels = frames[-1]
+                c, T, N, labels, cz = frames[-1]
             else:
                 self.pending = []
                 self.err_level = (
                     pred_err if self.err_level is None else 0.8 * self.err_level + 0.2 * pred_err
                 )
         self.gain = g
-        resid, cond, info, bands = self._accumulate(c, T, N, labels)
+        resid, cond, info, bands = self._accumulate(c, T, N, labels, cz)
         self.frames_since_reset += 1
         if pred_err is not None and self.err_level is None:
             self.err_level = pred_err
@@ -354,8 +364,13 @@ class LightEstimator:
             cosv = np.einsum("ij,ij->i", np.where(good_n[:, None], N, 0.0), v) / np.maximum(
                 nn * vn, 1e-30
             )
-        grazing = good_n & ~sat & ~black & ((cosv < cfg.min_view_cosine) | (vn <= 0))
+        grazing_any = good_n & ((cosv < cfg.min_view_cosine) | (vn <= 0))
+        grazing = grazing_any & ~sat & ~black
         keep = good_n & ~sat & ~black & ~grazing
+        # saturated: the true colour is at least the clipping level in the clipped channels
+        censored = good_n & sat & ~grazing_any & (colour >= 0).all(1)
+        if not cfg.use_saturated:
+            censored[:] = False
         if hint is not None:
             # a non-finite hint row only loses its hint (the observed colour is used instead)
             bad = ~np.isfinite(hint).all(1)
@@ -367,7 +382,7 @@ class LightEstimator:
             "black": int(black.sum()),
             "grazing": int(grazing.sum()),
         }
-        return keep, rejected
+        return keep, censored, rejected
 
     def _predict(self, T, labels):
         """(m, 3) predicted gain-corrected colour a_k ⊙ (T · l)."""
@@ -467,13 +482,100 @@ class LightEstimator:
         self.frames_since_reset = 0
         self.memory = 0.0
 
-    def _accumulate(self, c, T, N, labels):
-        """IRLS over this frame on top of the decayed history, then commit. Returns (residual,
-        condition number, band info, bands)."""
+    def _censored_samples(self, colour, T, P, N, censored, Pk, Nk, labels_k):
+        """Saturated rows whose albedo cluster is known, as lower bounds: (colour, clipped (m, 3)
+        bool, T, N, labels). The cluster of a settled world cell, else `_censored_labels`, else
+        that of the nearest unclipped sample of this frame on the same surface (within
+        2.5 label cells, normals within 18°: a sunlit patch's unclipped rim); rows of unknown
+        albedo are dropped. Nothing is created or moved from them (clusters, cells)."""
+        idx = np.flatnonzero(censored)
+        if len(idx):
+            lab, settled = self.world_labels.lookup(self.world_labels.cell_keys(P[idx]))
+            young = ~settled
+            if young.any():
+                lab[young] = self._censored_labels(colour[idx][young].astype(np.float64))
+            todo = np.flatnonzero(lab < 0)
+            okk = labels_k >= 0
+            if len(todo) and okk.any():
+                from scipy.spatial import cKDTree
+
+                r = 2.5 * self.cfg.label_cell
+                tree = cKDTree(np.asarray(Pk[okk], np.float64))
+                d, j = tree.query(np.asarray(P[idx[todo]], np.float64), k=8,
+                                  distance_upper_bound=r)
+                valid = np.isfinite(d)
+                jj = np.where(valid, j, 0)
+                nq = N[idx[todo]].astype(np.float64)
+                nq /= np.maximum(np.linalg.norm(nq, axis=1, keepdims=True), 1e-300)
+                nk = np.asarray(Nk[okk], np.float64)[jj]  # (t, 8, 3)
+                nk /= np.maximum(np.linalg.norm(nk, axis=-1, keepdims=True), 1e-300)
+                same = valid & (np.einsum("tkc,tc->tk", nk, nq) > 0.95)
+                first = np.argmax(same, axis=1)
+                hit = same.any(1)
+                lk = labels_k[okk][jj[np.arange(len(todo)), first]]
+                lab[todo[hit]] = lk[hit]
+            keep = lab >= 0
+            idx, lab = idx[keep], lab[keep]
+        else:
+            lab = np.zeros(0, dtype=np.int64)
+        c = colour[idx].astype(np.float64)
+        n = N[idx].astype(np.float64)
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+        return c, c > self.cfg.saturation, T[idx].astype(np.float64), n, lab
+
+    def _censored_labels(self, c):
+        """(m,) cluster of saturated rows (m, 3) outside settled world cells, -1 where unknown.
+        Clipping moves the chromaticity, so a row takes a cluster only where it can tell: with a
+        single cluster, or with exactly one channel clipped when the two unclipped channels'
+        proportions are within a cluster radius of the centre's and the clipped channel is no
+        smaller relative to them than observed (10 % slack; the true value is at least the
+        clipping level). With two or three channels clipped the albedo is unknown: the
+        surface may be brighter than every cluster seen unclipped, and a bound at the wrong
+        albedo biases the light."""
+        cl = self.clusters
+        m = len(c)
+        if cl.max_clusters == 1:
+            return np.zeros(m, dtype=np.int64)
+        out = np.full(m, -1, dtype=np.int64)
+        n = cl.n
+        clip = c > self.cfg.saturation
+        one = np.flatnonzero(clip.sum(1) == 1)
+        if n == 0 or len(one) == 0:
+            return out
+        C = np.column_stack([cl.centres[:n], 1.0 - cl.centres[:n].sum(1)])  # (n, 3) rgb shares
+        cc, U = c[one], ~clip[one]
+        ou = np.where(U, cc, 0.0)
+        os_ = np.maximum(ou.sum(1), 1e-300)
+        qu = np.where(U[:, None, :], C[None], 0.0)  # (r, n, 3)
+        qs = np.maximum(qu.sum(-1), 1e-300)
+        dist = np.linalg.norm(ou[:, None, :] / os_[:, None, None] - qu / qs[..., None], axis=-1)
+        r_obs = (np.where(U, 0.0, cc).sum(1) / os_)[:, None]  # clipped / unclipped, observed
+        r_c = np.where(U[:, None, :], 0.0, C[None]).sum(-1) / qs
+        ok = (dist <= cl.radius) & (r_c >= 0.9 * r_obs) & (self.seen[:n] > 0)[None, :]
+        k = np.argmin(np.where(ok, dist, np.inf), axis=1)
+        out[one] = np.where(ok.any(1), k, -1)
+        return out
+
+    def _accumulate(self, c, T, N, labels, cz=None):
+        """IRLS over this frame on top of the decayed history, then commit. cz: the saturated
+        rows from `_censored_samples`, gain-corrected; each clipped channel enters at
+        max(observed, predicted), so it pulls the prediction up to the clipping level and never
+        down (a hinge, iterated with the IRLS; not in a first frame's first pass, which has no
+        prediction). Returns (residual, condition number, band info, bands)."""
         cfg = self.cfg
         K = cfg.albedo_clusters
         lam = cfg.forgetting
-        w = np.ones(len(c))
+        m = len(c)
+        nz = 0 if cz is None else len(cz[0])
+        if nz:
+            c_all = np.concatenate([c, cz[0]])
+            T_all = np.concatenate([T, cz[2]])
+            N_all = np.concatenate([N, cz[3]])
+            l_all = np.concatenate([labels, cz[4]])
+        else:
+            c_all, T_all, N_all, l_all = c, T, N, labels
+        w = np.ones(m + nz)
+        w[m:] = 0.0
         lum_obs = c @ _LUM
         floor = 1e-3 * max(float(np.median(lum_obs)), 1e-300)
         info = np.zeros(4)
@@ -481,10 +583,13 @@ class LightEstimator:
         cond = float("nan")
         for it in range(cfg.irls_iterations + 1):
             if it > 0 or self.has_model:
-                pred = self._predict(T, labels) @ _LUM
-                rs = (lum_obs - pred) / np.maximum(np.abs(pred), floor)
+                if nz:
+                    pz = self._predict(cz[2], cz[4])
+                    c_all[m:] = np.where(cz[1], np.maximum(cz[0], pz), cz[0])
+                pred = self._predict(T_all, l_all) @ _LUM
+                rs = (c_all @ _LUM - pred) / np.maximum(np.abs(pred), floor)
                 w = _robust_weights(rs, cfg.huber_delta, cfg.huber_delta_dark)
-            fs = frame_stats(c, T, N, labels, w, K)
+            fs = frame_stats(c_all, T_all, N_all, l_all, w, K)
             tot = self.hist.scaled_add(lam, fs)
             active = (tot.n > 0) & (self.seen > 0)
             info = band_information(tot, active)

@@ -404,3 +404,99 @@ def test_gain_does_not_walk_when_the_model_misses_shadows(albedo):
         e = est.update(f, c, o.T, o.points, o.normals, o.camera_centre)
         gains.append(e.gain)
     assert np.max(np.abs(np.array(gains) - 1.0)) < 0.08, gains
+
+
+def _brightening_run(albedo, use_saturated, scale=4.0, frames=16):
+    """Eight frames of the room light, then the same light `scale` times brighter (the sun comes
+    out): the lit planes clip at 1.0. Same sample points every frame, so the world cells settle
+    on their cluster while nothing clips."""
+    l1 = _light()
+    est = LightEstimator(LightConfig(use_saturated=use_saturated))
+    e = None
+    for f in range(frames):
+        L = l1 if f < frames // 2 else l1 * scale
+        o = room_observations(4000, L, albedo, np.random.default_rng(5))
+        e = est.update(f, np.minimum(o.colour, 1.0), o.T, o.points, o.normals, o.camera_centre)
+    return e, l1 * scale
+
+
+@pytest.mark.parametrize("albedo", ["uniform", "varied"])
+def test_saturated_samples_bound_the_light(albedo):
+    """Clipped samples enter as lower bounds (max(observed, predicted)) instead of being
+    dropped. Measured, scale 4 (55 % / 31 % of the samples clipped): dot 0.974 / 0.976 and
+    intensity 0.93 / 0.88 of the truth with bounds, 0.681 / 0.977 and 0.63 / 0.79 without
+    (dropping the lit planes leaves the light in the wrong place or too dim); the unclipped
+    scene itself gives 1.14 / 0.91."""
+    e_on, L = _brightening_run(albedo, True)
+    e_off, _ = _brightening_run(albedo, False)
+    i_true = np.linalg.norm(shm.dominant_radiance(L))
+    i_on = np.linalg.norm(e_on.dominant_color) / i_true
+    i_off = np.linalg.norm(e_off.dominant_color) / i_true
+    assert e_on.diagnostics["censored"] > 0.9 * e_on.diagnostics["rejected"]["saturated"]
+    assert e_off.diagnostics["censored"] == 0
+    assert _dot(e_on, L) >= DOT_SINGLE
+    assert 0.85 <= i_on <= 1.2 and i_on > i_off + 0.08
+    if albedo == "uniform":
+        assert _dot(e_off, L) < 0.8  # the failure the bounds fix
+    assert np.all(np.isfinite(e_on.sh)) and not e_on.fallback
+
+
+def test_saturated_samples_of_unknown_albedo_are_not_used():
+    """A bright light from the start: the floor (the brightest albedo) clips in every frame
+    and is never seen unclipped, so no cluster can stand for it; its rows are dropped, not
+    bound at another surface's albedo (measured: assigning them the nearest chromaticity
+    cluster moved the direction from 0.98 to 0.89)."""
+    l = _light() * 3.0
+    res = {}
+    for us in (False, True):
+        est = LightEstimator(LightConfig(use_saturated=us))
+        rng = np.random.default_rng(3)
+        for f in range(5):
+            o = room_observations(3000, l, "varied", rng)
+            e = est.update(f, np.minimum(o.colour, 1.0), o.T, o.points, o.normals,
+                           o.camera_centre)
+        res[us] = e
+    assert res[True].diagnostics["rejected"]["saturated"] > 500
+    assert res[True].diagnostics["censored"] < 50
+    assert _dot(res[True], l) >= _dot(res[False], l) - 0.01
+
+
+def test_censored_labels_need_consistent_unclipped_channels():
+    """One clipped channel: the two others must keep a cluster's proportions and the clipped
+    one must not exceed what the cluster allows; two or three clipped: unknown (-1); with one
+    cluster configured, always cluster 0."""
+    est = LightEstimator()
+    grey, brown = np.array([0.4, 0.4, 0.4]), np.array([0.35, 0.2, 0.1])
+    est.clusters.assign(np.vstack([np.tile(grey, (200, 1)), np.tile(brown, (200, 1))]))
+    est.seen[: est.clusters.n] = 1
+    kg = est.clusters.assign(grey[None], update=False)[0]
+    kb = est.clusters.assign(brown[None], update=False)[0]
+    rows = np.array([
+        [1.0, 0.8, 0.4],    # brown x 4 with red clipped (true 1.4): brown
+        [1.0, 0.93, 0.93],  # grey with red just clipped (noise: within the 10 % slack): grey
+        [1.0, 0.9, 0.6],    # G:B 1.5 matches neither
+        [1.0, 1.0, 0.5],    # two channels clipped: unknown
+        [1.0, 1.0, 1.0],    # all clipped: unknown
+        [1.0, 0.45, 0.45],  # grey G:B, but red clipped at twice G: grey cannot make that
+    ])
+    lab = est._censored_labels(rows)
+    assert lab.tolist() == [kb, kg, -1, -1, -1, -1]
+    one = LightEstimator(LightConfig(albedo_clusters=1))
+    assert one._censored_labels(rows).tolist() == [0] * len(rows)
+
+
+def test_censored_rows_take_the_label_of_their_unclipped_rim():
+    """An all-clipped row next to an unclipped sample of the same surface (within 2.5 label
+    cells, same normal) takes its cluster; one across a corner (other normal) or far away is
+    dropped."""
+    est = LightEstimator()
+    P_k = np.array([[0.0, 0.0, 2.0], [0.0, 1.0, 2.0]])
+    N_k = np.array([[0.0, 0.0, -1.0], [0.0, -1.0, 0.0]])
+    lab_k = np.array([3, 5])
+    P = np.array([[0.02, 0.0, 2.0], [0.0, 0.98, 2.0], [0.5, 0.5, 2.0], [0.01, 0.0, 2.0]])
+    N = np.array([[0.0, 0.0, -1.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+    col = np.ones((4, 3), np.float32)
+    T = np.ones((4, 16), np.float32)
+    c, clip, Tz, Nz, lab = est._censored_samples(col, T, P, N, np.ones(4, bool), P_k, N_k,
+                                                 lab_k)
+    assert lab.tolist() == [3, 5] and clip.all() and len(c) == len(Tz) == len(Nz) == 2
