@@ -60,8 +60,35 @@ def light_record(res) -> dict:
         "dominant_color": np.asarray(L.dominant_color, dtype=float).round(6).tolist(),
         "bands": int(L.bands),
         "fallback": bool(L.fallback),
+        "gain": float(getattr(L, "gain", 1.0)),
         "ms": {k: round(float(v), 3) for k, v in res.ms.items()},
+        "diagnostics": _json_safe({k: v for k, v in (getattr(L, "diagnostics", None) or {}).items()
+                                   if k in DIAGNOSTIC_KEYS}),
     }
+
+
+#: the estimator's per-frame diagnostics written to the estimate JSON (docs/INTERFACES.md).
+DIAGNOSTIC_KEYS = (
+    "samples_in", "samples_used", "rejected", "censored", "unclustered", "settled", "residual",
+    "prediction_error", "condition_number", "band_info", "gain_source", "clusters", "albedo",
+    "change_detected", "reset", "memory_frames", "fallback_reason", "dominant_intensity",
+)
+
+
+def _json_safe(v):
+    """Nested dicts / lists / numpy scalars -> JSON values; non-finite floats -> None."""
+    if isinstance(v, dict):
+        return {str(k): _json_safe(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return [_json_safe(x) for x in (v.tolist() if isinstance(v, np.ndarray) else v)]
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        f = float(v)
+        return round(f, 6) if np.isfinite(f) else None
+    return v if v is None or isinstance(v, str) else str(v)
 
 
 def write_light_json(path, method: str, records: list[dict]) -> None:

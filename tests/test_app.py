@@ -40,6 +40,15 @@ def test_demo_writes_every_output(demo_out):
     assert abs(np.linalg.norm(f0["dominant_direction"]) - 1) < 1e-3 or f0["fallback"]
     for k in ("track", "integrate", "raycast", "rt", "light"):
         assert k in f0["ms"]
+    # the estimator's per-frame diagnostics (issue 5: samples used, residual, condition number,
+    # bands, exposure gain), JSON-safe
+    d = f0["diagnostics"]
+    assert f0["gain"] > 0 and d["gain_source"]
+    assert d["samples_used"] > 0 and d["samples_in"] >= d["samples_used"]
+    assert set(d["rejected"]) >= {"saturated", "black", "grazing"}
+    assert d["residual"] is not None and d["condition_number"] is not None
+    assert len(d["band_info"]) == 4 and d["clusters"] >= 1
+    assert all(isinstance(v, (int, float, str, bool, list, dict, type(None))) for v in d.values())
     s = json.loads((out / "summary.json").read_text())
     assert s["frames"] == 6 and "median_ms" in s and "dominant_direction" in s
 
@@ -150,3 +159,13 @@ def test_floor_detection_on_synthetic(synth_seq):
     ang = np.degrees(np.arccos(np.clip(np.dot(fl.normal, n_true), -1, 1)))
     assert ang < 2.0
     assert abs(fl.offset + d_true) < 0.01  # synth: n·x + d = 0; FloorPlane: n·x = offset
+
+
+def test_json_safe_diagnostics():
+    from app.playback import _json_safe
+
+    v = _json_safe({"a": np.float32(1.5), "b": np.nan, "c": [np.int64(3), np.inf], "d": {"e": True},
+                    "f": np.array([1.0, 2.0]), "g": None, "h": "x", "i": np.bool_(False)})
+    assert v == {"a": 1.5, "b": None, "c": [3, None], "d": {"e": True}, "f": [1.0, 2.0],
+                 "g": None, "h": "x", "i": False}
+    json.dumps(v, allow_nan=False)
