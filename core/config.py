@@ -170,6 +170,12 @@ class LightConfig:
     #: predicted)) instead of being dropped: a window or a sunlit wall that clips is where the
     #: light comes from.
     use_saturated: bool = True
+    #: per-sample weight in the light fit (n_k / m)^-cluster_balance of the sample's albedo
+    #: cluster (n_k of the frame's m samples): 1 = each cluster weighs the same, 0 = each sample.
+    cluster_balance: float = 1.0
+    #: clusters with a smaller share of the frame's samples than this are weighted as if they had
+    #: it (their vote stays in proportion to their samples).
+    cluster_balance_floor: float = 0.03
     #: linear-RGB luminance below this is near-black and excluded.
     black_level: float = 0.004
     #: n·view cosine below this is grazing and excluded.
@@ -236,6 +242,9 @@ class LightConfig:
         _require(self.label_settle >= 0, src, "label_settle", "must be >= 0")
         _require(self.albedo_prior >= 0, src, "albedo_prior", "must be >= 0")
         _require(self.albedo_carry >= 0, src, "albedo_carry", "must be >= 0")
+        _require(0 <= self.cluster_balance <= 1, src, "cluster_balance", "must be in [0, 1]")
+        _require(0 <= self.cluster_balance_floor <= 1, src, "cluster_balance_floor",
+                 "must be in [0, 1]")
         _require(self.als_iterations >= 1, src, "als_iterations", "must be >= 1")
         _require(0 <= self.min_spread <= 1, src, "min_spread", "must be in [0, 1]")
         _require(

@@ -36,6 +36,14 @@ estimated before the change are carried over as a strong prior (`albedo_carry`):
 its albedo when the lamp is switched, and re-fitting every albedo to the new light alone lets them
 absorb its direction.
 
+Cluster balance (`cluster_balance`, `cluster_balance_floor`): in the light fit each albedo cluster
+weighs about the same, not in proportion to its area. With a free albedo a large plane says
+little about the light's direction (its albedo absorbs its brightness), but it carries the
+transfer's errors (far occluders the short visibility rays cannot see) and, with one sample per
+pixel, outvotes the smaller objects whose normals do constrain it. Clusters below the floor's
+share of the frame's samples keep weights in proportion to their size, so a few samples of an
+unreliable cluster do not get a full vote.
+
 Saturated samples (`use_saturated`) are censored, not dropped: the true colour is at least the
 clipping level in the clipped channels, so each enters the IRLS at max(observed, predicted), a
 one-sided bound that pulls a too-dim light up and never down. Only rows whose albedo is known
@@ -414,15 +422,16 @@ class LightEstimator:
         g0 = float(np.median(obs[good] / pred[good]))
         if not np.isfinite(g0) or g0 <= 0:
             return prev, "held", False
-        # refine with the light fit's own robust weights and loss (a scale of the prediction
+        # refine with the light fit's own weights and loss (a scale of the prediction
         # fitted to the colours): at a steady state the fit itself satisfies this equation at
         # ratio 1, so a model that cannot explain everything (unmodelled shadows, the samples
         # the robust fit down-weights) does not make the gain walk. A plain ratio over the
         # inliers would: it sits above 1 when the fit is pulled down by weighted dark samples.
         Pg, Cg, pl, ol = P[good], c[ok][good], pred[good], obs[good]
+        wb = _cluster_balance(labels[ok][good], cfg.cluster_balance, cfg.cluster_balance_floor)
         g1 = g0
         for _ in range(3):
-            w = _robust_weights(ol / (g1 * pl) - 1.0, cfg.huber_delta, cfg.huber_delta_dark)
+            w = wb * _robust_weights(ol / (g1 * pl) - 1.0, cfg.huber_delta, cfg.huber_delta_dark)
             den = float(np.einsum("i,ij,ij->", w, Pg, Pg))
             g1 = float(np.einsum("i,ij,ij->", w, Cg, Pg)) / max(den, 1e-300)
             if not np.isfinite(g1) or g1 <= 0:
@@ -574,7 +583,8 @@ class LightEstimator:
             l_all = np.concatenate([labels, cz[4]])
         else:
             c_all, T_all, N_all, l_all = c, T, N, labels
-        w = np.ones(m + nz)
+        w0 = _cluster_balance(l_all, cfg.cluster_balance, cfg.cluster_balance_floor)
+        w = w0.copy()
         w[m:] = 0.0
         lum_obs = c @ _LUM
         floor = 1e-3 * max(float(np.median(lum_obs)), 1e-300)
@@ -588,7 +598,7 @@ class LightEstimator:
                     c_all[m:] = np.where(cz[1], np.maximum(cz[0], pz), cz[0])
                 pred = self._predict(T_all, l_all) @ _LUM
                 rs = (c_all @ _LUM - pred) / np.maximum(np.abs(pred), floor)
-                w = _robust_weights(rs, cfg.huber_delta, cfg.huber_delta_dark)
+                w = w0 * _robust_weights(rs, cfg.huber_delta, cfg.huber_delta_dark)
             fs = frame_stats(c_all, T_all, N_all, l_all, w, K)
             tot = self.hist.scaled_add(lam, fs)
             active = (tot.n > 0) & (self.seen > 0)
@@ -633,22 +643,21 @@ class LightEstimator:
         joint = _joint_linear(A, b, st.s[ks], ridge_w, prior, rho, wts, cfg.mean_albedo)
         if joint is not None:
             l, a = joint
-        for it in range(cfg.als_iterations):
-            if True:
-                # light step: (Σ_k a_kc² A_k + ridge_c) l_c = Σ_k a_kc b_kc, channels batched
-                H = np.einsum("kc,kij->cij", a * a, A)
-                r = np.einsum("kc,kic->ci", a, b)
-                tr = np.trace(H, axis1=1, axis2=2) / nb
-                tr = np.where(tr > 0, tr, 1.0)
-                H = H + np.eye(nb)[None] * (ridge_w[None, :, None] * tr[:, None, None])
-                try:
-                    l = np.linalg.solve(H, r[..., None])[..., 0].T  # (nb, 3)
-                except np.linalg.LinAlgError:
-                    l = np.stack([np.linalg.lstsq(H[c], r[c], rcond=None)[0] for c in range(3)], 1)
-                if it == cfg.als_iterations - 1:
-                    Hl = np.tensordot(_LUM, H, axes=(0, 0))
-                    ev = np.linalg.eigvalsh(0.5 * (Hl + Hl.T))
-                    cond = float(ev[-1] / ev[0]) if ev[0] > 0 else float("inf")
+
+        def light_step(a):
+            # (Σ_k a_kc² A_k + ridge_c) l_c = Σ_k a_kc b_kc, channels batched
+            H = np.einsum("kc,kij->cij", a * a, A)
+            r = np.einsum("kc,kic->ci", a, b)
+            tr = np.trace(H, axis1=1, axis2=2) / nb
+            tr = np.where(tr > 0, tr, 1.0)
+            H = H + np.eye(nb)[None] * (ridge_w[None, :, None] * tr[:, None, None])
+            try:
+                return np.linalg.solve(H, r[..., None])[..., 0].T, H  # (nb, 3)
+            except np.linalg.LinAlgError:
+                return np.stack([np.linalg.lstsq(H[c], r[c], rcond=None)[0] for c in range(3)], 1), H
+
+        for _ in range(cfg.als_iterations):
+            l, _H = light_step(a)
             # albedo step
             d = np.einsum("ic,kij,jc->kc", l, A, l)
             e = np.einsum("ic,kic->kc", l, b)
@@ -661,8 +670,15 @@ class LightEstimator:
             s = np.where(mean > 0, cfg.mean_albedo / mean, 1.0)
             a = a * s
             prior = prior * s
-            l = l / s
             s_tot = s_tot * s
+        # end on a light step: the light is then the exact least-squares light for these albedos,
+        # so the accumulated fit satisfies Σ w p·(c/g) = Σ w p·p (up to the ridge), the fixed
+        # point the camera gain is estimated at (an unconverged alternation leaves a small scale
+        # bias there that the gain follows, a slow walk)
+        l, H = light_step(a)
+        Hl = np.tensordot(_LUM, H, axes=(0, 0))
+        ev = np.linalg.eigvalsh(0.5 * (Hl + Hl.T))
+        cond = float(ev[-1] / ev[0]) if ev[0] > 0 else float("inf")
         if not np.all(np.isfinite(l)):
             return cond
         self.l[:] = 0.0
@@ -747,6 +763,19 @@ class LightEstimator:
             return sh
         sh[0] = 1.0 / _Y0
         return sh
+
+
+def _cluster_balance(labels, beta, floor):
+    """(m,) per-sample weights max(n_k, floor·m)^-beta of the sample's albedo cluster k (n_k of
+    its m samples in this frame), mean 1. beta = 1: every cluster with at least `floor` of the
+    samples weighs the same in the light fit, whatever its area; smaller clusters in proportion
+    to their samples. beta = 0: ones (every sample the same)."""
+    m = len(labels)
+    if beta <= 0 or m == 0:
+        return np.ones(m)
+    _, inv, cnt = np.unique(labels, return_inverse=True, return_counts=True)
+    w = np.maximum(cnt[inv].astype(np.float64), max(floor * m, 1.0)) ** (-beta)
+    return w * (m / w.sum())
 
 
 def _robust_weights(r, delta, delta_dark):

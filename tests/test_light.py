@@ -423,10 +423,10 @@ def _brightening_run(albedo, use_saturated, scale=4.0, frames=16):
 @pytest.mark.parametrize("albedo", ["uniform", "varied"])
 def test_saturated_samples_bound_the_light(albedo):
     """Clipped samples enter as lower bounds (max(observed, predicted)) instead of being
-    dropped. Measured, scale 4 (55 % / 31 % of the samples clipped): dot 0.974 / 0.976 and
-    intensity 0.93 / 0.88 of the truth with bounds, 0.681 / 0.977 and 0.63 / 0.79 without
-    (dropping the lit planes leaves the light in the wrong place or too dim); the unclipped
-    scene itself gives 1.14 / 0.91."""
+    dropped. Measured, scale 4 (55 % / 31 % of the samples clipped, one / several albedos): dot
+    0.974 / 0.982 and intensity 0.93 / 0.98 of the truth with bounds, dot 0.681 / 0.981 and
+    intensity 0.63 / 0.92 without (dropping the lit planes leaves the light in the wrong place
+    or too dim)."""
     e_on, L = _brightening_run(albedo, True)
     e_off, _ = _brightening_run(albedo, False)
     i_true = np.linalg.norm(shm.dominant_radiance(L))
@@ -435,7 +435,7 @@ def test_saturated_samples_bound_the_light(albedo):
     assert e_on.diagnostics["censored"] > 0.9 * e_on.diagnostics["rejected"]["saturated"]
     assert e_off.diagnostics["censored"] == 0
     assert _dot(e_on, L) >= DOT_SINGLE
-    assert 0.85 <= i_on <= 1.2 and i_on > i_off + 0.08
+    assert 0.85 <= i_on <= 1.2 and i_on > i_off + 0.05
     if albedo == "uniform":
         assert _dot(e_off, L) < 0.8  # the failure the bounds fix
     assert np.all(np.isfinite(e_on.sh)) and not e_on.fallback
@@ -500,3 +500,46 @@ def test_censored_rows_take_the_label_of_their_unclipped_rim():
     c, clip, Tz, Nz, lab = est._censored_samples(col, T, P, N, np.ones(4, bool), P_k, N_k,
                                                  lab_k)
     assert lab.tolist() == [3, 5] and clip.all() and len(c) == len(Tz) == len(Nz) == 2
+
+
+def test_cluster_balance_weights():
+    """Weights max(n_k, floor m)^-beta, mean 1: clusters above the floor weigh the same in total,
+    smaller ones in proportion to their samples; beta 0 gives ones."""
+    from core.light import _cluster_balance
+
+    lab = np.repeat([0, 1, 2], [900, 90, 10])  # 90 %, 9 %, 1 % of 1000
+    w = _cluster_balance(lab, 1.0, 0.05)
+    assert abs(w.mean() - 1.0) < 1e-12
+    tot = np.bincount(lab, weights=w)
+    assert abs(tot[0] - tot[1]) < 1e-9 * tot[0]  # both above 5 %: equal votes
+    assert abs(tot[2] / tot[1] - 10 / 50) < 1e-9  # 1 % weighted as if 5 %: 10 of 50 samples
+    assert np.all(_cluster_balance(lab, 0.0, 0.05) == 1.0)
+    half = np.bincount(lab, weights=_cluster_balance(lab, 0.5, 0.0))
+    assert tot[0] / tot[1] < half[0] / half[1] < 10.0
+    assert len(_cluster_balance(np.zeros(0, np.int64), 1.0, 0.03)) == 0
+
+
+@pytest.mark.parametrize("att,balanced_min,plain_max", [((0.7, 0.9, 1.0), 0.9, 0.85),
+                                                        ((0.8, 0.8, 0.8), 0.95, None)])
+def test_cluster_balance_limits_a_large_biased_cluster(att, balanced_min, plain_max):
+    """The three grey walls form one large cluster (58 % of the samples); each is darkened by a
+    different amount the transfer does not know (occluders beyond the visibility rays). Weighted
+    by samples, the walls' bias turns the light (measured dot 0.778); with every cluster
+    weighing the same, the table and sofa, whose faces do constrain the direction, hold it
+    (0.928). A uniform darkening, which the walls' albedo absorbs, costs neither (0.973 /
+    0.982)."""
+    l = _light()
+    dots = {}
+    for cb in (0.0, 1.0):
+        est = LightEstimator(LightConfig(cluster_balance=cb))
+        rng = np.random.default_rng(2)
+        for f in range(6):
+            o = room_observations(4000, l, "varied", rng)
+            col = o.colour.copy()
+            for k, a in zip((1, 2, 3), att):  # back, left, right wall
+                col[o.surface == k] *= a
+            e = est.update(f, col, o.T, o.points, o.normals, o.camera_centre)
+        dots[cb] = _dot(e, l)
+    assert dots[1.0] >= balanced_min, dots
+    if plain_max is not None:
+        assert dots[0.0] < plain_max, dots  # the failure the balance fixes
