@@ -49,11 +49,19 @@ class FrameResult:
 
 def light_sample_indices(transfer, virtual_mask: np.ndarray, cap: int) -> np.ndarray:
     """Indices into the transfer result of the samples the light estimator sees: real surface
-    points not covered by virtual content, at most `cap` (0 = all) by an even stride (which keeps
-    their spatial spread). virtual_mask : (H, W) bool. Returns (K,) int64."""
+    points not covered by virtual content, at most one per spacing x spacing image tile (the
+    adaptive presets add dense samples around virtual objects; kept, they would make the light
+    estimate one of the floor around the object), at most `cap` (0 = all) by an even stride
+    (which keeps their spatial spread). virtual_mask : (H, W) bool. Returns (K,) int64."""
     real = np.flatnonzero(~transfer.is_virtual)
     px = transfer.pixels[real]
     idx = real[~virtual_mask[px[:, 1], px[:, 0]]]
+    n = int(getattr(transfer, "spacing", 1) or 1)
+    if n > 1 and len(idx):
+        p = transfer.pixels[idx].astype(np.int64)
+        tile = (p[:, 1] // n) * (int(p[:, 0].max()) // n + 1) + p[:, 0] // n
+        _, first = np.unique(tile, return_index=True)
+        idx = idx[np.sort(first)]
     if cap and len(idx) > cap:
         idx = idx[np.linspace(0, len(idx) - 1, cap).astype(np.int64)]
     return idx

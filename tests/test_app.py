@@ -169,3 +169,34 @@ def test_json_safe_diagnostics():
     assert v == {"a": 1.5, "b": None, "c": [3, None], "d": {"e": True}, "f": [1.0, 2.0],
                  "g": None, "h": "x", "i": False}
     json.dumps(v, allow_nan=False)
+
+
+def test_light_samples_one_per_tile():
+    """The adaptive presets add dense samples around virtual objects; the light estimator takes at
+    most one sample per spacing x spacing tile (the grid sample, listed first), so the estimate is
+    not one of the floor around the object; samples on or under virtual content are left out, and
+    the cap takes an even stride."""
+    from types import SimpleNamespace
+
+    from app.pipeline import light_sample_indices
+
+    n, w, h = 4, 64, 48
+    gy, gx = np.mgrid[0:h:n, 0:w:n]
+    grid = np.stack([gx.ravel(), gy.ravel()], 1)
+    dense = np.stack(np.meshgrid(np.arange(16, 32), np.arange(8, 24)), -1).reshape(-1, 2)
+    px = np.concatenate([grid, dense]).astype(np.int32)
+    is_virtual = np.zeros(len(px), bool)
+    is_virtual[len(grid):len(grid) + 10] = True  # virtual-surface samples are not real
+    tr = SimpleNamespace(pixels=px, is_virtual=is_virtual, spacing=n)
+    vmask = np.zeros((h, w), bool)
+    vmask[0:4, 0:8] = True  # two grid samples under virtual content
+    idx = light_sample_indices(tr, vmask, 0)
+    assert len(idx) == len(grid) - 2 and np.all(idx < len(grid))  # only grid samples remain
+    tiles = (px[idx, 1] // n) * (w // n) + px[idx, 0] // n
+    assert len(np.unique(tiles)) == len(idx)
+    assert not vmask[px[idx, 1], px[idx, 0]].any()
+    capped = light_sample_indices(tr, vmask, 50)
+    assert len(capped) == 50 and np.all(np.diff(capped) > 0)
+    # spacing 1 (RM: every pixel its own sample) keeps everything real
+    tr1 = SimpleNamespace(pixels=px, is_virtual=is_virtual, spacing=1)
+    assert len(light_sample_indices(tr1, np.zeros((h, w), bool), 0)) == len(px) - 10
