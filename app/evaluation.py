@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from app.jsonable import jsonable as _jsonable
 from core import metrics as M
 from core.config import PRESET_ORDER, Config, MethodConfig, get_method, load_config
 
@@ -102,20 +103,6 @@ QUICK = EvalSpec(
 
 # ---------------------------------------------------------------------------------------------
 # one run
-
-
-def _jsonable(x):
-    if dataclasses.is_dataclass(x):
-        return {k: _jsonable(v) for k, v in dataclasses.asdict(x).items()}
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    return x
 
 
 def config_hash(*parts) -> str:

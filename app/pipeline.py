@@ -56,7 +56,7 @@ def light_sample_indices(transfer, virtual_mask: np.ndarray, cap: int) -> np.nda
     real = np.flatnonzero(~transfer.is_virtual)
     px = transfer.pixels[real]
     idx = real[~virtual_mask[px[:, 1], px[:, 0]]]
-    n = int(getattr(transfer, "spacing", 1) or 1)
+    n = int(transfer.spacing)
     if n > 1 and len(idx):
         p = transfer.pixels[idx].astype(np.int64)
         tile = (p[:, 1] // n) * (int(p[:, 0].max()) // n + 1) + p[:, 0] // n

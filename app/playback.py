@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from app.jsonable import jsonable
 from core.config import Config
 from core.scene_config import load_scene_spec
 
@@ -76,19 +77,8 @@ DIAGNOSTIC_KEYS = (
 
 
 def _json_safe(v):
-    """Nested dicts / lists / numpy scalars -> JSON values; non-finite floats -> None."""
-    if isinstance(v, dict):
-        return {str(k): _json_safe(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple, np.ndarray)):
-        return [_json_safe(x) for x in (v.tolist() if isinstance(v, np.ndarray) else v)]
-    if isinstance(v, (bool, np.bool_)):
-        return bool(v)
-    if isinstance(v, (int, np.integer)):
-        return int(v)
-    if isinstance(v, (float, np.floating)):
-        f = float(v)
-        return round(f, 6) if np.isfinite(f) else None
-    return v if v is None or isinstance(v, str) else str(v)
+    """Diagnostics -> strict JSON values (floats to 6 digits, non-finite -> None)."""
+    return jsonable(v, digits=6)
 
 
 def write_light_json(path, method: str, records: list[dict]) -> None:

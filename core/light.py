@@ -376,9 +376,7 @@ class LightEstimator:
         grazing = grazing_any & ~sat & ~black
         keep = good_n & ~sat & ~black & ~grazing
         # saturated: the true colour is at least the clipping level in the clipped channels
-        censored = good_n & sat & ~grazing_any & (colour >= 0).all(1)
-        if not cfg.use_saturated:
-            censored[:] = False
+        censored = cfg.use_saturated & good_n & sat & ~grazing_any & (colour >= 0).all(1)
         if hint is not None:
             # a non-finite hint row only loses its hint (the observed colour is used instead)
             bad = ~np.isfinite(hint).all(1)
@@ -493,11 +491,14 @@ class LightEstimator:
 
     def _censored_samples(self, colour, T, P, N, censored, Pk, Nk, labels_k):
         """Saturated rows whose albedo cluster is known, as lower bounds: (colour, clipped (m, 3)
-        bool, T, N, labels). The cluster of a settled world cell, else `_censored_labels`, else
-        that of the nearest unclipped sample of this frame on the same surface (within
-        2.5 label cells, normals within 18°: a sunlit patch's unclipped rim); rows of unknown
-        albedo are dropped. Nothing is created or moved from them (clusters, cells)."""
+        bool, T, N unit, labels). The cluster of a settled world cell, else `_censored_labels`,
+        else that of the nearest unclipped sample of this frame on the same surface (Pk, unit
+        normals Nk, labels_k; within 2.5 label cells, normals within 18°: a sunlit patch's
+        unclipped rim); rows of unknown albedo are dropped. Nothing is created or moved from them
+        (clusters, cells)."""
         idx = np.flatnonzero(censored)
+        n = N[idx].astype(np.float64)
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
         if len(idx):
             lab, settled = self.world_labels.lookup(self.world_labels.cell_keys(P[idx]))
             young = ~settled
@@ -514,22 +515,17 @@ class LightEstimator:
                                   distance_upper_bound=r)
                 valid = np.isfinite(d)
                 jj = np.where(valid, j, 0)
-                nq = N[idx[todo]].astype(np.float64)
-                nq /= np.maximum(np.linalg.norm(nq, axis=1, keepdims=True), 1e-300)
                 nk = np.asarray(Nk[okk], np.float64)[jj]  # (t, 8, 3)
-                nk /= np.maximum(np.linalg.norm(nk, axis=-1, keepdims=True), 1e-300)
-                same = valid & (np.einsum("tkc,tc->tk", nk, nq) > 0.95)
+                same = valid & (np.einsum("tkc,tc->tk", nk, n[todo]) > 0.95)
                 first = np.argmax(same, axis=1)
                 hit = same.any(1)
                 lk = labels_k[okk][jj[np.arange(len(todo)), first]]
                 lab[todo[hit]] = lk[hit]
             keep = lab >= 0
-            idx, lab = idx[keep], lab[keep]
+            idx, lab, n = idx[keep], lab[keep], n[keep]
         else:
             lab = np.zeros(0, dtype=np.int64)
         c = colour[idx].astype(np.float64)
-        n = N[idx].astype(np.float64)
-        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
         return c, c > self.cfg.saturation, T[idx].astype(np.float64), n, lab
 
     def _censored_labels(self, c):
@@ -627,7 +623,6 @@ class LightEstimator:
         A = st.A[ks][:, :nb, :nb]  # (k, nb, nb)
         b = st.b[ks][:, :nb, :]  # (k, nb, 3)
         a = self.albedo[ks].copy()  # (k, 3)
-        l = self.l[:nb].copy()
         spread = 1.0 - np.linalg.norm(st.nsum[ks], axis=1) / np.maximum(st.n[ks], 1e-300)
         narrow = spread < cfg.min_spread
         trusted = self.trusted[ks]
@@ -638,11 +633,11 @@ class LightEstimator:
         rho = np.where(carried, max(cfg.albedo_carry, cfg.albedo_prior), rho)
         ridge_w = np.asarray(cfg.ridge, dtype=np.float64)[shm.BAND_OF[:nb]]
         wts = np.maximum(self.seen[ks], 1.0)
-        cond = float("nan")
         s_tot = np.ones(3)
+        # the joint solve starts the albedos (its light is recomputed by the first light step)
         joint = _joint_linear(A, b, st.s[ks], ridge_w, prior, rho, wts, cfg.mean_albedo)
         if joint is not None:
-            l, a = joint
+            a = joint[1]
 
         def light_step(a):
             # (Σ_k a_kc² A_k + ridge_c) l_c = Σ_k a_kc b_kc, channels batched
@@ -657,7 +652,7 @@ class LightEstimator:
                 return np.stack([np.linalg.lstsq(H[c], r[c], rcond=None)[0] for c in range(3)], 1), H
 
         for _ in range(cfg.als_iterations):
-            l, _H = light_step(a)
+            l = light_step(a)[0]
             # albedo step
             d = np.einsum("ic,kij,jc->kc", l, A, l)
             e = np.einsum("ic,kic->kc", l, b)
