@@ -403,9 +403,13 @@ def run_summary(run: dict) -> dict:
         dots = np.einsum("fi,fi->f", run["dom"], M.dominant_directions(true))
         s["dot_mean"], s["dot_std"] = float(dots.mean()), float(dots.std())
         if run["sequence"] == "light-switch":
+            from core.synth import floor_plane
+
             sw = M.light_switches(true)
             try:
-                s["frames_to_follow"] = M.frames_to_follow(run["sh"], true, sw) if len(sw) else []
+                # intensity as the floor sees it: the DC's lower hemisphere is never observed
+                up = floor_plane()[0]
+                s["frames_to_follow"] = M.frames_to_follow(run["sh"], true, sw, up=up) if len(sw) else []
                 s["frames_to_settle"] = M.frames_to_settle(run["sh"], sw) if len(sw) else []
             except ValueError as e:
                 s["frames_to_follow"] = s["frames_to_settle"] = f"n/a ({e})"
@@ -765,8 +769,9 @@ def tables_markdown(results: dict) -> str:
         "the paper's Table 1) and **temporal stability** (flicker on `static`: mean relative SH "
         "change and mean AR-image change in the affected region per frame, 8-bit levels; on "
         "`light-switch`, per switch (off, on): frames until the estimate settles at its new level "
-        "and stays there, and frames until it also agrees with the truth, intensity within 20 % "
-        "and direction within dot 0.9, `never` when it does not before the next switch)",
+        "and stays there, and frames until it also agrees with the truth, intensity (irradiance on "
+        "the floor's normal) within 20 % and direction within dot 0.9, `never` when it does not "
+        "before the next switch)",
         "",
         "| method | dot static | paper | dot moving | paper | light flicker | image flicker | "
         "frames to settle | frames to follow |",

@@ -279,29 +279,45 @@ def frames_to_follow(
     dot_tol: float = 0.9,
     rel_tol: float = 0.2,
     directional_min: float = 0.1,
+    up: np.ndarray | None = None,
 ) -> list[int | None]:
     """For each light switch at frame s: the number of frames after s until the estimate is back
     within tolerance of the truth (0 = already right at frame s); None when it never gets there
     before the next switch / the end.
 
-    "Within tolerance": intensity (DC luminance) after removing the unobservable global scale
+    "Within tolerance": intensity (DC luminance; with `up` (3,), the irradiance on an unoccluded
+    surface facing `up`, luminance) after removing the unobservable global scale
     (the median est/true ratio over the frames before the first switch, skipping the first 5 as
     warm-up when there are enough) within `rel_tol` relative to max(true, 0.25 x pre-switch true),
     and, where the true light is directional (band-1 magnitude >= `directional_min` x DC), the
     dominant-direction dot product >= `dot_tol`.
 
     est_sh, true_sh : (F, 16, 3); switches : (S,) frame indices (default `light_switches`).
+
+    Why `up`: the DC coefficient is the mean radiance over the whole sphere, its lower half
+    included, which no surface of a room without a ceiling in view ever faces; a fit is free there
+    (even one with the exact transfer puts the DC anywhere), so DC intensity can fail a fit that
+    lights every visible surface right. The irradiance on the floor's normal is what the floor and
+    anything standing on it receive, and is observed.
     """
     est_sh = np.asarray(est_sh, dtype=np.float64)
     true_sh = np.asarray(true_sh, dtype=np.float64)
     check_shape("est_sh", est_sh, (None, 16, 3))
     _same(est_sh, true_sh, "SH sequences")
+    if up is not None:
+        u = np.asarray(up, dtype=np.float64).reshape(3)
+        if not np.isfinite(u).all() or np.linalg.norm(u) == 0:
+            raise ValueError(f"up must be a finite non-zero 3-vector, got {u.tolist()}")
+        t_up = shm.unoccluded_transfer((u / np.linalg.norm(u))[None])[0]
     F = len(est_sh)
     sw = light_switches(true_sh) if switches is None else np.asarray(switches, dtype=np.int64)
     if len(sw) == 0:
         return []
     phases = _switch_phases(sw, F)
-    ie, it = sh_intensity(est_sh), sh_intensity(true_sh)
+    if up is None:
+        ie, it = sh_intensity(est_sh), sh_intensity(true_sh)
+    else:
+        ie, it = (t_up @ est_sh) @ shm.LUMINANCE, (t_up @ true_sh) @ shm.LUMINANCE
     pre = np.arange(min(5, sw[0] // 2), sw[0])
     ok = it[pre] > TOL.eval_sh_norm_floor
     if not ok.any():

@@ -288,3 +288,22 @@ def test_pareto_front():
     assert np.all(np.diff(q[f]) > 0) and np.all(np.diff(t[f]) >= 0)
     # a dominated point never appears
     assert 2 not in f
+
+
+def test_frames_to_follow_up_irradiance_ignores_the_unobserved_lower_hemisphere(rng):
+    """An estimate whose DC is off by a component no upward surface sees (DC traded against a
+    band-2 coefficient, irradiance on `up` unchanged): DC intensity says never, the upward
+    irradiance says followed at once."""
+    est, true = _switch_sequence(rng, 0)
+    up = np.array([0.0, -1.0, 0.0])
+    t_up = shm.unoccluded_transfer(up[None])[0]
+    k = 4 + int(np.argmax(np.abs(t_up[4:9])))
+    add = np.zeros((16, 3))
+    add[0] = 0.6 * est[9, 0]
+    add[k] = -add[0] * t_up[0] / t_up[k]
+    assert np.allclose(t_up @ add, 0.0, atol=1e-12)
+    est[10:20] += add  # the off phase
+    assert M.frames_to_follow(est, true) == [None, 0]
+    assert M.frames_to_follow(est, true, up=up) == [0, 0]
+    with pytest.raises(ValueError, match="up"):
+        M.frames_to_follow(est, true, up=np.zeros(3))

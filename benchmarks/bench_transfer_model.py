@@ -1,0 +1,217 @@
+"""How much of the light-estimation error is the transfer model's, and how much the estimator's:
+the estimator alone (core.light.LightEstimator, default configuration) on a still-camera synthetic
+sequence, fed the renderer's clean linear image at every 4th pixel with four different transfers:
+
+    exact       the renderer's own transfer (unbounded rays against the whole room, K = 1024):
+                the estimator's ceiling, nothing unmodelled
+    in view     rays of --long metres against the exact geometry inside the first view's frustum
+                only (what a perfect reconstruction of the view could know: walls out of view are
+                missing)
+    rays 0.10   rays of 0.10 m (the presets' max_ray_length) against the exact geometry: the paper's
+                local-visibility model with perfect geometry
+    pipeline    the whole pipeline (reconstruction, RT sampler of --method, estimator) on the
+                recorded sequence with the recording's poses
+    pipeline, long rays   the same with the preset's max_ray_length set to --long (the walls the
+                reconstruction holds then block rays)
+
+    .venv/bin/python benchmarks/bench_transfer_model.py [--sequence light-switch]
+        [--albedo uniform] [--frames 100] [--size 320x240] [--method RM] [--long 5.0]
+        [--probe 0,0.4,0.85] [--json F]
+
+Each against two truths: `distant`, the sequence's ground truth (the light the renderer shades with,
+unoccluded), and `probe`, what a mirror-ball light probe at --probe (room frame, default above the
+table's centre, where the evaluation's virtual box stands) would record: the same light with the
+room's walls and objects blocking it as seen from that point (the distant-light model's best
+answer for objects placed there). Per light phase (split at the sequence's light switches): dominant-direction dot product against
+ground truth, the ratio of estimated to true irradiance on an upward surface (relative to the first
+phase's ratio, which fixes the unobservable global scale: 1 = the change of brightness was followed)
+and, for light-switch, core.metrics.frames_to_follow per switch (intensity on the floor's normal).
+The synthetic renderer has no interreflection: its walls block the sky and reflect nothing onto
+the room, a far-field occlusion that no 0.10 m ray sees.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from app.pipeline import Pipeline  # noqa: E402
+from core import metrics as M  # noqa: E402
+from core import sh  # noqa: E402
+from core import synth as S  # noqa: E402
+from core import synth_light as SL  # noqa: E402
+from core import synth_render as SR  # noqa: E402
+from core import synth_scene as SS  # noqa: E402
+from core.config import get_method, load_config, register_method  # noqa: E402
+from core.recordings import open_recording  # noqa: E402
+from core.synth_scene import Mesh  # noqa: E402
+
+STILL = ("static", "light-move", "light-switch")
+
+
+def _limited_transfer(scene, points, normals, dirs, length):
+    """(V, 16) transfer with rays cut at `length` metres against `scene` (renderer's convention)."""
+    Y = sh.basis(dirs.astype(np.float64)).astype(np.float32)
+    T = np.zeros((len(points), 16), np.float32)
+    for s0 in range(0, len(points), 512):
+        p, n = points[s0 : s0 + 512], normals[s0 : s0 + 512]
+        cos = n @ dirs.T
+        vi, ki = np.nonzero(cos > 0)
+        rays = np.concatenate([p[vi] + SR.ORIGIN_OFFSET * n[vi], dirs[ki]], 1).astype(np.float32)
+        hit = scene.test_occlusions(o3d.core.Tensor(rays), tfar=float(length)).numpy().astype(bool)
+        vis = np.zeros(cos.shape, bool)
+        vis[vi, ki] = ~hit
+        T[s0 : s0 + 512] = (np.where(vis, cos, 0.0) @ Y) * np.float32(4.0 / len(dirs))
+    return T
+
+
+def _in_frustum(mesh: Mesh, intr, world_from_camera) -> Mesh:
+    """The triangles whose centroid lies inside the camera's view frustum (in front, in image)."""
+    c = mesh.vertices[mesh.triangles].mean(axis=1)
+    cam = (np.linalg.inv(world_from_camera) @ np.c_[c, np.ones(len(c))].T).T[:, :3]
+    z = cam[:, 2]
+    zs = np.where(z > 1e-6, z, 1.0)
+    u = intr.fx * cam[:, 0] / zs + intr.cx
+    v = intr.fy * cam[:, 1] / zs + intr.cy
+    keep = (z > 0.05) & (u >= -0.5) & (u < intr.width - 0.5) & (v >= -0.5) & (v < intr.height - 0.5)
+    return Mesh(mesh.vertices, mesh.normals, mesh.triangles[keep], mesh.tri_part[keep])
+
+
+def probe_truth(sequence, albedo, frames, scene, probe_room, n_dirs=20000) -> np.ndarray:
+    """(F, 16, 3) world SH of the light as a light probe at `probe_room` (room frame) records it:
+    the sequence's light with every direction whose ray from there hits `scene` set to zero."""
+    d_w = SR.fibonacci_sphere(n_dirs).astype(np.float64)
+    d_room = d_w @ SS.WORLD_FROM_ROOM[:3, :3]
+    origin = (SS.WORLD_FROM_ROOM @ np.r_[np.asarray(probe_room, np.float64), 1.0])[:3]
+    rays = np.c_[np.repeat(origin[None], n_dirs, 0), d_w].astype(np.float32)
+    free = ~scene.test_occlusions(o3d.core.Tensor(rays)).numpy().astype(bool)
+    out = np.empty((frames, 16, 3))
+    for f in range(frames):
+        vals = SL.radiance_room(S._light_spec(sequence, f, frames), d_room) * free[:, None]
+        out[f] = sh.project(vals, d_w, 4 * np.pi / n_dirs) * S._light_scale(albedo)
+    return out
+
+
+def _phases(true: np.ndarray) -> list[tuple[int, int]]:
+    sw = M.light_switches(true).tolist()
+    edges = [0] + sw + [len(true)]
+    return list(zip(edges[:-1], edges[1:], strict=True))
+
+
+def _summary(est, true, up, skip=5):
+    """Per phase: (start, end, dot mean, upward-irradiance ratio relative to phase 0)."""
+    est, true = np.asarray(est), np.asarray(true)
+    dots = (M.dominant_directions(est) * M.dominant_directions(true)).sum(1)
+    Tup = sh.unoccluded_transfer(up[None])[0]
+    lum = np.array(sh.LUMINANCE)
+    e_up = (Tup @ est) @ lum
+    t_up = (Tup @ true) @ lum
+    ratio = e_up / np.where(np.abs(t_up) > 0, t_up, np.nan)
+    out = []
+    for i, (a, b) in enumerate(_phases(true)):
+        a2 = a + skip if i == 0 else a + min(skip, (b - a) // 2)
+        out.append({"start": a, "end": b, "dot": float(dots[a2:b].mean()),
+                    "up_ratio": float(np.median(ratio[a2:b]))})
+    r0 = out[0]["up_ratio"]
+    for o in out:
+        o["up_ratio_rel"] = o["up_ratio"] / r0 if r0 else float("nan")
+    sw = M.light_switches(true)
+    follow = M.frames_to_follow(est, true, sw, up=up) if len(sw) else []
+    return out, follow
+
+
+def run(sequence, albedo, frames, size, method, long_len, probe=(0.0, 0.4, 0.85), spacing=4):
+    if sequence not in STILL:
+        raise SystemExit(f"bench_transfer_model: {sequence!r} moves the camera; use one of {STILL}")
+    r = S._Renderer(sequence, albedo, frames, size, 0)
+    st = r.st
+    pose = S.camera_pose(sequence, 0, 0)
+    p = SR.primary([st.scene], r.intr, pose)
+    h, w = r.intr.height, r.intr.width
+    idx = np.arange(h * w).reshape(h, w)[::spacing, ::spacing].ravel()
+    idx = idx[p.layer[idx] == 0]
+    tri = st.mesh.triangles[p.prim[idx]]
+    bary = p.bary[idx]
+    verts = np.unique(tri)
+    P, N = st.mesh.vertices[verts], st.mesh.normals[verts]
+    dirs = st.dirs.astype(np.float32)
+    seen = SR.make_scene(_in_frustum(st.mesh, r.intr, pose))
+    variants = {"exact": st.T[verts]}
+    t0 = time.time()
+    variants[f"in view ({long_len:g} m)"] = _limited_transfer(seen, P, N, dirs, long_len)
+    variants["rays 0.10 m"] = _limited_transfer(st.scene, P, N, dirs, 0.10)
+    t_transfer = time.time() - t0
+    pos = np.searchsorted(verts, tri)
+    pts = sum(st.mesh.vertices[tri[:, k]] * bary[:, k : k + 1] for k in range(3))
+    nrm = st.mesh.normals[tri[:, 0]]
+    cfg = load_config(overrides={"method": method})
+    from core.light import LightEstimator
+
+    ests = {k: LightEstimator(cfg.light) for k in variants}
+    Ts = {k: sum(v[pos[:, j]] * bary[:, j : j + 1] for j in range(3)) for k, v in variants.items()}
+    out = {k: [] for k in variants}
+    true = []
+    rng = np.random.default_rng(0)
+    for f in range(frames):
+        _, _, _, light, lin = r.render(f, rng)
+        c = lin.reshape(-1, 3)[idx]
+        true.append(light)
+        for k, e in ests.items():
+            out[k].append(e.update(f, c, Ts[k], pts, nrm, pose[:3, 3]).sh)
+    # the whole pipeline on the recorded sequence
+    src = open_recording(S.ensure_sequence(sequence, albedo, frames, size, 0, progress=False))
+    pipe = Pipeline(cfg, src.intrinsics, None, poses="recording", render=False)
+    out[f"pipeline {method}"] = [pipe.step(fr).light.sh for fr in src.frames()]
+    long_m = dataclasses.replace(get_method(method), name=f"{method}-long", max_ray_length=long_len)
+    register_method(long_m)
+    cfg_long = load_config(overrides={"method": long_m.name})
+    pipe = Pipeline(cfg_long, src.intrinsics, None, poses="recording", render=False)
+    out[f"pipeline {method} {long_len:g} m"] = [pipe.step(fr).light.sh for fr in src.frames()]
+    up = S.floor_plane()[0]
+    truths = {"distant": np.array(true), "probe": probe_truth(sequence, albedo, frames, st.scene, probe)}
+    rows = []
+    for tname, tr in truths.items():
+        for k, est in out.items():
+            phases, follow = _summary(est, tr, up)
+            rows.append({"truth": tname, "transfer": k, "phases": phases, "frames_to_follow": follow})
+    return {"sequence": sequence, "albedo": albedo, "frames": frames, "size": list(size),
+            "method": method, "probe_room": list(probe), "samples": int(len(idx)),
+            "transfer_s": t_transfer, "rows": rows}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sequence", default="light-switch", choices=STILL)
+    ap.add_argument("--albedo", default="uniform", choices=S.ALBEDOS)
+    ap.add_argument("--frames", type=int, default=100)
+    ap.add_argument("--size", default="320x240")
+    ap.add_argument("--method", default="RM")
+    ap.add_argument("--long", type=float, default=5.0, help="ray length of the 'in view' transfer, m")
+    ap.add_argument("--probe", default="0,0.4,0.85", help="probe position, room frame x,y,z m")
+    ap.add_argument("--json", metavar="FILE")
+    a = ap.parse_args(argv)
+    size = tuple(int(v) for v in a.size.split("x"))
+    probe = tuple(float(v) for v in a.probe.split(","))
+    res = run(a.sequence, a.albedo, a.frames, size, a.method, a.long, probe)
+    print(f"{a.sequence} / {a.albedo}, {a.frames} frames {a.size}, {res['samples']} samples")
+    ph = res["rows"][0]["phases"]
+    head = "".join(f"  [{p['start']},{p['end']}) dot  up-irr" for p in ph)
+    print(f"{'truth':<9}{'transfer':<22}{head}  follow")
+    for row in res["rows"]:
+        cells = "".join(f"{p['dot']:>16.3f}{p['up_ratio_rel']:>8.2f}" for p in row["phases"])
+        print(f"{row['truth']:<9}{row['transfer']:<24}{cells}  {row['frames_to_follow']}")
+    if a.json:
+        Path(a.json).write_text(json.dumps(res, indent=1))
+
+
+if __name__ == "__main__":
+    main()
