@@ -1,6 +1,11 @@
 """How much of the light-estimation error is the transfer model's, and how much the estimator's:
 the estimator alone (core.light.LightEstimator, default configuration) on a still-camera synthetic
-sequence, fed the renderer's clean linear image at every 4th pixel with four different transfers:
+sequence, fed the renderer's clean linear image at every 4th pixel with three different transfers,
+beside the whole pipeline. The estimator-alone rows get one albedo cluster per part of the room
+(--segmentation parts, a perfect segmentation; each albedo is still solved) or cluster by the pixel
+colour as the estimator does by itself (--segmentation colour; the default `auto` is parts for
+--albedo varied, where same-hue parts of different lightness (floor tiles, table top) would share
+a cluster, and colour for uniform, one albedo):
 
     exact       the renderer's own transfer (unbounded rays against the whole room, K = 1024):
                 the estimator's ceiling, nothing unmodelled
@@ -56,6 +61,16 @@ from core.recordings import open_recording  # noqa: E402
 from core.synth_scene import Mesh  # noqa: E402
 
 STILL = ("static", "light-move", "light-switch")
+
+
+def _part_hints(n: int) -> np.ndarray:
+    """(n, 3) cluster-key colours with well separated (r, g) chromaticities: one albedo cluster per
+    part of the synthetic room (a perfect segmentation; the estimator still solves each albedo)."""
+    grid = [(r, g) for r in np.arange(0.08, 0.9, 0.12) for g in np.arange(0.08, 0.9, 0.12)
+            if r + g < 0.92]
+    if n > len(grid):
+        raise ValueError(f"{n} parts but only {len(grid)} hint colours")
+    return np.array([(r, g, 1.0 - r - g) for r, g in grid[:n]])
 
 
 def _limited_transfer(scene, points, normals, dirs, length):
@@ -129,7 +144,8 @@ def _summary(est, true, up, skip=5):
     return out, follow
 
 
-def run(sequence, albedo, frames, size, method, long_len, probe=(0.0, 0.4, 0.85), spacing=4):
+def run(sequence, albedo, frames, size, method, long_len, probe=(0.0, 0.4, 0.85),
+        segmentation="auto", spacing=4):
     if sequence not in STILL:
         raise SystemExit(f"bench_transfer_model: {sequence!r} moves the camera; use one of {STILL}")
     r = S._Renderer(sequence, albedo, frames, size, 0)
@@ -156,7 +172,15 @@ def run(sequence, albedo, frames, size, method, long_len, probe=(0.0, 0.4, 0.85)
     cfg = load_config(overrides={"method": method})
     from core.light import LightEstimator
 
-    ests = {k: LightEstimator(cfg.light) for k in variants}
+    part = st.mesh.tri_part[p.prim[idx]]
+    if segmentation == "auto":
+        segmentation = "parts" if albedo == "varied" else "colour"
+    hint = None
+    lcfg = cfg.light
+    if segmentation == "parts":
+        hint = _part_hints(len(SS.PARTS))[part]
+        lcfg = dataclasses.replace(lcfg, albedo_clusters=max(lcfg.albedo_clusters, len(np.unique(part))))
+    ests = {k: LightEstimator(lcfg) for k in variants}
     Ts = {k: sum(v[pos[:, j]] * bary[:, j : j + 1] for j in range(3)) for k, v in variants.items()}
     out = {k: [] for k in variants}
     true = []
@@ -166,7 +190,7 @@ def run(sequence, albedo, frames, size, method, long_len, probe=(0.0, 0.4, 0.85)
         c = lin.reshape(-1, 3)[idx]
         true.append(light)
         for k, e in ests.items():
-            out[k].append(e.update(f, c, Ts[k], pts, nrm, pose[:3, 3]).sh)
+            out[k].append(e.update(f, c, Ts[k], pts, nrm, pose[:3, 3], cluster_hint=hint).sh)
     # the whole pipeline on the recorded sequence
     src = open_recording(S.ensure_sequence(sequence, albedo, frames, size, 0, progress=False))
     pipe = Pipeline(cfg, src.intrinsics, None, poses="recording", render=False)
@@ -184,7 +208,9 @@ def run(sequence, albedo, frames, size, method, long_len, probe=(0.0, 0.4, 0.85)
             phases, follow = _summary(est, tr, up)
             rows.append({"truth": tname, "transfer": k, "phases": phases, "frames_to_follow": follow})
     return {"sequence": sequence, "albedo": albedo, "frames": frames, "size": list(size),
-            "method": method, "probe_room": list(probe), "samples": int(len(idx)),
+            "segmentation_used": segmentation,
+            "method": method, "probe_room": list(probe), "segmentation": segmentation,
+            "samples": int(len(idx)),
             "transfer_s": t_transfer, "rows": rows}
 
 
@@ -197,12 +223,17 @@ def main(argv=None):
     ap.add_argument("--method", default="RM")
     ap.add_argument("--long", type=float, default=5.0, help="ray length of the 'in view' transfer, m")
     ap.add_argument("--probe", default="0,0.4,0.85", help="probe position, room frame x,y,z m")
+    ap.add_argument("--segmentation", default="auto", choices=("auto", "parts", "colour"),
+                    help="albedo clusters of the estimator-alone rows: one per part (perfect "
+                         "segmentation) or the estimator's own, from the pixel colour")
     ap.add_argument("--json", metavar="FILE")
     a = ap.parse_args(argv)
     size = tuple(int(v) for v in a.size.split("x"))
     probe = tuple(float(v) for v in a.probe.split(","))
-    res = run(a.sequence, a.albedo, a.frames, size, a.method, a.long, probe)
-    print(f"{a.sequence} / {a.albedo}, {a.frames} frames {a.size}, {res['samples']} samples")
+    res = run(a.sequence, a.albedo, a.frames, size, a.method, a.long, probe, a.segmentation)
+    print(f"{a.sequence} / {a.albedo}, {a.frames} frames {a.size}, {res['samples']} samples, "
+          f"segmentation {res['segmentation_used']} (estimator-alone rows; the pipeline clusters "
+          "by itself)")
     ph = res["rows"][0]["phases"]
     head = "".join(f"  [{p['start']},{p['end']}) dot  up-irr" for p in ph)
     print(f"{'truth':<9}{'transfer':<22}{head}  follow")
