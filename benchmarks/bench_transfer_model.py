@@ -57,6 +57,7 @@ from core import synth_light as SL  # noqa: E402
 from core import synth_render as SR  # noqa: E402
 from core import synth_scene as SS  # noqa: E402
 from core.config import get_method, load_config, register_method  # noqa: E402
+from core.light import LightEstimator  # noqa: E402
 from core.recordings import open_recording  # noqa: E402
 from core.synth_scene import Mesh  # noqa: E402
 
@@ -168,10 +169,9 @@ def run(sequence, albedo, frames, size, method, long_len, probe=(0.0, 0.4, 0.85)
     t_transfer = time.time() - t0
     pos = np.searchsorted(verts, tri)
     pts = sum(st.mesh.vertices[tri[:, k]] * bary[:, k : k + 1] for k in range(3))
-    nrm = st.mesh.normals[tri[:, 0]]
+    nrm = sum(st.mesh.normals[tri[:, k]] * bary[:, k : k + 1] for k in range(3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
     cfg = load_config(overrides={"method": method})
-    from core.light import LightEstimator
-
     part = st.mesh.tri_part[p.prim[idx]]
     if segmentation == "auto":
         segmentation = "parts" if albedo == "varied" else "colour"
@@ -208,10 +208,8 @@ def run(sequence, albedo, frames, size, method, long_len, probe=(0.0, 0.4, 0.85)
             phases, follow = _summary(est, tr, up)
             rows.append({"truth": tname, "transfer": k, "phases": phases, "frames_to_follow": follow})
     return {"sequence": sequence, "albedo": albedo, "frames": frames, "size": list(size),
-            "segmentation_used": segmentation,
-            "method": method, "probe_room": list(probe), "segmentation": segmentation,
-            "samples": int(len(idx)),
-            "transfer_s": t_transfer, "rows": rows}
+            "segmentation_used": segmentation, "method": method, "probe_room": list(probe),
+            "samples": int(len(idx)), "transfer_s": t_transfer, "rows": rows}
 
 
 def main(argv=None):

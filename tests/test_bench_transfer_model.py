@@ -1,0 +1,79 @@
+"""benchmarks/bench_transfer_model.py's helpers: the probe truth, the cut rays, the part hints."""
+
+from __future__ import annotations
+
+import importlib.util
+
+import numpy as np
+import pytest
+
+from core import sh
+from core import synth as S
+from core import synth_render as SR
+from core import synth_scene as SS
+from core.config import ROOT, load_config
+
+
+@pytest.fixture(scope="module")
+def btm():
+    spec = importlib.util.spec_from_file_location(
+        "bench_transfer_model", ROOT / "benchmarks" / "bench_transfer_model.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _scene(*quads):
+    return SR.make_scene(SS.Mesh.concat([SS.quad(*q, 0.5, "floor_a") for q in quads]))
+
+
+def _room_to_world(q):
+    """A quad given in the room frame (origin, u, v) -> world frame."""
+    R, t = SS.WORLD_FROM_ROOM[:3, :3], SS.WORLD_FROM_ROOM[:3, 3]
+    o, u, v = (np.asarray(a, np.float64) for a in q)
+    return (R @ o + t, R @ u, R @ v)
+
+
+def test_probe_truth_free_and_under_a_roof(btm):
+    probe = (0.0, 0.0, 1.0)
+    # a small quad far below the floor blocks only directions where the light is zero
+    below = _room_to_world(((-0.1, -0.1, -5.0), (0.2, 0, 0), (0, 0.2, 0)))
+    free = btm.probe_truth("light-switch", "uniform", 40, _scene(below), probe, n_dirs=40000)
+    for f in (0, 20):  # area light on, then off (sky only)
+        truth = S.light_sh("light-switch", f, 40, "uniform")
+        assert np.abs(free[f] - truth).max() <= 0.02 * np.abs(truth).max()
+    # a large roof 0.5 m above the probe (normal down): nothing from above reaches the probe
+    roof = _room_to_world(((-50, -50, 1.5), (0, 100, 0), (100, 0, 0)))
+    shut = btm.probe_truth("light-switch", "uniform", 40, _scene(roof), probe, n_dirs=40000)
+    up = S.floor_plane()[0]
+    t_up = sh.unoccluded_transfer(up[None])[0]
+    e_free = (t_up @ free[0]) @ sh.LUMINANCE
+    e_shut = (t_up @ shut[0]) @ sh.LUMINANCE
+    assert e_free > 0 and abs(e_shut) < 0.02 * e_free
+
+
+def test_limited_transfer_sees_occluders_only_within_its_length(btm):
+    # a point on the world's z = 0 plane facing +z, a wide quad 5 cm above it facing down
+    scene = _scene(((-5, -5, 0.05), (0, 10, 0), (10, 0, 0)))
+    p = np.zeros((1, 3), np.float32)
+    n = np.array([[0, 0, 1]], np.float32)
+    dirs = SR.fibonacci_sphere(2048).astype(np.float32)
+    short = btm._limited_transfer(scene, p, n, dirs, 0.01)
+    long = btm._limited_transfer(scene, p, n, dirs, 1.0)
+    ref = sh.unoccluded_transfer(n.astype(np.float64))
+    assert np.abs(short - ref).max() < 0.02 * np.abs(ref).max()  # the quad is beyond 1 cm
+    # within 1 m only grazing rays escape under the 10 x 10 m quad
+    assert long[0, 0] < 0.02 * ref[0, 0]
+
+
+def test_part_hints_are_separate_clusters(btm):
+    h = btm._part_hints(len(SS.PARTS))
+    chroma = h[:, :2] / h.sum(1, keepdims=True)
+    d = np.linalg.norm(chroma[:, None] - chroma[None], axis=2)
+    np.fill_diagonal(d, np.inf)
+    # the estimator merges keys within cluster_radius (chromaticity units)
+    assert d.min() > 2 * load_config().light.cluster_radius
+    assert np.all(h > 0)
+    with pytest.raises(ValueError):
+        btm._part_hints(1000)
