@@ -169,7 +169,29 @@ class Pipeline:
                                                tr.maps.depth)
         return VirtualBuffers(d, n, m, mid)
 
+    def _light_floor(self, tr):
+        """Give the estimator the floor (an albedo cluster of its own, `light.floor_cluster`): the
+        scene's floor once placed, else core.floor.detect_floor on the model's points, tried every
+        frame for the first 30 frames, then every 10th."""
+        f = self.frame_count
+        if self.floor is None and f >= 30 and f % 10:
+            return
+        floor = self.floor
+        if floor is None:
+            from core.floor import detect_floor
+
+            pts = tr.maps.points[tr.maps.valid]
+            if len(pts) < 1000:
+                return
+            if len(pts) > 20000:
+                pts = pts[:: len(pts) // 20000]
+            floor = detect_floor(pts, camera_centre=tr.world_from_camera[:3, 3])
+        if floor is not None:
+            self.estimator.set_floor(floor.normal, floor.offset)
+
     def _estimate(self, frame, tr, transfer, vbuf):
+        if self.estimator.use_floor and not self.estimator.has_floor and tr.state != "lost":
+            self._light_floor(tr)
         idx = light_sample_indices(transfer, vbuf.mask, self.cfg.light.max_samples)
         x, y = transfer.pixels[idx, 0], transfer.pixels[idx, 1]
         colour = _SRGB_LUT[frame.color[y, x]]

@@ -228,3 +228,66 @@ class WorldLabels:
             self.keys = np.insert(self.keys, pos, uk[new])
             self.labels = np.insert(self.labels, pos, ul[new])
             self.seen = np.insert(self.seen, pos, np.ones(int(new.sum()), np.int32))
+
+
+
+class FloorCluster:
+    """The floor as an albedo cluster of its own.
+
+    Once the caller gives the floor plane (`set`, e.g. core.floor.detect_floor's), floor samples
+    (normals within `angle_deg` of its normal, within `distance` metres of it) of the floor's
+    colour cluster (the one most of its samples had when first labelled) are labelled `label`
+    instead. The floor's own albedo then absorbs what the transfer cannot see and a shared albedo
+    would hand to the light's direction: the far-field occlusion of walls out of view or beyond the
+    rays (which cut the floor's sky more than anything else's) and interreflection. Measured on the
+    synthetic `light-switch` room, one albedo, perfect geometry with 0.10 m rays: dot 0.955 / sky
+    0.767 shared, 0.996 / 0.933 with the floor apart (the back wall apart instead: 0.964 / 0.841;
+    benchmarks/bench_transfer_model.py's setting).
+    """
+
+    def __init__(self, label: int, angle_deg: float = 10.0, distance: float = 0.03):
+        self.label = int(label)
+        self.cos = float(np.cos(np.radians(angle_deg)))
+        self.distance = float(distance)
+        self.reset()
+
+    def reset(self) -> None:
+        self.normal: np.ndarray | None = None
+        self.offset = 0.0
+        self.colour: int | None = None
+
+    @property
+    def known(self) -> bool:
+        return self.normal is not None
+
+    def set(self, normal, offset: float) -> None:
+        """The floor plane {x : normal . x = offset} (world, normal unit or not, either sign)."""
+        n = np.asarray(normal, np.float64).reshape(3)
+        norm = float(np.linalg.norm(n))
+        if not (np.isfinite(n).all() and np.isfinite(offset) and norm > 0):
+            raise ValueError(f"floor plane must be finite with a non-zero normal, got {n}, {offset}")
+        self.normal, self.offset, self.colour = n / norm, float(offset) / norm, None
+
+    def on(self, P: np.ndarray, N: np.ndarray) -> np.ndarray:
+        """(M,) bool: the samples (points, unit normals (M, 3)) lying on the floor."""
+        if self.normal is None or len(P) == 0:
+            return np.zeros(len(P), bool)
+        n = self.normal
+        return (np.abs(np.asarray(N, np.float64) @ n) > self.cos) & (
+            np.abs(np.asarray(P, np.float64) @ n - self.offset) < self.distance)
+
+    def labels(self, P: np.ndarray, N: np.ndarray, colour_labels: np.ndarray) -> np.ndarray:
+        """(M,) labels: `label` for floor samples of the floor's colour cluster, the colour label
+        otherwise (unchanged until the floor is known and has been seen)."""
+        out = np.asarray(colour_labels, np.int64).copy()
+        on = self.on(P, N)
+        if not on.any():
+            return out
+        if self.colour is None:
+            lab = out[on]
+            lab = lab[lab >= 0]
+            if len(lab) == 0:
+                return out
+            self.colour = int(np.bincount(lab).argmax())
+        out[on & (out == self.colour)] = self.label
+        return out

@@ -180,8 +180,13 @@ class LightConfig:
     black_level: float = 0.004
     #: n·view cosine below this is grazing and excluded.
     min_view_cosine: float = 0.2
-    #: number of albedo clusters (1 = single albedo).
+    #: number of albedo clusters (1 = single albedo, no floor cluster either).
     albedo_clusters: int = 8
+    #: the floor (once the caller gives it: LightEstimator.set_floor) gets an albedo cluster of
+    #: its own, apart from the same colour elsewhere: its free albedo absorbs the far-field
+    #: occlusion and interreflection the 10 cm rays do not model (walls out of view cutting the
+    #: floor's sky), which a shared albedo hands to the light's direction.
+    floor_cluster: bool = True
     #: minimum samples before an estimate is trusted (else neutral fallback, flagged).
     min_samples: int = 64
     #: at most this many real samples per frame go to the estimator (an even stride over the

@@ -65,7 +65,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from core import sh as shm
-from core.albedo import AlbedoClusters, WorldLabels
+from core.albedo import AlbedoClusters, FloorCluster, WorldLabels
 from core.config import LightConfig
 from core.tolerances import TOL
 
@@ -214,9 +214,13 @@ class LightEstimator:
     def __init__(self, cfg: LightConfig | None = None):
         self.cfg = cfg or LightConfig()
         self.cfg.validate("LightEstimator")
-        K = self.cfg.albedo_clusters
+        Kc = self.cfg.albedo_clusters
+        self.use_floor = bool(self.cfg.floor_cluster and Kc > 1)
+        K = Kc + int(self.use_floor)  # colour clusters 0..Kc-1, then the floor's
+        self.K = K
+        self.floor = FloorCluster(Kc)
         self.clusters = AlbedoClusters(
-            K,
+            Kc,
             radius=self.cfg.cluster_radius,
             min_fraction=self.cfg.cluster_min_fraction,
             min_count=self.cfg.min_samples,
@@ -242,8 +246,20 @@ class LightEstimator:
 
     # ------------------------------------------------------------------ public
     def reset(self) -> None:
-        """Forget everything (clusters and albedos included)."""
+        """Forget everything (clusters, albedos and the floor included)."""
         self.__init__(self.cfg)
+
+    def set_floor(self, normal, offset: float) -> None:
+        """The floor plane {x : normal . x = offset} (world): from now on, floor samples of the
+        floor's colour get an albedo cluster of their own (`light.floor_cluster`; no effect with a
+        single albedo). Call it once, as early as possible: world cells that settled before keep
+        their labels. Later calls are ignored while a floor is set (reset() forgets it)."""
+        if self.use_floor and not self.floor.known:
+            self.floor.set(normal, offset)
+
+    @property
+    def has_floor(self) -> bool:
+        return self.floor.known
 
     def update(
         self,
@@ -290,7 +306,10 @@ class LightEstimator:
         labels, settled = self.world_labels.lookup(cells)
         young = ~settled
         if young.any():
-            labels[young] = self.clusters.assign(key[young], update=True)
+            lab_y = self.clusters.assign(key[young], update=True)
+            if self.use_floor and self.floor.known:
+                lab_y = self.floor.labels(P[keep][young], N[young], lab_y)
+            labels[young] = lab_y
             self.world_labels.update(cells[young], labels[young])
         diag["settled"] = int(settled.sum())
 
@@ -448,7 +467,7 @@ class LightEstimator:
             return
         present = np.unique(labels)
         new = present[self.seen[present] == 0]
-        cnt = np.bincount(labels, minlength=self.cfg.albedo_clusters).astype(np.float64)
+        cnt = np.bincount(labels, minlength=self.K).astype(np.float64)
         self.seen += cnt
         if len(new) == 0:
             return
@@ -568,7 +587,7 @@ class LightEstimator:
         down (a hinge, iterated with the IRLS; not in a first frame's first pass, which has no
         prediction). Returns (residual, condition number, band info, bands)."""
         cfg = self.cfg
-        K = cfg.albedo_clusters
+        K = self.K
         lam = cfg.forgetting
         m = len(c)
         nz = 0 if cz is None else len(cz[0])
@@ -681,7 +700,7 @@ class LightEstimator:
         self.albedo[ks] = a
         # keep the other (unseen / inactive) clusters on the same scale
         self.albedo_init[ks] = self.albedo_init[ks] * s_tot
-        inactive = np.setdiff1d(np.arange(cfg.albedo_clusters), ks)
+        inactive = np.setdiff1d(np.arange(self.K), ks)
         self.albedo[inactive] *= s_tot
         self.albedo_init[inactive] *= s_tot
         self.albedo_carried *= s_tot
@@ -721,6 +740,8 @@ class LightEstimator:
             clusters=int(K),
             albedo=self.albedo[:K].tolist(),
             albedo_weights=self.seen[:K].tolist(),
+            floor_albedo=(self.albedo[self.floor.label].tolist()
+                          if self.use_floor and self.seen[self.floor.label] > 0 else None),
             memory_frames=float(self.memory),
             fallback_reason=reason if fallback else None,
         )

@@ -200,3 +200,28 @@ def test_light_samples_one_per_tile():
     # spacing 1 (RM: every pixel its own sample) keeps everything real
     tr1 = SimpleNamespace(pixels=px, is_virtual=is_virtual, spacing=1)
     assert len(light_sample_indices(tr1, np.zeros((h, w), bool), 0)) == len(px) - 10
+
+
+def test_pipeline_gives_the_estimator_the_floor(synth_seq):
+    """light.floor_cluster: the pipeline finds the floor on the model's points within the first
+    frames and hands it to the estimator, whose floor samples then have a cluster of their own."""
+    from app.pipeline import Pipeline
+    from core.config import load_config
+    from core.recordings import open_recording
+    from core.synth import floor_plane
+
+    src = open_recording(synth_seq("static", "uniform"))
+    pipe = Pipeline(load_config(overrides={"method": "REG8"}), src.intrinsics, None,
+                    poses="recording", render=False)
+    for i in range(3):
+        r = pipe.step(src[i])
+    est = pipe.estimator
+    assert est.has_floor
+    n_true, d_true = floor_plane()
+    assert np.degrees(np.arccos(min(1.0, abs(float(est.floor.normal @ n_true))))) < 2.0
+    assert abs(abs(est.floor.offset) - abs(d_true)) < 0.01
+    assert r.light.diagnostics["floor_albedo"] is not None
+    off = Pipeline(load_config(overrides={"method": "REG8", "light": {"floor_cluster": False}}),
+                   src.intrinsics, None, poses="recording", render=False)
+    r = off.step(src[0])
+    assert not off.estimator.has_floor and r.light.diagnostics["floor_albedo"] is None

@@ -97,6 +97,57 @@ def test_several_albedos_joint_solve_beats_one_albedo():
     assert np.abs(w @ alb / w.sum() - 0.5).max() < 1e-6
 
 
+@pytest.mark.parametrize("dark", [1.0, 0.6])
+def test_floor_cluster_absorbs_unmodelled_floor_darkening(dark):
+    """The floor darkened by what the transfer does not model (walls beyond the rays cutting its
+    sky, here a factor on the floor's colour): with one albedo shared, the light tilts; with the
+    floor as its own cluster (set_floor), its albedo absorbs the factor. Undarkened it costs at
+    most the clustering cost."""
+    l = _light()
+
+    def run(floor):
+        est = LightEstimator(LightConfig(floor_cluster=floor))
+        est.set_floor((0.0, -1.0, 0.0), 0.0)  # the synthetic room's floor: y = 0, up is -y
+        rng = np.random.default_rng(1)
+        for f in range(5):
+            o = room_observations(3000, l, "uniform", rng)
+            c = o.colour.copy()
+            c[o.surface == 0] *= dark
+            e = est.update(f, c, o.T, o.points, o.normals, o.camera_centre)
+        return est, e
+
+    est_on, on = run(True)
+    est_off, off = run(False)
+    assert est_on.has_floor and not est_off.has_floor
+    assert on.diagnostics["floor_albedo"] is not None and off.diagnostics["floor_albedo"] is None
+    if dark == 1.0:
+        assert abs(_dot(on, l) - _dot(off, l)) <= CLUSTER_COST
+    else:
+        assert _dot(off, l) < 0.9  # measured 0.651
+        assert _dot(on, l) >= DOT_SINGLE  # measured 0.976
+        fa = np.array(on.diagnostics["floor_albedo"])
+        other = np.array(on.diagnostics["albedo"][0])
+        assert np.allclose(fa / other, dark, rtol=0.05)  # the factor went to the floor's albedo
+
+
+def test_floor_cluster_labels():
+    from core.albedo import FloorCluster
+
+    fc = FloorCluster(label=8)
+    P = np.array([[0, 0.01, 1], [1, -0.02, 2], [0, 0.01, 3], [0, 0.5, 1], [0, 0, 4]], float)
+    N = np.array([[0, -1, 0]] * 3 + [[0, -1, 0], [1, 0, 0]], float)
+    colour = np.array([2, 2, 5, 2, 2])
+    assert (fc.labels(P, N, colour) == colour).all()  # no floor yet
+    with pytest.raises(ValueError):
+        fc.set((0, 0, 0), 0.0)
+    fc.set((0, -2.0, 0), 0.0)  # not unit: normalised
+    assert np.allclose(fc.normal, (0, -1, 0))
+    # on the plane (within 3 cm, normal within 10 degrees) and of the floor's colour (the most
+    # common on it: 2): label 8; a rug of another colour, a point above, a wall normal keep theirs
+    assert fc.labels(P, N, colour).tolist() == [8, 8, 5, 2, 2]
+    assert fc.colour == 2
+
+
 @pytest.mark.parametrize("coloured", [False, True])
 def test_clustering_costs_little_on_one_albedo(coloured):
     l = _light(coloured)
