@@ -181,6 +181,9 @@ def run(sequence, albedo, frames, size, method, long_len, probe=(0.0, 0.4, 0.85)
         hint = _part_hints(len(SS.PARTS))[part]
         lcfg = dataclasses.replace(lcfg, albedo_clusters=max(lcfg.albedo_clusters, len(np.unique(part))))
     ests = {k: LightEstimator(lcfg) for k in variants}
+    n_floor, d_floor = S.floor_plane()  # n . x + d = 0
+    for e in ests.values():
+        e.set_floor(n_floor, -d_floor)  # light.floor_cluster, as the pipeline does once found
     Ts = {k: sum(v[pos[:, j]] * bary[:, j : j + 1] for j in range(3)) for k, v in variants.items()}
     out = {k: [] for k in variants}
     true = []

@@ -242,7 +242,9 @@ class FloorCluster:
     rays (which cut the floor's sky more than anything else's) and interreflection. Measured on the
     synthetic `light-switch` room, one albedo, perfect geometry with 0.10 m rays: dot 0.955 / sky
     0.767 shared, 0.996 / 0.933 with the floor apart (the back wall apart instead: 0.964 / 0.841;
-    benchmarks/bench_transfer_model.py's setting).
+    benchmarks/bench_transfer_model.py's setting). Through the whole pipeline, though, one albedo
+    lost a lot (`static` RM 0.982 -> 0.786, the floor's albedo settling 30 % below the rest), so
+    `light.floor_cluster` is off by default.
     """
 
     def __init__(self, label: int, angle_deg: float = 10.0, distance: float = 0.03):

@@ -185,8 +185,9 @@ class LightConfig:
     #: the floor (once the caller gives it: LightEstimator.set_floor) gets an albedo cluster of
     #: its own, apart from the same colour elsewhere: its free albedo absorbs the far-field
     #: occlusion and interreflection the 10 cm rays do not model (walls out of view cutting the
-    #: floor's sky), which a shared albedo hands to the light's direction.
-    floor_cluster: bool = True
+    #: floor's sky), which a shared albedo hands to the light's direction. Off by default: it
+    #: helps with perfect geometry but costs the whole pipeline (README, measured).
+    floor_cluster: bool = False
     #: minimum samples before an estimate is trusted (else neutral fallback, flagged).
     min_samples: int = 64
     #: at most this many real samples per frame go to the estimator (an even stride over the

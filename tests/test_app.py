@@ -211,8 +211,8 @@ def test_pipeline_gives_the_estimator_the_floor(synth_seq):
     from core.synth import floor_plane
 
     src = open_recording(synth_seq("static", "uniform"))
-    pipe = Pipeline(load_config(overrides={"method": "REG8"}), src.intrinsics, None,
-                    poses="recording", render=False)
+    pipe = Pipeline(load_config(overrides={"method": "REG8", "light": {"floor_cluster": True}}),
+                    src.intrinsics, None, poses="recording", render=False)
     for i in range(3):
         r = pipe.step(src[i])
     est = pipe.estimator
