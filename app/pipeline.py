@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from core.config import Config, MethodConfig, get_method
+from core.floor import detect_floor
 from core.frames import SRGB8_TO_LINEAR, Intrinsics, RGBDFrame
 from core.scene import VirtualScene, raycast_virtual_buffers
 from core.scene_config import (
@@ -169,6 +170,12 @@ class Pipeline:
                                                tr.maps.depth)
         return VirtualBuffers(d, n, m, mid)
 
+    @staticmethod
+    def _model_points(tr, cap: int = 20000) -> np.ndarray:
+        """The model's valid raycast points, at most about `cap` by an even stride (floor RANSAC)."""
+        pts = tr.maps.points[tr.maps.valid]
+        return pts[:: len(pts) // cap] if len(pts) > cap else pts
+
     def _light_floor(self, tr):
         """Give the estimator the floor (an albedo cluster of its own, `light.floor_cluster`): the
         scene's floor once placed, else core.floor.detect_floor on the model's points, tried every
@@ -178,13 +185,9 @@ class Pipeline:
             return
         floor = self.floor
         if floor is None:
-            from core.floor import detect_floor
-
-            pts = tr.maps.points[tr.maps.valid]
+            pts = self._model_points(tr)
             if len(pts) < 1000:
                 return
-            if len(pts) > 20000:
-                pts = pts[:: len(pts) // 20000]
             floor = detect_floor(pts, camera_centre=tr.world_from_camera[:3, 3])
         if floor is not None:
             self.estimator.set_floor(floor.normal, floor.offset)
@@ -207,11 +210,7 @@ class Pipeline:
             return
         if self.frame_count < 2 and tr.maps.valid.mean() < 0.85:
             return  # the model is still thin: wait a frame or two for free-space evidence
-        from core.floor import detect_floor
-
-        pts = tr.maps.points[tr.maps.valid]
-        if len(pts) > 20000:
-            pts = pts[:: len(pts) // 20000]
+        pts = self._model_points(tr)
         floor = detect_floor(pts, camera_centre=tr.world_from_camera[:3, 3])
         if floor is None:
             return

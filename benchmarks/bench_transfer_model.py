@@ -74,6 +74,12 @@ def _part_hints(n: int) -> np.ndarray:
     return np.array([(r, g, 1.0 - r - g) for r, g in grid[:n]])
 
 
+def at_samples(per_vertex: np.ndarray, tri: np.ndarray, bary: np.ndarray) -> np.ndarray:
+    """Per-vertex values (V, ...) interpolated at samples given by their triangles' vertex ids
+    (M, 3) and barycentric weights (M, 3) -> (M, ...)."""
+    return sum(per_vertex[tri[:, j]] * bary[:, j : j + 1] for j in range(3))
+
+
 def _limited_transfer(scene, points, normals, dirs, length):
     """(V, 16) transfer with rays cut at `length` metres against `scene` (renderer's convention)."""
     Y = sh.basis(dirs.astype(np.float64)).astype(np.float32)
@@ -127,10 +133,7 @@ def _summary(est, true, up, skip=5):
     """Per phase: (start, end, dot mean, upward-irradiance ratio relative to phase 0)."""
     est, true = np.asarray(est), np.asarray(true)
     dots = (M.dominant_directions(est) * M.dominant_directions(true)).sum(1)
-    Tup = sh.unoccluded_transfer(up[None])[0]
-    lum = np.array(sh.LUMINANCE)
-    e_up = (Tup @ est) @ lum
-    t_up = (Tup @ true) @ lum
+    e_up, t_up = M.sh_irradiance(est, up), M.sh_irradiance(true, up)
     ratio = e_up / np.where(np.abs(t_up) > 0, t_up, np.nan)
     out = []
     for i, (a, b) in enumerate(_phases(true)):
@@ -168,8 +171,8 @@ def run(sequence, albedo, frames, size, method, long_len, probe=(0.0, 0.4, 0.85)
     variants["rays 0.10 m"] = _limited_transfer(st.scene, P, N, dirs, 0.10)
     t_transfer = time.time() - t0
     pos = np.searchsorted(verts, tri)
-    pts = sum(st.mesh.vertices[tri[:, k]] * bary[:, k : k + 1] for k in range(3))
-    nrm = sum(st.mesh.normals[tri[:, k]] * bary[:, k : k + 1] for k in range(3))
+    pts = at_samples(st.mesh.vertices, tri, bary)
+    nrm = at_samples(st.mesh.normals, tri, bary)
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
     cfg = load_config(overrides={"method": method})
     part = st.mesh.tri_part[p.prim[idx]]
@@ -184,7 +187,7 @@ def run(sequence, albedo, frames, size, method, long_len, probe=(0.0, 0.4, 0.85)
     n_floor, d_floor = S.floor_plane()  # n . x + d = 0
     for e in ests.values():
         e.set_floor(n_floor, -d_floor)  # light.floor_cluster, as the pipeline does once found
-    Ts = {k: sum(v[pos[:, j]] * bary[:, j : j + 1] for j in range(3)) for k, v in variants.items()}
+    Ts = {k: at_samples(v, pos, bary) for k, v in variants.items()}
     out = {k: [] for k in variants}
     true = []
     rng = np.random.default_rng(0)

@@ -25,7 +25,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_transfer_model import STILL, _limited_transfer  # noqa: E402
+from bench_transfer_model import STILL, _limited_transfer, at_samples  # noqa: E402
 
 from app.pipeline import Pipeline  # noqa: E402
 from core import sh  # noqa: E402
@@ -60,9 +60,9 @@ def run(sequence="static", frames=12, size=(320, 240), method="ART4"):
     T10v = _limited_transfer(st.scene, st.mesh.vertices[verts], st.mesh.normals[verts],
                              st.dirs.astype(np.float32), 0.10)
     pos = np.searchsorted(verts, tri)
-    T10 = sum(T10v[pos[:, j]] * bary[:, j : j + 1] for j in range(3)).astype(np.float64)
-    Tx = sum(st.T[tri[:, j]] * bary[:, j : j + 1] for j in range(3)).astype(np.float64)
-    Nt = sum(st.mesh.normals[tri[:, j]] * bary[:, j : j + 1] for j in range(3)).astype(np.float64)
+    T10 = at_samples(T10v, pos, bary).astype(np.float64)
+    Tx = at_samples(st.T, tri, bary).astype(np.float64)
+    Nt = at_samples(st.mesh.normals, tri, bary).astype(np.float64)
     Nt /= np.linalg.norm(Nt, axis=1, keepdims=True)
     Np /= np.linalg.norm(Np, axis=1, keepdims=True)
     light = src[frames - 1].light

@@ -307,7 +307,7 @@ class LightEstimator:
         young = ~settled
         if young.any():
             lab_y = self.clusters.assign(key[young], update=True)
-            if self.use_floor and self.floor.known:
+            if self.floor.known:  # set_floor sets one only with light.floor_cluster
                 lab_y = self.floor.labels(P[keep][young], N[young], lab_y)
             labels[young] = lab_y
             self.world_labels.update(cells[young], labels[young])

@@ -251,6 +251,17 @@ def image_change(prev: np.ndarray, cur: np.ndarray, mask: np.ndarray | None = No
     return float(d.mean(dtype=np.float64))
 
 
+def sh_irradiance(sh_seq: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """(F, 16, 3) SH lights -> (F,) luminance of the irradiance (albedo 1, / pi: DESIGN.md's
+    transfer) on an unoccluded surface facing `normal` (3,), normalised here; raises ValueError
+    for a non-finite or zero normal."""
+    u = np.asarray(normal, dtype=np.float64).reshape(3)
+    if not np.isfinite(u).all() or np.linalg.norm(u) == 0:
+        raise ValueError(f"normal must be a finite non-zero 3-vector, got {u.tolist()}")
+    t = shm.unoccluded_transfer((u / np.linalg.norm(u))[None])[0]
+    return (t @ np.asarray(sh_seq, dtype=np.float64)) @ shm.LUMINANCE
+
+
 def sh_intensity(sh_seq: np.ndarray) -> np.ndarray:
     """(F, 16, 3) -> (F,) luminance of the DC coefficient (proportional to the mean radiance)."""
     s = np.asarray(sh_seq, dtype=np.float64)
@@ -304,20 +315,18 @@ def frames_to_follow(
     true_sh = np.asarray(true_sh, dtype=np.float64)
     check_shape("est_sh", est_sh, (None, 16, 3))
     _same(est_sh, true_sh, "SH sequences")
-    if up is not None:
-        u = np.asarray(up, dtype=np.float64).reshape(3)
-        if not np.isfinite(u).all() or np.linalg.norm(u) == 0:
-            raise ValueError(f"up must be a finite non-zero 3-vector, got {u.tolist()}")
-        t_up = shm.unoccluded_transfer((u / np.linalg.norm(u))[None])[0]
+    if up is None:
+        ie, it = sh_intensity(est_sh), sh_intensity(true_sh)
+    else:
+        try:
+            ie, it = sh_irradiance(est_sh, up), sh_irradiance(true_sh, up)
+        except ValueError as e:
+            raise ValueError(f"up: {e}") from None
     F = len(est_sh)
     sw = light_switches(true_sh) if switches is None else np.asarray(switches, dtype=np.int64)
     if len(sw) == 0:
         return []
     phases = _switch_phases(sw, F)
-    if up is None:
-        ie, it = sh_intensity(est_sh), sh_intensity(true_sh)
-    else:
-        ie, it = (t_up @ est_sh) @ shm.LUMINANCE, (t_up @ true_sh) @ shm.LUMINANCE
     pre = np.arange(min(5, sw[0] // 2), sw[0])
     ok = it[pre] > TOL.eval_sh_norm_floor
     if not ok.any():
