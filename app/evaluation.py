@@ -403,7 +403,7 @@ def run_summary(run: dict) -> dict:
         dots = np.einsum("fi,fi->f", run["dom"], M.dominant_directions(true))
         s["dot_mean"], s["dot_std"] = float(dots.mean()), float(dots.std())
         if run["sequence"] == "light-switch":
-            from core.synth import floor_plane
+            from core.synth import floor_plane, probe_light_sh
 
             sw = M.light_switches(true)
             try:
@@ -411,10 +411,29 @@ def run_summary(run: dict) -> dict:
                 up = floor_plane()[0]
                 s["frames_to_follow"] = M.frames_to_follow(run["sh"], true, sw, up=up) if len(sw) else []
                 s["frames_to_settle"] = M.frames_to_settle(run["sh"], sw) if len(sw) else []
+                # against a light probe above the table: the light the room's walls let through
+                # to where the virtual objects stand (walls never in view cut the distant sky)
+                s["frames_to_follow_probe"] = "n/a (not a core.synth sequence)"
+                if _is_synth_light(run, true):
+                    probe = probe_light_sh(run["sequence"], len(true), run["albedo"])
+                    s["frames_to_follow_probe"] = (
+                        M.frames_to_follow(run["sh"], probe, sw, up=up) if len(sw) else [])
             except ValueError as e:
                 s["frames_to_follow"] = s["frames_to_settle"] = f"n/a ({e})"
+                s["frames_to_follow_probe"] = f"n/a ({e})"
             s["switches"] = sw.tolist()
     return s
+
+
+def _is_synth_light(run, true) -> bool:
+    """Whether `true` (F, 16, 3) is core.synth's light for the run's sequence and albedo."""
+    from core import synth
+
+    try:
+        ref = [synth.light_sh(run["sequence"], f, len(true), run["albedo"]) for f in (0, len(true) // 2)]
+    except ValueError:
+        return False
+    return all(np.allclose(r, true[f], rtol=1e-4, atol=1e-6) for r, f in zip(ref, (0, len(true) // 2)))
 
 
 def _nanmean(v):
@@ -473,6 +492,7 @@ def summarise(runs: list[dict], spec: EvalSpec) -> dict:
         ls = [s for s in ss if s["sequence"] == "light-switch" and "frames_to_follow" in s]
         if ls:
             pm["frames_to_follow"] = [s["frames_to_follow"] for s in ls]
+            pm["frames_to_follow_probe"] = [s.get("frames_to_follow_probe", []) for s in ls]
             pm["frames_to_settle"] = [s.get("frames_to_settle", []) for s in ls]
         if m in PAPER_MS:
             pm["paper_ms_rt_light"] = PAPER_MS[m]
@@ -771,11 +791,12 @@ def tables_markdown(results: dict) -> str:
         "`light-switch`, per switch (off, on): frames until the estimate settles at its new level "
         "and stays there, and frames until it also agrees with the truth, intensity (irradiance on "
         "the floor's normal) within 20 % and direction within dot 0.9, `never` when it does not "
-        "before the next switch)",
+        "before the next switch), against the distant light and against a light probe above the "
+        "table (the light the room's walls let through, `core.synth.probe_light_sh`))",
         "",
         "| method | dot static | paper | dot moving | paper | light flicker | image flicker | "
-        "frames to settle | frames to follow |",
-        "|---|---:|---:|---:|---:|---:|---:|---|---|",
+        "frames to settle | frames to follow | to follow (probe) |",
+        "|---|---:|---:|---:|---:|---:|---:|---|---|---|",
     ]
     for m in order:
         p = pm[m]
@@ -796,11 +817,12 @@ def tables_markdown(results: dict) -> str:
 
         ftf_s = per_switch("frames_to_follow", "never")
         fts_s = per_switch("frames_to_settle", "n/a")
+        ftp_s = per_switch("frames_to_follow_probe", "never")
         lines.append(
             f"| {m} | {dot('static')} | {_f(p.get('paper_dot_static'), '{:.3f}')} | "
             f"{dot('moving')} | {_f(p.get('paper_dot_moving'), '{:.3f}')} | "
             f"{_f(p.get('flicker_light'), '{:.4f}')} | {_f(p.get('flicker_image'), '{:.3f}')} | "
-            f"{fts_s} | {ftf_s} |"
+            f"{fts_s} | {ftf_s} | {ftp_s} |"
         )
     if "auto" in results:
         a = results["auto"]

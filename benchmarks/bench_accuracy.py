@@ -7,9 +7,10 @@ Table 1 and Figure 8 measures).
         [--poses track|recording] [--set light.key=value ...] [--json out.json]
 
 Prints a table (dominant-direction dot product mean and std against ground truth, env-map error
-median, frames where tracking was lost, ms per frame of rt + light; on light-switch, frames to
-follow each switch, core.metrics.frames_to_follow with the intensity on the floor's normal) and
-the JSON.
+median, frames where tracking was lost, ms per frame of rt + light, the dot product mean against
+a light probe above the table (core.synth.probe_light_sh: the light with the room's walls in the
+way); on light-switch, frames to follow each switch, core.metrics.frames_to_follow with the
+intensity on the floor's normal, against the distant truth and against the probe) and the JSON.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from core import sh  # noqa: E402
 from core.config import load_config, parse_overrides  # noqa: E402
 from core.envmap import env_error, equirect  # noqa: E402
 from core.recordings import open_recording  # noqa: E402
-from core.synth import SEQUENCES, ensure_sequence, floor_plane  # noqa: E402
+from core.synth import SEQUENCES, ensure_sequence, floor_plane, probe_light_sh  # noqa: E402
 
 
 def run_one(seq: str, albedo: str, method: str, frames: int, size, poses: str, skip: int = 5,
@@ -40,11 +41,12 @@ def run_one(seq: str, albedo: str, method: str, frames: int, size, poses: str, s
     cfg = load_config(overrides={**(overrides or {}), "method": method})
     pipe = Pipeline(cfg, src.intrinsics, None, poses=poses, render=False)
     dots, errs, ms, lost, bands = [], [], [], 0, []
-    est_all, true_all = [], []
+    est_all, true_all, fallback = [], [], []
     for f in src.frames():
         r = pipe.step(f)
         est_all.append(r.light.sh)
         true_all.append(f.light)
+        fallback.append(bool(r.light.fallback))
         lost += r.state == "lost"
         if f.index < skip or r.light.fallback:
             continue
@@ -53,14 +55,22 @@ def run_one(seq: str, albedo: str, method: str, frames: int, size, poses: str, s
         errs.append(env_error(equirect(r.light.sh, 64, 32), equirect(f.light, 64, 32)))
         ms.append(r.ms["rt"] + r.ms["light"])
         bands.append(r.light.bands)
-    true_all = np.array(true_all)
+    true_all, est_all = np.array(true_all), np.array(est_all)
     sw = M.light_switches(true_all)
     # light-switch: frames after each switch until the estimate agrees with the truth (intensity
-    # as the floor's normal sees it, direction within dot 0.9); None = never before the next one
-    follow = (M.frames_to_follow(np.array(est_all), true_all, sw, up=floor_plane()[0])
-              if len(sw) else [])
+    # as the floor's normal sees it, direction within dot 0.9); None = never before the next one.
+    # Against the distant light and against a light probe above the table (the light the room's
+    # walls let through to where virtual objects stand, core.synth.probe_light_sh).
+    probe = probe_light_sh(seq, len(true_all), albedo)
+    up = floor_plane()[0]
+    follow = M.frames_to_follow(est_all, true_all, sw, up=up) if len(sw) else []
+    follow_probe = M.frames_to_follow(est_all, probe, sw, up=up) if len(sw) else []
+    used = np.array([i for i in range(len(est_all)) if i >= skip and not fallback[i]], np.int64)
+    dots_probe = (M.dominant_directions(est_all[used]) * M.dominant_directions(probe[used])).sum(1)
     return {
         "sequence": seq, "albedo": albedo, "method": method, "poses": poses, "follow": follow,
+        "follow_probe": follow_probe,
+        "dot_probe_mean": float(np.mean(dots_probe)) if len(used) else float("nan"),
         "dot_mean": float(np.mean(dots)) if dots else float("nan"),
         "dot_std": float(np.std(dots)) if dots else float("nan"),
         "env_err_median": float(np.median(errs)) if errs else float("nan"),
@@ -70,8 +80,10 @@ def run_one(seq: str, albedo: str, method: str, frames: int, size, poses: str, s
     }
 
 
-def _follow(v) -> str:
-    return ", ".join("never" if x is None else str(x) for x in v) if v else ""
+def _follow(v, p) -> str:
+    if not v:
+        return ""
+    return "; ".join(", ".join("never" if x is None else str(x) for x in w) for w in (v, p))
 
 
 def main(argv=None):
@@ -91,7 +103,7 @@ def main(argv=None):
     rows = []
     t0 = time.time()
     print(f"{'sequence':<13}{'albedo':<9}{'method':<7}{'dot mean':>9}{'std':>7}{'env err':>9}"
-          f"{'lost':>6}{'bands':>6}{'rt+light ms':>12}  follow")
+          f"{'lost':>6}{'bands':>6}{'rt+light ms':>12}{'probe dot':>10}  follow (distant; probe)")
     for seq in a.sequences.split(","):
         for alb in a.albedo.split(","):
             for m in a.methods.split(","):
@@ -99,7 +111,8 @@ def main(argv=None):
                 rows.append(r)
                 print(f"{seq:<13}{alb:<9}{m:<7}{r['dot_mean']:>9.3f}{r['dot_std']:>7.3f}"
                       f"{r['env_err_median']:>9.3f}{r['lost']:>6}{r['bands_median']:>6.0f}"
-                      f"{r['rt_light_ms']:>12.1f}  {_follow(r['follow'])}", flush=True)
+                      f"{r['rt_light_ms']:>12.1f}{r['dot_probe_mean']:>10.3f}  "
+                      f"{_follow(r['follow'], r['follow_probe'])}", flush=True)
     out = {"frames": a.frames, "size": list(size), "poses": a.poses, "set": a.set, "rows": rows,
            "wall_s": time.time() - t0}
     if a.json:

@@ -53,7 +53,6 @@ from app.pipeline import Pipeline  # noqa: E402
 from core import metrics as M  # noqa: E402
 from core import sh  # noqa: E402
 from core import synth as S  # noqa: E402
-from core import synth_light as SL  # noqa: E402
 from core import synth_render as SR  # noqa: E402
 from core import synth_scene as SS  # noqa: E402
 from core.config import get_method, load_config, register_method  # noqa: E402
@@ -108,21 +107,6 @@ def _in_frustum(mesh: Mesh, intr, world_from_camera) -> Mesh:
     return Mesh(mesh.vertices, mesh.normals, mesh.triangles[keep], mesh.tri_part[keep])
 
 
-def probe_truth(sequence, albedo, frames, scene, probe_room, n_dirs=20000) -> np.ndarray:
-    """(F, 16, 3) world SH of the light as a light probe at `probe_room` (room frame) records it:
-    the sequence's light with every direction whose ray from there hits `scene` set to zero."""
-    d_w = SR.fibonacci_sphere(n_dirs).astype(np.float64)
-    d_room = d_w @ SS.WORLD_FROM_ROOM[:3, :3]
-    origin = (SS.WORLD_FROM_ROOM @ np.r_[np.asarray(probe_room, np.float64), 1.0])[:3]
-    rays = np.c_[np.repeat(origin[None], n_dirs, 0), d_w].astype(np.float32)
-    free = ~scene.test_occlusions(o3d.core.Tensor(rays)).numpy().astype(bool)
-    out = np.empty((frames, 16, 3))
-    for f in range(frames):
-        vals = SL.radiance_room(S._light_spec(sequence, f, frames), d_room) * free[:, None]
-        out[f] = sh.project(vals, d_w, 4 * np.pi / n_dirs) * S._light_scale(albedo)
-    return out
-
-
 def _phases(true: np.ndarray) -> list[tuple[int, int]]:
     sw = M.light_switches(true).tolist()
     edges = [0] + sw + [len(true)]
@@ -148,7 +132,7 @@ def _summary(est, true, up, skip=5):
     return out, follow
 
 
-def run(sequence, albedo, frames, size, method, long_len, probe=(0.0, 0.4, 0.85),
+def run(sequence, albedo, frames, size, method, long_len, probe=S.PROBE_ROOM,
         segmentation="auto", spacing=4):
     if sequence not in STILL:
         raise SystemExit(f"bench_transfer_model: {sequence!r} moves the camera; use one of {STILL}")
@@ -207,7 +191,7 @@ def run(sequence, albedo, frames, size, method, long_len, probe=(0.0, 0.4, 0.85)
     pipe = Pipeline(cfg_long, src.intrinsics, None, poses="recording", render=False)
     out[f"pipeline {method} {long_len:g} m"] = [pipe.step(fr).light.sh for fr in src.frames()]
     up = S.floor_plane()[0]
-    truths = {"distant": np.array(true), "probe": probe_truth(sequence, albedo, frames, st.scene, probe)}
+    truths = {"distant": np.array(true), "probe": S.probe_light_sh(sequence, frames, albedo, probe)}
     rows = []
     for tname, tr in truths.items():
         for k, est in out.items():

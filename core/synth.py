@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from core import sh
 from core import synth_light as SL
 from core import synth_render as SR
 from core import synth_scene as SS
@@ -135,6 +136,55 @@ def light_sh(name: str, frame: int, frames: int, albedo: str = "uniform") -> np.
 @functools.lru_cache(maxsize=64)
 def _project_cached(spec: SL.AreaSky, albedo: str) -> np.ndarray:
     return SL.project_world(spec, SS.WORLD_FROM_ROOM, _light_scale(albedo))
+
+
+#: room-frame point (metres) where `probe_light_sh` puts its light probe: 10 cm above the middle of
+#: the table top, where the demo's virtual objects stand.
+PROBE_ROOM = (0.0, 0.4, 0.85)
+#: directions of the probe's quadrature.
+_PROBE_DIRS = 20000
+
+
+def _probe_free_in(scene, probe_room, n_dirs: int) -> tuple[np.ndarray, np.ndarray]:
+    """World directions (N, 3) of a Fibonacci quadrature and which of them (N,) bool escape
+    `scene` (open3d RaycastingScene, unbounded rays) from `probe_room` (room frame)."""
+    import open3d as o3d
+
+    d_w = SR.fibonacci_sphere(n_dirs).astype(np.float64)
+    origin = (SS.WORLD_FROM_ROOM @ np.r_[np.asarray(probe_room, np.float64), 1.0])[:3]
+    rays = np.c_[np.repeat(origin[None], len(d_w), 0), d_w].astype(np.float32)
+    free = ~scene.test_occlusions(o3d.core.Tensor(rays)).numpy().astype(bool)
+    return d_w, free
+
+
+@functools.lru_cache(maxsize=8)
+def _probe_free_static(probe_room: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
+    return _probe_free_in(SR.make_scene(_static_mesh_world()), probe_room, _PROBE_DIRS)
+
+
+def probe_light_sh(name: str, frames: int, albedo: str = "uniform", probe_room=PROBE_ROOM,
+                   scene=None, n_dirs: int = _PROBE_DIRS) -> np.ndarray:
+    """(frames, 16, 3) float64 SH (world frame) of the light as a light probe at `probe_room`
+    (room frame) records it in each frame: `light_sh`'s light with every direction that `scene`
+    (an open3d RaycastingScene; default the static room) blocks from there set to zero. The
+    renderer has no interreflection, so walls are black to it.
+
+    This is the incident light a virtual object at that place receives, what a mirror ball or a
+    fisheye camera there would measure, and what an estimate from the room's surfaces can recover
+    where walls that are never in view cut the distant light. `light_sh` is the distant light
+    with nothing in the way."""
+    _check(name, albedo, frames)
+    if scene is None and n_dirs == _PROBE_DIRS:
+        d_w, free = _probe_free_static(tuple(float(v) for v in probe_room))
+    else:
+        scene = SR.make_scene(_static_mesh_world()) if scene is None else scene
+        d_w, free = _probe_free_in(scene, probe_room, n_dirs)
+    d_room = d_w @ SS.WORLD_FROM_ROOM[:3, :3]
+    out = np.empty((frames, 16, 3))
+    for f in range(frames):
+        vals = SL.radiance_room(_light_spec(name, f, frames), d_room) * free[:, None]
+        out[f] = sh.project(vals, d_w, 4 * np.pi / len(d_w))
+    return out * _light_scale(albedo)
 
 
 def _dynamic_mesh(frame: int, frames: int) -> SS.Mesh:

@@ -1,4 +1,4 @@
-"""benchmarks/bench_transfer_model.py's helpers: the probe truth, the cut rays, the part hints."""
+"""benchmarks/bench_transfer_model.py's helpers: the cut rays, the part hints."""
 
 from __future__ import annotations
 
@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from core import sh
-from core import synth as S
 from core import synth_render as SR
 from core import synth_scene as SS
 from core.config import ROOT, load_config
@@ -33,24 +32,6 @@ def _room_to_world(q):
     R, t = SS.WORLD_FROM_ROOM[:3, :3], SS.WORLD_FROM_ROOM[:3, 3]
     o, u, v = (np.asarray(a, np.float64) for a in q)
     return (R @ o + t, R @ u, R @ v)
-
-
-def test_probe_truth_free_and_under_a_roof(btm):
-    probe = (0.0, 0.0, 1.0)
-    # a small quad far below the floor blocks only directions where the light is zero
-    below = _room_to_world(((-0.1, -0.1, -5.0), (0.2, 0, 0), (0, 0.2, 0)))
-    free = btm.probe_truth("light-switch", "uniform", 40, _scene(below), probe, n_dirs=40000)
-    for f in (0, 20):  # area light on, then off (sky only)
-        truth = S.light_sh("light-switch", f, 40, "uniform")
-        assert np.abs(free[f] - truth).max() <= 0.02 * np.abs(truth).max()
-    # a large roof 0.5 m above the probe (normal down): nothing from above reaches the probe
-    roof = _room_to_world(((-50, -50, 1.5), (0, 100, 0), (100, 0, 0)))
-    shut = btm.probe_truth("light-switch", "uniform", 40, _scene(roof), probe, n_dirs=40000)
-    up = S.floor_plane()[0]
-    t_up = sh.unoccluded_transfer(up[None])[0]
-    e_free = (t_up @ free[0]) @ sh.LUMINANCE
-    e_shut = (t_up @ shut[0]) @ sh.LUMINANCE
-    assert e_free > 0 and abs(e_shut) < 0.02 * e_free
 
 
 def test_limited_transfer_sees_occluders_only_within_its_length(btm):

@@ -284,6 +284,8 @@ def test_run_eval_on_fakes_writes_report_and_resumes(tmp_path):
     assert pm["ART4"]["frames_to_follow"] == [[2, 2]]
     assert pm["RM"]["frames_to_settle"] == [[0, 0]]
     assert pm["ART4"]["frames_to_settle"] == [[2, 2]]
+    # the fakes' light is not core.synth's, so there is no probe above its table
+    assert pm["RM"]["frames_to_follow_probe"] == ["n/a (not a core.synth sequence)"]
     # the cache: a second run computes nothing (the fake pipeline would count steps)
     cached = sorted(p.name for p in (tmp_path / "cache").glob("*.npz"))
     assert len(cached) == 3 * 7
@@ -418,3 +420,15 @@ def test_eval_quick_real(tmp_path):
     for s in res["runs"]:
         assert -1 <= s["dot_mean"] <= 1
     assert "frames_to_follow" in res["methods"]["RM"]
+
+
+def test_probe_follow_only_for_synth_light():
+    from app.evaluation import _is_synth_light
+    from core import synth
+
+    true = np.stack([synth.light_sh("light-switch", f, 30, "varied") for f in range(30)])
+    run = {"sequence": "light-switch", "albedo": "varied"}
+    assert _is_synth_light(run, true)
+    assert not _is_synth_light({**run, "albedo": "uniform"}, true)
+    assert not _is_synth_light(run, true * 1.01)
+    assert not _is_synth_light({**run, "sequence": "no-such"}, true)

@@ -254,3 +254,37 @@ def test_scene_meshes_open3d():
     assert t.triangle.albedo.shape == (t.triangle.indices.shape[0], 3)
     parts = t.triangle.part.numpy()
     assert (parts == SS.PART_ID["dropped_box"]).any()
+
+
+def _room_quad_scene(*quads):
+    """RaycastingScene of quads given in the room frame (origin, u, v)."""
+    R, t = SS.WORLD_FROM_ROOM[:3, :3], SS.WORLD_FROM_ROOM[:3, 3]
+    world = []
+    for q in quads:
+        o, u, v = (np.asarray(a, np.float64) for a in q)
+        world.append(SS.quad(R @ o + t, R @ u, R @ v, 0.5, "floor_a"))
+    return SR.make_scene(SS.Mesh.concat(world))
+
+
+def test_probe_light_free_under_a_roof_and_in_the_room():
+    probe = (0.0, 0.0, 1.0)
+    # a small quad far below the floor blocks only directions where the light is zero
+    below = _room_quad_scene(((-0.1, -0.1, -5.0), (0.2, 0, 0), (0, 0.2, 0)))
+    free = S.probe_light_sh("light-switch", 40, "uniform", probe, below, n_dirs=40000)
+    for f in (0, 20):  # area light on, then off (sky only)
+        truth = S.light_sh("light-switch", f, 40, "uniform")
+        assert np.abs(free[f] - truth).max() <= 0.02 * np.abs(truth).max()
+    # a large roof 0.5 m above the probe (normal down): nothing from above reaches the probe
+    roof = _room_quad_scene(((-50, -50, 1.5), (0, 100, 0), (100, 0, 0)))
+    shut = S.probe_light_sh("light-switch", 40, "uniform", probe, roof, n_dirs=40000)
+    up = S.floor_plane()[0]
+    e_free, e_shut = sh.unoccluded_transfer(up[None])[0] @ np.stack([free[0], shut[0]])
+    assert e_free @ sh.LUMINANCE > 0 and abs(e_shut @ sh.LUMINANCE) < 0.02 * (e_free @ sh.LUMINANCE)
+    # above the table in the room: the walls cut the low sky, not the area light; measured
+    # 0.975 of the upward irradiance with the area light on, 0.858 with the sky alone
+    room = S.probe_light_sh("light-switch", 40, "uniform")
+    dist = np.stack([S.light_sh("light-switch", f, 40, "uniform") for f in range(40)])
+    ratio = (room @ sh.LUMINANCE @ sh.unoccluded_transfer(up[None])[0]) / (
+        dist @ sh.LUMINANCE @ sh.unoccluded_transfer(up[None])[0])
+    on, off = ratio[[0, 39]], ratio[[15, 20]]
+    assert np.all((on > 0.95) & (on < 0.99)) and np.all((off > 0.83) & (off < 0.88))
