@@ -26,6 +26,12 @@ from numba import config, njit, prange
 config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
 
+#: vertex-map normals: the largest angle (degrees) between the forward and the backward difference
+#: for a central one (beyond it, a crease: the shorter side is used; core.normals._pick).
+STRAIGHT_DEG = 30.0
+_COS2_STRAIGHT = np.float32(np.cos(np.radians(STRAIGHT_DEG)) ** 2)
+
+
 @njit(cache=True, nogil=True, inline="always")
 def _pick(points, valid, y, x, sy, sx, lim, h, w, p0, p1, p2):
     """Difference to the neighbour at (y + sy, x + sx) (forward) or from (y - sy, x - sx)
@@ -43,6 +49,12 @@ def _pick(points, valid, y, x, sy, sx, lim, h, w, p0, p1, p2):
     b2 = p2 - points[yb, xb, 2]
     nf = f0 * f0 + f1 * f1 + f2 * f2
     nb = b0 * b0 + b1 * b1 + b2 * b2
+    fb = f0 * b0 + f1 * b1 + f2 * b2
+    if hf & hb & (nf < lim) & (nb < lim) & (fb > 0) & (fb * fb > _COS2_STRAIGHT * nf * nb):
+        # both sides straight on: central difference (picking the shorter side of noisy depth
+        # biases the normal towards the camera)
+        half = np.float32(0.5)
+        return True, (f0 + b0) * half, (f1 + b1) * half, (f2 + b2) * half
     ub = hb & ((~hf) | (nb < nf))
     nd = nb if ub else nf
     return (hb | hf) & (nd < lim), b0 if ub else f0, b1 if ub else f1, b2 if ub else f2

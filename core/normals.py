@@ -5,7 +5,8 @@ Open3D 0.20's VoxelBlockGrid.ray_cast "normal" output is the TSDF gradient at th
 noisy depth at 7.5 mm voxels it measured a median 28 degrees off the true normal on the synthetic
 `static` sequence (dot 0.878, 5 % of pixels flipped), which wrecked the light estimate (dominant
 direction dot 0.81 instead of 0.99). Normals from neighbouring raycast points, one-sided on the
-side with the smaller jump so they do not straddle depth edges, measured dot 0.99 there.
+side with the smaller jump so they do not straddle depth edges, measured dot 0.99 there; central
+where both sides are straight on (no selection bias, `_pick`).
 """
 
 from __future__ import annotations
@@ -20,15 +21,34 @@ def _sq(v: np.ndarray) -> np.ndarray:
     return v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1] + v[..., 2] * v[..., 2]
 
 
+STRAIGHT_DEG = kernels.STRAIGHT_DEG
+
+
 def _pick(fwd: np.ndarray, bwd: np.ndarray, lim2: float) -> tuple[np.ndarray, np.ndarray]:
-    """Per pixel the difference vector (forward or backward) with the smaller length, and
-    whether it is shorter than sqrt(lim2) (NaN compares False: both missing -> not ok)."""
+    """Per pixel the central difference (fwd + bwd) / 2 where both are shorter than sqrt(lim2)
+    and within STRAIGHT_DEG of each other, else the one (forward or backward) with the smaller
+    length; and whether the chosen one is shorter than sqrt(lim2) (NaN compares False: both
+    missing -> not ok).
+
+    Why central: on noisy depth the shorter of the two one-sided differences is more often the
+    one whose noise pulls its end towards the camera, so always picking it tilts the normals of
+    oblique planes towards the camera: measured on the synthetic `static` room (320x240, RM, the
+    recording's poses) the mean normal of the floor 5.5 degrees and of the back wall 3.1 degrees
+    off the true one; with central differences 2.3-2.6 and 0.5."""
     nf, nb = _sq(fwd), _sq(bwd)
+    fb = _dot(fwd, bwd)
+    cos2 = np.float32(np.cos(np.radians(STRAIGHT_DEG)) ** 2)
     with np.errstate(invalid="ignore"):
         use_b = np.isnan(nf) | (nb < nf)
         d = np.where(use_b[..., None], bwd, fwd)
         ok = np.where(use_b, nb, nf) < lim2
+        central = (nf < lim2) & (nb < lim2) & (fb > 0) & (fb * fb > cos2 * nf * nb)
+    d = np.where(central[..., None], (fwd + bwd) * np.float32(0.5), d)
     return d, ok
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
 
 
 def normals_from_points(points: np.ndarray, valid: np.ndarray, camera_centre: np.ndarray,

@@ -3,7 +3,7 @@
 import numpy as np
 
 from core.frames import Intrinsics, backproject
-from core.normals import normals_from_points
+from core.normals import normals_from_points, normals_from_points_reference
 
 
 def _plane_points(intr, n, d, noise=0.0, rng=None):
@@ -42,3 +42,19 @@ def test_invalid_input_is_defined():
     P = np.full((10, 12, 3), np.nan, np.float32)
     N, ok = normals_from_points(P, np.zeros((10, 12), bool), np.zeros(3))
     assert not ok.any() and np.all(N == 0)
+
+
+def test_no_tilt_towards_the_camera_on_an_oblique_noisy_plane(rng):
+    # a floor seen at a grazing angle (the view ray ~70 degrees off its normal) with 2 mm depth
+    # noise: always taking the shorter one-sided difference tilted the mean normal 1.17 degrees
+    # towards the camera here (the kernel), central differences 0.11
+    intr = Intrinsics(262.5, 262.5, 159.5, 119.5, 320, 240)
+    n = np.array([0.0, -0.94, -0.34])
+    n /= np.linalg.norm(n)
+    P, valid = _plane_points(intr, -n, 0.8, noise=0.002, rng=rng)
+    valid &= (P[..., 2] > 0) & (P[..., 2] < 4.0)
+    for fn in (normals_from_points, normals_from_points_reference):
+        N, ok = fn(P, valid, np.zeros(3), step=3)
+        m = N[ok].mean(0)
+        tilt = np.degrees(np.arccos(np.clip(m @ n / np.linalg.norm(m), -1, 1)))
+        assert ok[valid].mean() > 0.9 and tilt < 0.5, (fn.__name__, tilt)
