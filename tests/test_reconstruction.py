@@ -266,9 +266,11 @@ def test_save_load_roundtrip(tmp_path, room_seq):
     a = rec._raycast_low(rec.pose)[0]
     b = rec2._raycast_low(rec2.pose)[0]
     # the reloaded hash map orders its blocks differently, and Open3D's raycast starts (and so its
-    # hit before refinement) depend on that order: equal within a fraction of a millimetre
+    # hit before refinement) depend on that order: equal within a fraction of a millimetre, but
+    # at a few silhouette pixels the ray stops at another surface (measured: 1-9 of 19,200 pixels
+    # up to 2.8 cm apart in about one run in eight, before and after 7a4b6d9)
     np.testing.assert_array_equal(a > 0, b > 0)
-    np.testing.assert_allclose(a, b, atol=1e-3)
+    assert np.mean(np.abs(a - b) > 1e-3) < 1e-3
     assert np.mean(np.abs(a - b) > 1e-5) < 0.01
     r = rec2.process(frames[3])
     assert r.state == "tracking"
