@@ -430,10 +430,10 @@ def _is_synth_light(run, true) -> bool:
     from core import synth
 
     try:
-        ref = [synth.light_sh(run["sequence"], f, len(true), run["albedo"]) for f in (0, len(true) // 2)]
+        return all(np.allclose(synth.light_sh(run["sequence"], f, len(true), run["albedo"]), true[f],
+                               rtol=1e-4, atol=1e-6) for f in (0, len(true) // 2))
     except ValueError:
         return False
-    return all(np.allclose(r, true[f], rtol=1e-4, atol=1e-6) for r, f in zip(ref, (0, len(true) // 2)))
 
 
 def _nanmean(v):

@@ -41,15 +41,15 @@ def run_one(seq: str, albedo: str, method: str, frames: int, size, poses: str, s
     cfg = load_config(overrides={**(overrides or {}), "method": method})
     pipe = Pipeline(cfg, src.intrinsics, None, poses=poses, render=False)
     dots, errs, ms, lost, bands = [], [], [], 0, []
-    est_all, true_all, fallback = [], [], []
+    est_all, true_all, used = [], [], []
     for f in src.frames():
         r = pipe.step(f)
         est_all.append(r.light.sh)
         true_all.append(f.light)
-        fallback.append(bool(r.light.fallback))
         lost += r.state == "lost"
         if f.index < skip or r.light.fallback:
             continue
+        used.append(len(est_all) - 1)
         d_true = sh.dominant_direction(f.light)
         dots.append(float(np.dot(r.light.dominant_direction, d_true)))
         errs.append(env_error(equirect(r.light.sh, 64, 32), equirect(f.light, 64, 32)))
@@ -65,12 +65,11 @@ def run_one(seq: str, albedo: str, method: str, frames: int, size, poses: str, s
     up = floor_plane()[0]
     follow = M.frames_to_follow(est_all, true_all, sw, up=up) if len(sw) else []
     follow_probe = M.frames_to_follow(est_all, probe, sw, up=up) if len(sw) else []
-    used = np.array([i for i in range(len(est_all)) if i >= skip and not fallback[i]], np.int64)
     dots_probe = (M.dominant_directions(est_all[used]) * M.dominant_directions(probe[used])).sum(1)
     return {
         "sequence": seq, "albedo": albedo, "method": method, "poses": poses, "follow": follow,
         "follow_probe": follow_probe,
-        "dot_probe_mean": float(np.mean(dots_probe)) if len(used) else float("nan"),
+        "dot_probe_mean": float(np.mean(dots_probe)) if used else float("nan"),
         "dot_mean": float(np.mean(dots)) if dots else float("nan"),
         "dot_std": float(np.std(dots)) if dots else float("nan"),
         "env_err_median": float(np.median(errs)) if errs else float("nan"),

@@ -190,7 +190,7 @@ def run(sequence, albedo, frames, size, method, long_len, probe=S.PROBE_ROOM,
     cfg_long = load_config(overrides={"method": long_m.name})
     pipe = Pipeline(cfg_long, src.intrinsics, None, poses="recording", render=False)
     out[f"pipeline {method} {long_len:g} m"] = [pipe.step(fr).light.sh for fr in src.frames()]
-    up = S.floor_plane()[0]
+    up = n_floor
     truths = {"distant": np.array(true), "probe": S.probe_light_sh(sequence, frames, albedo, probe)}
     rows = []
     for tname, tr in truths.items():

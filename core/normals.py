@@ -15,13 +15,18 @@ import numpy as np
 
 from core import kernels
 
+#: see `_pick` (the kernel's constant, so reference and kernel cannot drift apart).
+STRAIGHT_DEG = kernels.STRAIGHT_DEG
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(..., 3), (..., 3) -> (...,) dot products (NaN stays NaN)."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
 
 def _sq(v: np.ndarray) -> np.ndarray:
     """(..., 3) -> (...,) squared length (NaN stays NaN)."""
-    return v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1] + v[..., 2] * v[..., 2]
-
-
-STRAIGHT_DEG = kernels.STRAIGHT_DEG
+    return _dot(v, v)
 
 
 def _pick(fwd: np.ndarray, bwd: np.ndarray, lim2: float) -> tuple[np.ndarray, np.ndarray]:
@@ -45,10 +50,6 @@ def _pick(fwd: np.ndarray, bwd: np.ndarray, lim2: float) -> tuple[np.ndarray, np
         central = (nf < lim2) & (nb < lim2) & (fb > 0) & (fb * fb > cos2 * nf * nb)
     d = np.where(central[..., None], (fwd + bwd) * np.float32(0.5), d)
     return d, ok
-
-
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
 
 
 def normals_from_points(points: np.ndarray, valid: np.ndarray, camera_centre: np.ndarray,

@@ -158,8 +158,8 @@ def _probe_free_in(scene, probe_room, n_dirs: int) -> tuple[np.ndarray, np.ndarr
 
 
 @functools.lru_cache(maxsize=8)
-def _probe_free_static(probe_room: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
-    return _probe_free_in(SR.make_scene(_static_mesh_world()), probe_room, _PROBE_DIRS)
+def _probe_free_static(probe_room: tuple[float, float, float], n_dirs: int):
+    return _probe_free_in(SR.make_scene(_static_mesh_world()), probe_room, n_dirs)
 
 
 def probe_light_sh(name: str, frames: int, albedo: str = "uniform", probe_room=PROBE_ROOM,
@@ -174,10 +174,9 @@ def probe_light_sh(name: str, frames: int, albedo: str = "uniform", probe_room=P
     where walls that are never in view cut the distant light. `light_sh` is the distant light
     with nothing in the way."""
     _check(name, albedo, frames)
-    if scene is None and n_dirs == _PROBE_DIRS:
-        d_w, free = _probe_free_static(tuple(float(v) for v in probe_room))
+    if scene is None:
+        d_w, free = _probe_free_static(tuple(float(v) for v in probe_room), int(n_dirs))
     else:
-        scene = SR.make_scene(_static_mesh_world()) if scene is None else scene
         d_w, free = _probe_free_in(scene, probe_room, n_dirs)
     d_room = d_w @ SS.WORLD_FROM_ROOM[:3, :3]
     out = np.empty((frames, 16, 3))
