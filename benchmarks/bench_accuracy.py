@@ -4,18 +4,25 @@ Table 1 and Figure 8 measures).
 
     .venv/bin/python benchmarks/bench_accuracy.py [--frames 60] [--size 320x240]
         [--methods RM,ART4] [--sequences static,cam-move,...] [--albedo uniform,varied]
-        [--poses track|recording] [--set light.key=value ...] [--json out.json]
+        [--poses track|recording] [--set light.key=value ...] [--ray-length L]
+        [--per-frame K] [--json out.json]
 
 Prints a table (dominant-direction dot product mean and std against ground truth, env-map error
 median, frames where tracking was lost, ms per frame of rt + light, the dot product mean against
 a light probe above the table (core.synth.probe_light_sh: the light with the room's walls in the
 way); on light-switch, frames to follow each switch, core.metrics.frames_to_follow with the
 intensity on the floor's normal, against the distant truth and against the probe) and the JSON.
+--ray-length L runs each preset with its visibility rays cut at L metres instead of its own
+max_ray_length (named M@Lm in the table). --per-frame K prints under each row the dot product of
+every K-th frame and of the last one (how an estimate drifts over a long sequence); the JSON holds
+every scored frame's dot product either way (`dots` at `dot_frames`: from frame 5 on, fallback
+frames left out).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -28,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from app.pipeline import Pipeline  # noqa: E402
 from core import metrics as M  # noqa: E402
 from core import sh  # noqa: E402
-from core.config import load_config, parse_overrides  # noqa: E402
+from core.config import METHODS, get_method, load_config, parse_overrides, register_method  # noqa: E402
 from core.envmap import env_error, equirect  # noqa: E402
 from core.recordings import open_recording  # noqa: E402
 from core.synth import SEQUENCES, ensure_sequence, floor_plane, probe_light_sh  # noqa: E402
@@ -73,7 +80,7 @@ def run_one(seq: str, albedo: str, method: str, frames: int, size, poses: str, s
         "dot_mean": float(np.mean(dots)) if dots else float("nan"),
         "dot_std": float(np.std(dots)) if dots else float("nan"),
         "env_err_median": float(np.median(errs)) if errs else float("nan"),
-        "frames_used": len(dots), "lost": lost,
+        "frames_used": len(dots), "lost": lost, "dots": dots, "dot_frames": used,
         "bands_median": float(np.median(bands)) if bands else 0,
         "rt_light_ms": float(np.median(ms)) if ms else float("nan"),
     }
@@ -83,6 +90,24 @@ def _follow(v, p) -> str:
     if not v:
         return ""
     return "; ".join(", ".join("never" if x is None else str(x) for x in w) for w in (v, p))
+
+
+def with_ray_length(method: str, length: float | None) -> str:
+    """The preset `method`, or a copy of it with visibility rays of `length` metres registered as
+    `method@{length}m`; returns the name to run."""
+    if length is None:
+        return method
+    name = f"{method}@{length:g}m"
+    if name not in METHODS:
+        register_method(dataclasses.replace(get_method(method), name=name, max_ray_length=length))
+    return name
+
+
+def per_frame_line(r: dict, every: int) -> str:
+    """`    frame 5: 0.994, 10: 0.986, ...` for every `every`-th frame of row r and its last one."""
+    pts = [(f, d) for f, d in zip(r["dot_frames"], r["dots"], strict=True)
+           if f % every == 0 or f == r["dot_frames"][-1]]
+    return "    frame " + ", ".join(f"{f}: {d:.3f}" for f, d in pts)
 
 
 def main(argv=None):
@@ -95,24 +120,36 @@ def main(argv=None):
     ap.add_argument("--poses", default="track", choices=("track", "recording"))
     ap.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
                     help="config override, e.g. --set light.use_saturated=false (repeatable)")
+    ap.add_argument("--ray-length", type=float, metavar="L",
+                    help="visibility rays of L metres instead of each preset's max_ray_length")
+    ap.add_argument("--per-frame", type=int, metavar="K",
+                    help="print every K-th frame's dot product under each row")
     ap.add_argument("--json", metavar="FILE")
     a = ap.parse_args(argv)
+    if a.ray_length is not None and not a.ray_length > 0:
+        ap.error(f"--ray-length must be > 0 metres, got {a.ray_length}")
+    if a.per_frame is not None and a.per_frame < 1:
+        ap.error(f"--per-frame must be >= 1, got {a.per_frame}")
+    methods = [with_ray_length(m, a.ray_length) for m in a.methods.split(",")]
     overrides = parse_overrides(a.set)
     size = tuple(int(v) for v in a.size.split("x"))
     rows = []
     t0 = time.time()
-    print(f"{'sequence':<13}{'albedo':<9}{'method':<7}{'dot mean':>9}{'std':>7}{'env err':>9}"
+    print(f"{'sequence':<13}{'albedo':<9}{'method':<10}{'dot mean':>9}{'std':>7}{'env err':>9}"
           f"{'lost':>6}{'bands':>6}{'rt+light ms':>12}{'probe dot':>10}  follow (distant; probe)")
     for seq in a.sequences.split(","):
         for alb in a.albedo.split(","):
-            for m in a.methods.split(","):
+            for m in methods:
                 r = run_one(seq, alb, m, a.frames, size, a.poses, overrides=overrides)
                 rows.append(r)
-                print(f"{seq:<13}{alb:<9}{m:<7}{r['dot_mean']:>9.3f}{r['dot_std']:>7.3f}"
+                print(f"{seq:<13}{alb:<9}{m:<10}{r['dot_mean']:>9.3f}{r['dot_std']:>7.3f}"
                       f"{r['env_err_median']:>9.3f}{r['lost']:>6}{r['bands_median']:>6.0f}"
                       f"{r['rt_light_ms']:>12.1f}{r['dot_probe_mean']:>10.3f}  "
                       f"{_follow(r['follow'], r['follow_probe'])}", flush=True)
-    out = {"frames": a.frames, "size": list(size), "poses": a.poses, "set": a.set, "rows": rows,
+                if a.per_frame and r["dots"]:
+                    print(per_frame_line(r, a.per_frame), flush=True)
+    out = {"frames": a.frames, "size": list(size), "poses": a.poses, "set": a.set,
+           "ray_length": a.ray_length, "rows": rows,
            "wall_s": time.time() - t0}
     if a.json:
         Path(a.json).write_text(json.dumps(out, indent=1))

@@ -10,8 +10,9 @@ last frame's real samples prints per part: samples, normal error (median / 90th 
 degrees), the mean normal's tilt towards up against the true one (degrees), and irradiance ratios
 under the true light (luminance, medians): unoccluded with the pipeline's normal / with the true
 normal, the pipeline's transfer / 0.10 m rays on the exact geometry, the exact transfer (unbounded
-rays, the renderer's) / 0.10 m rays. Still-camera sequences only (static, light-move,
-light-switch).
+rays, the renderer's) / 0.10 m rays. Every sequence whose room does not change (all but
+`dynamic`, whose dropped box the static room's exact transfer does not hold); a moving camera's
+last frame is seen from the recording's pose of that frame.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_transfer_model import STILL, _limited_transfer, at_samples  # noqa: E402
+from bench_transfer_model import _limited_transfer, at_samples  # noqa: E402
 
 from app.pipeline import Pipeline  # noqa: E402
 from core import sh  # noqa: E402
@@ -35,10 +36,14 @@ from core import synth_scene as SS  # noqa: E402
 from core.config import load_config  # noqa: E402
 from core.recordings import open_recording  # noqa: E402
 
+#: sequences whose room is the static one (core.synth's exact transfer holds for every frame).
+STATIC_ROOM = tuple(q for q in S.SEQUENCES if q != "dynamic")
+
 
 def run(sequence="static", frames=12, size=(320, 240), method="ART4"):
-    if sequence not in STILL:
-        raise SystemExit(f"bench_transfer_parts: {sequence!r} moves the camera; use one of {STILL}")
+    if sequence not in STATIC_ROOM:
+        raise SystemExit(f"bench_transfer_parts: {sequence!r} changes the room; use one of "
+                         f"{', '.join(STATIC_ROOM)}")
     src = open_recording(S.ensure_sequence(sequence, "uniform", max(frames, 2), size, 0,
                                            progress=False))
     pipe = Pipeline(load_config(overrides={"method": method}), src.intrinsics, None,
@@ -95,7 +100,7 @@ def run(sequence="static", frames=12, size=(320, 240), method="ART4"):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--sequence", default="static", choices=STILL)
+    ap.add_argument("--sequence", default="static", choices=STATIC_ROOM)
     ap.add_argument("--frames", type=int, default=12)
     ap.add_argument("--size", default="320x240")
     ap.add_argument("--method", default="ART4")

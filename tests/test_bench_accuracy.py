@@ -1,0 +1,45 @@
+"""benchmarks/bench_accuracy.py's helpers: the ray-length variants of a preset, the per-frame line,
+and one tiny run through the whole pipeline."""
+
+from __future__ import annotations
+
+import importlib.util
+
+import pytest
+
+from core.config import METHODS, ROOT, get_method
+
+
+@pytest.fixture(scope="module")
+def ba():
+    spec = importlib.util.spec_from_file_location(
+        "bench_accuracy", ROOT / "benchmarks" / "bench_accuracy.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_ray_length_variant_is_a_copy_with_only_the_length_changed(ba):
+    assert ba.with_ray_length("ART4", None) == "ART4"
+    name = ba.with_ray_length("ART4", 3.0)
+    assert name == "ART4@3m"
+    v, base = get_method(name), get_method("ART4")
+    assert v.max_ray_length == 3.0 and base.max_ray_length == 0.10
+    for f in ("spacing", "adaptive", "interleave", "rays", "world_cache"):
+        assert getattr(v, f) == getattr(base, f)
+    assert ba.with_ray_length("ART4", 3.0) == name  # registered once, found again
+    del METHODS[name]
+
+
+def test_per_frame_line_takes_every_kth_frame_and_the_last(ba):
+    r = {"dot_frames": [5, 6, 7, 8, 9, 10, 11], "dots": [0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3]}
+    assert ba.per_frame_line(r, 5) == "    frame 5: 0.900, 10: 0.400, 11: 0.300"
+    assert ba.per_frame_line(r, 1).count(":") == 7
+
+
+def test_run_one_records_each_scored_frames_dot(ba):
+    r = ba.run_one("static", "uniform", "REG8", 8, (80, 60), "recording")
+    assert set(r["dot_frames"]) <= {5, 6, 7} and r["dot_frames"] == sorted(r["dot_frames"])
+    assert len(r["dots"]) == r["frames_used"] > 0
+    assert abs(sum(r["dots"]) / len(r["dots"]) - r["dot_mean"]) < 1e-12
