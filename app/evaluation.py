@@ -402,8 +402,18 @@ def run_summary(run: dict) -> dict:
         s["envmap_error"] = float(np.nanmedian(errs)) if np.isfinite(errs).any() else float("nan")
         dots = np.einsum("fi,fi->f", run["dom"], M.dominant_directions(true))
         s["dot_mean"], s["dot_std"] = float(dots.mean()), float(dots.std())
+        # against a light probe above the table: the light the room's walls let through to where
+        # the virtual objects stand (walls never in view cut the distant sky); core.synth only
+        probe = None
+        s["dot_probe_mean"] = "n/a (not a core.synth sequence)"
+        if _is_synth_light(run, true):
+            from core.synth import probe_light_sh
+
+            probe = probe_light_sh(run["sequence"], len(true), run["albedo"])
+            s["dot_probe_mean"] = float(
+                np.einsum("fi,fi->f", run["dom"], M.dominant_directions(probe)).mean())
         if run["sequence"] == "light-switch":
-            from core.synth import floor_plane, probe_light_sh
+            from core.synth import floor_plane
 
             sw = M.light_switches(true)
             try:
@@ -411,11 +421,8 @@ def run_summary(run: dict) -> dict:
                 up = floor_plane()[0]
                 s["frames_to_follow"] = M.frames_to_follow(run["sh"], true, sw, up=up) if len(sw) else []
                 s["frames_to_settle"] = M.frames_to_settle(run["sh"], sw) if len(sw) else []
-                # against a light probe above the table: the light the room's walls let through
-                # to where the virtual objects stand (walls never in view cut the distant sky)
                 s["frames_to_follow_probe"] = "n/a (not a core.synth sequence)"
-                if _is_synth_light(run, true):
-                    probe = probe_light_sh(run["sequence"], len(true), run["albedo"])
+                if probe is not None:
                     s["frames_to_follow_probe"] = (
                         M.frames_to_follow(run["sh"], probe, sw, up=up) if len(sw) else [])
             except ValueError as e:
@@ -837,14 +844,16 @@ def tables_markdown(results: dict) -> str:
 def per_sequence_markdown(results: dict) -> str:
     lines = [
         "| sequence | albedo | method | frame ms | MSAD | quality region % | env-map error | "
-        "dot mean |",
-        "|---|---|---|---:|---:|---:|---:|---:|",
+        "dot mean | dot (probe) |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|",
     ]
     for s in results["runs"]:
+        dp = s.get("dot_probe_mean")
         lines.append(
             f"| {s['sequence']} | {s['albedo']} | {s['method']} | {_f(s['ms_total'])} | "
             f"{_f(s['msad'], '{:.0f}')} | {_f(s['q_region'], '{:.2f}')} | "
-            f"{_f(s.get('envmap_error'), '{:.3f}')} | {_f(s.get('dot_mean'), '{:.3f}')} |"
+            f"{_f(s.get('envmap_error'), '{:.3f}')} | {_f(s.get('dot_mean'), '{:.3f}')} | "
+            f"{'n/a' if isinstance(dp, str) else _f(dp, '{:.3f}')} |"
         )
     return "\n".join(lines) + "\n"
 

@@ -286,6 +286,8 @@ def test_run_eval_on_fakes_writes_report_and_resumes(tmp_path):
     assert pm["ART4"]["frames_to_settle"] == [[2, 2]]
     # the fakes' light is not core.synth's, so there is no probe above its table
     assert pm["RM"]["frames_to_follow_probe"] == ["n/a (not a core.synth sequence)"]
+    assert {s["dot_probe_mean"] for s in res["runs"]} == {"n/a (not a core.synth sequence)"}
+    assert "| dot (probe) |" in (tmp_path / "report.md").read_text()
     # the cache: a second run computes nothing (the fake pipeline would count steps)
     cached = sorted(p.name for p in (tmp_path / "cache").glob("*.npz"))
     assert len(cached) == 3 * 7
@@ -419,6 +421,7 @@ def test_eval_quick_real(tmp_path):
     assert len(res["runs"]) == len(QUICK.sequences) * len(QUICK.albedos) * (len(PRESET_ORDER) + 1)
     for s in res["runs"]:
         assert -1 <= s["dot_mean"] <= 1
+        assert -1 <= s["dot_probe_mean"] <= 1  # core.synth's light: the probe truth exists
     assert "frames_to_follow" in res["methods"]["RM"]
 
 
@@ -432,3 +435,26 @@ def test_probe_follow_only_for_synth_light():
     assert not _is_synth_light({**run, "albedo": "uniform"}, true)
     assert not _is_synth_light(run, true * 1.01)
     assert not _is_synth_light({**run, "sequence": "no-such"}, true)
+
+
+def test_run_summary_scores_against_the_probe_too():
+    """An estimate equal to the probe's light scores 1 against it (and less against the distant
+    light where the walls change the direction); one equal to the distant light the reverse."""
+    from app.evaluation import run_summary
+    from core import metrics as M
+    from core import synth
+
+    F = 30
+    true = np.stack([synth.light_sh("light-switch", f, F, "uniform") for f in range(F)])
+    probe = synth.probe_light_sh("light-switch", F, "uniform")
+    base = {"sequence": "light-switch", "albedo": "uniform", "frames": F, "true_sh": true,
+            "rays": np.ones(F), "sad": np.zeros(F), "q_region": np.full(F, 100.0),
+            "q_whole": np.full(F, 100.0), "flip_mean": np.zeros(F), "flip_frac": np.zeros(F),
+            "change_region": np.zeros(F), "fallback": np.zeros(F, bool)}
+    at_probe = run_summary({**base, "sh": probe, "dom": M.dominant_directions(probe)})
+    at_true = run_summary({**base, "sh": true, "dom": M.dominant_directions(true)})
+    assert at_probe["dot_probe_mean"] == pytest.approx(1.0, abs=1e-9)
+    assert at_true["dot_mean"] == pytest.approx(1.0, abs=1e-9)
+    assert at_probe["dot_mean"] == pytest.approx(at_true["dot_probe_mean"], abs=1e-9)
+    assert at_probe["dot_mean"] < 0.999  # the sky phase: the walls tilt the probe's light
+    assert at_probe["frames_to_follow_probe"] == [0, 0]
