@@ -18,6 +18,14 @@ pytest_plugins = [
 ]
 
 
+def load_benchmark(name: str):
+    """benchmarks/<name>.py imported as a module (the folder is not a package)."""
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 @pytest.fixture
 def rng() -> np.random.Generator:
     """Seeded RNG: tests are deterministic."""

@@ -3,21 +3,15 @@ and one tiny run through the whole pipeline."""
 
 from __future__ import annotations
 
-import importlib.util
-
 import pytest
 
-from core.config import METHODS, ROOT, get_method
+from core.config import METHODS, get_method
+from tests.conftest import load_benchmark
 
 
 @pytest.fixture(scope="module")
 def ba():
-    spec = importlib.util.spec_from_file_location(
-        "bench_accuracy", ROOT / "benchmarks" / "bench_accuracy.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_benchmark("bench_accuracy")
 
 
 def test_ray_length_variant_is_a_copy_with_only_the_length_changed(ba):

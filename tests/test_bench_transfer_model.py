@@ -2,25 +2,19 @@
 
 from __future__ import annotations
 
-import importlib.util
-
 import numpy as np
 import pytest
 
 from core import sh
 from core import synth_render as SR
 from core import synth_scene as SS
-from core.config import ROOT, load_config
+from core.config import load_config
+from tests.conftest import load_benchmark
 
 
 @pytest.fixture(scope="module")
 def btm():
-    spec = importlib.util.spec_from_file_location(
-        "bench_transfer_model", ROOT / "benchmarks" / "bench_transfer_model.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_benchmark("bench_transfer_model")
 
 
 def _scene(*quads):

@@ -350,16 +350,10 @@ def test_write_readme_between_markers(tmp_path):
 
 def test_sweep_on_fakes(tmp_path):
     """benchmarks/bench_sweep.py: points, a Pareto front auto can load, the plot, auto's run."""
-    import importlib.util
-
     from app.auto_preset import load_front
-    from core.config import ROOT
+    from tests.conftest import load_benchmark
 
-    spec = importlib.util.spec_from_file_location(
-        "bench_sweep", ROOT / "benchmarks" / "bench_sweep.py"
-    )
-    bs = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bs)
+    bs = load_benchmark("bench_sweep")
     res = bs.run_sweep(
         tmp_path,
         "cam-move",
