@@ -5,10 +5,12 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
 from app.jsonable import jsonable
+from core import sh
 from core.config import Config
 from core.scene_config import load_scene_spec
 
@@ -82,12 +84,26 @@ def _json_safe(v):
     return jsonable(v, digits=6)
 
 
-def write_light_json(path, method: str, records: list[dict]) -> None:
+def write_light_json(path, method: str, records: list[dict], extra: dict | None = None) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps({"method": method, "world": "first camera frame", "frames": records}))
+    doc = {"method": method, "world": "first camera frame", **(extra or {}), "frames": records}
+    tmp.write_text(json.dumps(doc))
     tmp.replace(path)
+
+
+def in_first_camera(record: dict, first_from_world: np.ndarray) -> dict:
+    """One estimate-JSON frame (`light_record`) expressed in the first camera's frame: the SH and
+    the dominant direction rotated by first_from_world (4, 4). With `--poses recording` the pipeline
+    works in the recording's own world (DESIGN.md section 2), while the estimate JSON is in the
+    first camera's frame (section 5); for tracked poses the two are the same."""
+    R = np.asarray(first_from_world, dtype=np.float64)[:3, :3]
+    out = dict(record)
+    out["sh"] = sh.rotate(np.asarray(record["sh"], dtype=np.float64), R).round(6).tolist()
+    d = R @ np.asarray(record["dominant_direction"], dtype=np.float64)
+    out["dominant_direction"] = d.round(6).tolist()
+    return out
 
 
 def write_envmap(sh_coeffs, out_dir, floor_normal=None, stem="envmap") -> list[str]:
@@ -113,9 +129,15 @@ def estimate_recording(source, cfg: Config, out_json="light.json", poses="track"
     records, mss, states = [], [], []
     bar = _progress(n, "estimate") if progress else None
     res = None
+    first_from_world = None  # --poses recording: the recording's world -> the first camera
     for frame in source.frames(start=start, count=n):
         res = pipe.step(frame)
-        records.append(light_record(res))
+        rec = light_record(res)
+        if poses == "recording":
+            if first_from_world is None:
+                first_from_world = np.linalg.inv(np.asarray(frame.world_from_camera, np.float64))
+            rec = in_first_camera(rec, first_from_world)
+        records.append(rec)
         mss.append(res.ms)
         states.append(res.state)
         if bar:
@@ -123,12 +145,21 @@ def estimate_recording(source, cfg: Config, out_json="light.json", poses="track"
             bar.set_postfix(state=res.state, bands=res.light.bands)
     if bar:
         bar.close()
-    write_light_json(out_json, cfg.method, records)
+    meta = {"poses": poses}
+    if first_from_world is not None:
+        meta["recording_world_from_first_camera"] = np.linalg.inv(first_from_world).round(9).tolist()
+    write_light_json(out_json, cfg.method, records, meta)
     extra = {"light_json": str(out_json)}
-    if envmap_dir and res is not None:
+    last = None
+    if res is not None:  # the last estimate in the JSON's frame (the first camera's)
+        last = SimpleNamespace(sh=np.asarray(records[-1]["sh"]), bands=res.light.bands,
+                               dominant_direction=np.asarray(records[-1]["dominant_direction"]))
+    if envmap_dir and last is not None:
         fl = pipe.floor.normal if pipe.floor is not None else None
-        extra["envmap"] = ", ".join(write_envmap(res.light.sh, envmap_dir, fl))
-    return summarise(mss, states, res.light if res else None, extra)
+        if fl is not None and first_from_world is not None:
+            fl = first_from_world[:3, :3] @ np.asarray(fl, dtype=np.float64)
+        extra["envmap"] = ", ".join(write_envmap(last.sh, envmap_dir, fl))
+    return summarise(mss, states, last, extra)
 
 
 def hud(image: np.ndarray, res, method: str, fps: float | None = None, env_inset=None) -> np.ndarray:

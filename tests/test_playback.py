@@ -1,0 +1,68 @@
+"""app.playback's estimate JSON: always in the first camera's frame (DESIGN.md section 5), also
+with `--poses recording`, whose pipeline works in the recording's own world (section 2)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from app.playback import estimate_recording, in_first_camera
+from core import sh
+from core.config import load_config
+from core.recordings import open_recording, pose_to_tum, read_tum_trajectory
+
+
+def test_in_first_camera_rotates_sh_and_direction_together():
+    d = np.array([0.3, -0.8, 0.52])
+    d /= np.linalg.norm(d)
+    l = sh.directional_light(d, np.array([1.0, 0.9, 0.8])) + 0.2 * sh.directional_light(-d)
+    rec = {"sh": l.tolist(), "dominant_direction": sh.dominant_direction(l).tolist(), "bands": 4}
+    G = np.eye(4)
+    G[:3, :3] = Rotation.from_euler("xyz", [20, 70, -35], degrees=True).as_matrix()
+    out = in_first_camera(rec, G)
+    R = G[:3, :3]
+    assert np.allclose(out["dominant_direction"], R @ sh.dominant_direction(l), atol=1e-5)
+    assert np.allclose(sh.dominant_direction(np.array(out["sh"])), out["dominant_direction"],
+                       atol=1e-4)
+    w = np.random.default_rng(0).normal(size=(50, 3))
+    w /= np.linalg.norm(w, axis=1, keepdims=True)
+    # L'(R w) = L(w): the same light seen from the rotated frame
+    assert np.allclose(sh.evaluate(np.array(out["sh"]), w @ R.T), sh.evaluate(l, w), atol=1e-4)
+    assert out["bands"] == 4 and rec["sh"] == l.tolist()  # the input record is left alone
+
+
+@pytest.mark.timeout(300)
+def test_recording_poses_in_another_world_give_the_same_json(synth_seq, tmp_path):
+    """The same synthetic sequence with every pose turned into another world (90 degrees about y,
+    which maps the world-aligned voxel grid onto itself): the JSON, in the first camera's frame,
+    is the same; without the rotation back its dominant direction would be turned by 90 degrees.
+    (A shift of the world moves the voxel grid and the raycast's block order against the scene,
+    which alone moves the estimate by a few degrees at this size.)"""
+    src_dir = synth_seq("static", frames=8, size=(160, 120))
+    moved = tmp_path / "moved"
+    shutil.copytree(src_dir, moved)
+    t, T = read_tum_trajectory(moved / "groundtruth.txt")
+    G = np.eye(4)
+    G[:3, :3] = Rotation.from_euler("y", 90, degrees=True).as_matrix()
+    with open(moved / "groundtruth.txt", "w") as f:
+        for ti, Ti in zip(t, T, strict=True):
+            f.write(f"{ti:.6f} " + " ".join(f"{v:.9f}" for v in pose_to_tum(G @ Ti)) + "\n")
+    cfg = load_config(overrides={"method": "ART4"})
+    out = {}
+    for name, d in (("orig", src_dir), ("moved", moved)):
+        js = tmp_path / f"{name}.json"
+        estimate_recording(open_recording(d), cfg, out_json=js, poses="recording", progress=False)
+        out[name] = json.loads(js.read_text())
+    a, b = out["orig"], out["moved"]
+    assert a["world"] == b["world"] == "first camera frame" and b["poses"] == "recording"
+    assert np.allclose(b["recording_world_from_first_camera"], G @ T[0], atol=1e-6)
+    da = np.array(a["frames"][-1]["dominant_direction"])
+    db = np.array(b["frames"][-1]["dominant_direction"])
+    assert da @ db > 0.98, (da, db)
+    assert da @ (G[:3, :3] @ db) < 0.9  # the check can fail: the turn is large
+    la, lb = np.array(a["frames"][-1]["sh"]), np.array(b["frames"][-1]["sh"])
+    assert np.linalg.norm(la - lb) < 0.1 * np.linalg.norm(la)
