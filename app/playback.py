@@ -106,6 +106,47 @@ def in_first_camera(record: dict, first_from_world: np.ndarray) -> dict:
     return out
 
 
+class LightRecords:
+    """The estimate JSON's frames (`light_record`) in the first camera's frame whatever the poses:
+    with poses "recording" each is turned out of the recording's world by the first frame's pose
+    (`in_first_camera`), and the JSON names that pose."""
+
+    def __init__(self, poses: str):
+        self.poses = poses
+        self.first_from_world = None
+        self.frames: list[dict] = []
+
+    def add(self, frame, res) -> None:
+        rec = light_record(res)
+        if self.poses == "recording":
+            if self.first_from_world is None:
+                wfc = np.asarray(frame.world_from_camera, dtype=np.float64)
+                self.first_from_world = np.linalg.inv(wfc)
+            rec = in_first_camera(rec, self.first_from_world)
+        self.frames.append(rec)
+
+    def write(self, path, method: str) -> None:
+        meta = {"poses": self.poses}
+        if self.first_from_world is not None:
+            meta["recording_world_from_first_camera"] = (
+                np.linalg.inv(self.first_from_world).round(9).tolist())
+        write_light_json(path, method, self.frames, meta)
+
+    def last(self, bands: int):
+        """The last frame's light in the JSON's frame (sh, dominant_direction, bands), or None."""
+        if not self.frames:
+            return None
+        r = self.frames[-1]
+        return SimpleNamespace(sh=np.asarray(r["sh"]), bands=bands,
+                               dominant_direction=np.asarray(r["dominant_direction"]))
+
+    def to_first_camera(self, v):
+        """A world direction (3,) in the JSON's frame (None stays None)."""
+        if v is None or self.first_from_world is None:
+            return v
+        return self.first_from_world[:3, :3] @ np.asarray(v, dtype=np.float64)
+
+
 def write_envmap(sh_coeffs, out_dir, floor_normal=None, stem="envmap") -> list[str]:
     from core import envmap
 
@@ -126,18 +167,12 @@ def estimate_recording(source, cfg: Config, out_json="light.json", poses="track"
     n = frame_range(source, start, count)
     spec = load_scene_spec(scene) if scene else None
     pipe = Pipeline(cfg, source.intrinsics, spec, poses=poses, render=False)
-    records, mss, states = [], [], []
+    records, mss, states = LightRecords(poses), [], []
     bar = _progress(n, "estimate") if progress else None
     res = None
-    first_from_world = None  # --poses recording: the recording's world -> the first camera
     for frame in source.frames(start=start, count=n):
         res = pipe.step(frame)
-        rec = light_record(res)
-        if poses == "recording":
-            if first_from_world is None:
-                first_from_world = np.linalg.inv(np.asarray(frame.world_from_camera, np.float64))
-            rec = in_first_camera(rec, first_from_world)
-        records.append(rec)
+        records.add(frame, res)
         mss.append(res.ms)
         states.append(res.state)
         if bar:
@@ -145,19 +180,11 @@ def estimate_recording(source, cfg: Config, out_json="light.json", poses="track"
             bar.set_postfix(state=res.state, bands=res.light.bands)
     if bar:
         bar.close()
-    meta = {"poses": poses}
-    if first_from_world is not None:
-        meta["recording_world_from_first_camera"] = np.linalg.inv(first_from_world).round(9).tolist()
-    write_light_json(out_json, cfg.method, records, meta)
+    records.write(out_json, cfg.method)
     extra = {"light_json": str(out_json)}
-    last = None
-    if res is not None:  # the last estimate in the JSON's frame (the first camera's)
-        last = SimpleNamespace(sh=np.asarray(records[-1]["sh"]), bands=res.light.bands,
-                               dominant_direction=np.asarray(records[-1]["dominant_direction"]))
+    last = records.last(res.light.bands) if res is not None else None
     if envmap_dir and last is not None:
-        fl = pipe.floor.normal if pipe.floor is not None else None
-        if fl is not None and first_from_world is not None:
-            fl = first_from_world[:3, :3] @ np.asarray(fl, dtype=np.float64)
+        fl = records.to_first_camera(pipe.floor.normal if pipe.floor is not None else None)
         extra["envmap"] = ", ".join(write_envmap(last.sh, envmap_dir, fl))
     return summarise(mss, states, last, extra)
 
@@ -252,7 +279,7 @@ def play(source, cfg: Config, scene=None, headless=True, out_dir=None, start=0, 
     spec = load_scene_spec(scene or "single")
     pipe = Pipeline(cfg, source.intrinsics, spec, poses=poses, render=True)
     sink = FrameSink(out_dir, fps=_recorded_fps(source))
-    mss, states, records = [], [], []
+    mss, states, records = [], [], LightRecords(poses)
     res = None
     bar = _progress(n, "play") if progress else None
     t_start = time.perf_counter()
@@ -260,7 +287,7 @@ def play(source, cfg: Config, scene=None, headless=True, out_dir=None, start=0, 
         res = pipe.step(frame)
         mss.append(res.ms)
         states.append(res.state)
-        records.append(light_record(res))
+        records.add(frame, res)
         sink.write(res, res.ar_image)
         if bar:
             bar.update(1)
@@ -268,12 +295,12 @@ def play(source, cfg: Config, scene=None, headless=True, out_dir=None, start=0, 
     if bar:
         bar.close()
     sink.close()
-    write_light_json(Path(out_dir) / "light.json", cfg.method, records)
+    records.write(Path(out_dir) / "light.json", cfg.method)
     wall = time.perf_counter() - t_start
     extra = {"out": str(out_dir), "wall_s": wall,
              "objects": ", ".join(o.name for o in pipe._visible_objects()) or "none (no floor found)"}
     pipe.close()
-    return summarise(mss, states, res.light if res else None, extra)
+    return summarise(mss, states, records.last(res.light.bands) if res else None, extra)
 
 
 def _recorded_fps(source) -> float:

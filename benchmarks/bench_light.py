@@ -9,7 +9,8 @@ and JSON. The lead extends it to run through the reconstruction and the RT sampl
         [--albedo uniform,varied] [--spacing 2] [--recording PATH] [--json out.json]
 
 `--recording PATH` runs the estimator on a real recording with poses (e.g.
-../shared/data/open3d_redwood_sample) and reports where the dominant direction points.
+../shared/data/open3d_redwood_sample) and reports where the dominant direction points, in the
+recording's world (its poses') and in the first camera's frame (x right, y down, z forward).
 Timings measured on a shared machine are indicative only.
 """
 
@@ -74,7 +75,11 @@ def frame_samples(frame, spacing: int):
 def run_source(src, cfg: LightConfig, spacing: int, frames: int | None, env_size=(64, 32)):
     est = LightEstimator(cfg)
     rows = []
+    first_from_world = None
     for frame in src.frames(0, frames):
+        if first_from_world is None:
+            wfc = np.eye(4) if frame.world_from_camera is None else frame.world_from_camera
+            first_from_world = np.linalg.inv(np.asarray(wfc, dtype=np.float64))
         col, T, P, N, cc = frame_samples(frame, spacing)
         t0 = time.perf_counter()
         e = est.update(frame.index, col, T, P, N, cc, exposure=frame.exposure)
@@ -82,6 +87,8 @@ def run_source(src, cfg: LightConfig, spacing: int, frames: int | None, env_size
         row = {"index": int(frame.index), "ms": ms, "bands": e.bands, "fallback": e.fallback,
                "gain": e.gain, "samples": e.diagnostics["samples_used"],
                "dominant_direction": e.dominant_direction.tolist(),
+               "dominant_direction_first_camera": (first_from_world[:3, :3]
+                                                   @ e.dominant_direction).tolist(),
                "reset": e.diagnostics["reset"]}
         if frame.light is not None:
             gt = np.asarray(frame.light, dtype=np.float64)
@@ -101,9 +108,10 @@ def summarise(rows) -> dict:
         out["dot_std"] = float(np.std(dots))
         errs = [r["env_error"] for r in rows if "env_error" in r and np.isfinite(r["env_error"])]
         out["env_error_median"] = float(np.median(errs)) if errs else None
-    if rows:
-        d = np.mean([r["dominant_direction"] for r in rows], axis=0)
-        out["dominant_direction_mean"] = (d / max(np.linalg.norm(d), 1e-12)).tolist()
+    for key in ("dominant_direction", "dominant_direction_first_camera"):
+        if rows:
+            d = np.mean([r[key] for r in rows], axis=0)
+            out[f"{key}_mean"] = (d / max(np.linalg.norm(d), 1e-12)).tolist()
     return out
 
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from app.playback import estimate_recording, in_first_camera
+from app.playback import estimate_recording, in_first_camera, play
 from core import sh
 from core.config import load_config
 from core.recordings import open_recording, pose_to_tum, read_tum_trajectory
@@ -36,7 +36,8 @@ def test_in_first_camera_rotates_sh_and_direction_together():
 
 
 @pytest.mark.timeout(300)
-def test_recording_poses_in_another_world_give_the_same_json(synth_seq, tmp_path):
+@pytest.mark.parametrize("command", ["estimate", "play"])
+def test_recording_poses_in_another_world_give_the_same_json(synth_seq, tmp_path, command):
     """The same synthetic sequence with every pose turned into another world (90 degrees about y,
     which maps the world-aligned voxel grid onto itself): the JSON, in the first camera's frame,
     is the same; without the rotation back its dominant direction would be turned by 90 degrees.
@@ -54,8 +55,14 @@ def test_recording_poses_in_another_world_give_the_same_json(synth_seq, tmp_path
     cfg = load_config(overrides={"method": "ART4"})
     out = {}
     for name, d in (("orig", src_dir), ("moved", moved)):
-        js = tmp_path / f"{name}.json"
-        estimate_recording(open_recording(d), cfg, out_json=js, poses="recording", progress=False)
+        if command == "estimate":
+            js = tmp_path / f"{name}.json"
+            estimate_recording(open_recording(d), cfg, out_json=js, poses="recording",
+                               progress=False)
+        else:  # playback renders too; its light.json follows the same convention
+            js = tmp_path / name / "light.json"
+            play(open_recording(d), cfg, out_dir=tmp_path / name, poses="recording",
+                 progress=False)
         out[name] = json.loads(js.read_text())
     a, b = out["orig"], out["moved"]
     assert a["world"] == b["world"] == "first camera frame" and b["poses"] == "recording"
