@@ -3,6 +3,8 @@ and one tiny run through the whole pipeline."""
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 from core.config import METHODS, get_method
@@ -37,3 +39,26 @@ def test_run_one_records_each_scored_frames_dot(ba):
     assert set(r["dot_frames"]) <= {5, 6, 7} and r["dot_frames"] == sorted(r["dot_frames"])
     assert len(r["dots"]) == r["frames_used"] > 0
     assert abs(sum(r["dots"]) / len(r["dots"]) - r["dot_mean"]) < 1e-12
+
+
+def test_plot_accuracy_labels_rows_and_writes_a_png(tmp_path):
+    pa = load_benchmark("plot_accuracy")
+    row = {"sequence": "both-move", "albedo": "uniform", "method": "ART4", "dots": [0.9, 0.8],
+           "dot_frames": [5, 6]}
+    runs = [{"set": [], "rows": [row]},
+            {"set": ["light.gain_mode=fixed"], "rows": [row, {**row, "method": "RM"}]},
+            {"set": [], "rows": [{**row, "method": "ART4@3m"}]}]
+    assert pa.row_label(runs[0], row, False) == "ART4 (defaults)"
+    assert pa.row_label(runs[1], row, True) == "both-move/uniform ART4 light.gain_mode=fixed"
+    assert pa.row_label(runs[2], runs[2]["rows"][0], False) == "ART4@3m"
+    files = []
+    for i, r in enumerate(runs):
+        files.append(tmp_path / f"{i}.json")
+        files[-1].write_text(json.dumps(r))
+    out = tmp_path / "p.png"
+    pa.plot(pa.load_runs([str(f) for f in files]), str(out), "t")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    old = tmp_path / "old.json"
+    old.write_text(json.dumps({"rows": [{"method": "RM"}]}))
+    with pytest.raises(SystemExit, match="old.json: no per-frame dots"):
+        pa.load_runs([str(old)])

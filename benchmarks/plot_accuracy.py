@@ -1,0 +1,80 @@
+"""Dot product per frame from one or more `bench_accuracy.py --json` files, one line per row (a
+sequence x albedo x method of one run), labelled with the run's overrides: how estimates drift over
+a long sequence, and what a setting changes.
+
+    .venv/bin/python benchmarks/plot_accuracy.py A.json [B.json ...] --out docs/decline.png
+        [--title "both-move, 100 frames"]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def row_label(run: dict, row: dict, several_rows: bool) -> str:
+    """`ART4 (3 m rays)`, `RM light.gain_mode=fixed`, ...; the sequence and albedo too when a
+    file holds several."""
+    parts = [row["method"]]
+    parts += run.get("set") or []
+    if several_rows:
+        parts.insert(0, f"{row['sequence']}/{row['albedo']}")
+    if not (run.get("set") or "@" in row["method"]):
+        parts.append("(defaults)")
+    return " ".join(parts)
+
+
+def load_runs(paths: list[str]) -> list[dict]:
+    runs = []
+    for p in paths:
+        try:
+            run = json.loads(Path(p).read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise SystemExit(f"plot_accuracy: {p}: {e}") from None
+        rows = run.get("rows")
+        if not isinstance(rows, list) or any("dots" not in r or "dot_frames" not in r for r in rows):
+            raise SystemExit(f"plot_accuracy: {p}: no per-frame dots (key rows[].dots); rerun "
+                             "bench_accuracy.py, which writes them since 4e317c1")
+        runs.append(run)
+    return runs
+
+
+def plot(runs: list[dict], out: str, title: str | None = None) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4.5), dpi=110)
+    for run in runs:
+        several = len(run["rows"]) > 1
+        for r in run["rows"]:
+            ax.plot(r["dot_frames"], r["dots"], lw=1.6, label=row_label(run, r, several))
+    ax.set_xlabel("frame")
+    ax.set_ylabel("dominant-direction dot product vs ground truth")
+    ax.grid(alpha=0.3)
+    ax.axhline(0.95, color="k", lw=0.8, ls=":")
+    if title:
+        ax.set_title(title)
+    ax.legend(fontsize=8, loc="lower left")
+    fig.tight_layout()
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("json", nargs="+", help="bench_accuracy.py --json files")
+    ap.add_argument("--out", required=True, help="PNG to write")
+    ap.add_argument("--title")
+    a = ap.parse_args(argv)
+    plot(load_runs(a.json), a.out, a.title)
+    print(f"plot_accuracy: wrote {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
