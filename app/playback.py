@@ -73,7 +73,8 @@ def light_record(res) -> dict:
 #: the estimator's per-frame diagnostics written to the estimate JSON (docs/INTERFACES.md).
 DIAGNOSTIC_KEYS = (
     "samples_in", "samples_used", "rejected", "censored", "unclustered", "settled", "residual",
-    "prediction_error", "condition_number", "band_info", "gain_source", "clusters", "albedo",
+    "prediction_error", "condition_number", "band_info", "dark_fraction", "gain_source", "clusters",
+    "albedo",
     "change_detected", "reset", "memory_frames", "fallback_reason", "dominant_intensity",
     "floor_albedo",
 )

@@ -55,7 +55,7 @@ from core import sh  # noqa: E402
 from core import synth as S  # noqa: E402
 from core import synth_render as SR  # noqa: E402
 from core import synth_scene as SS  # noqa: E402
-from core.config import get_method, load_config, register_method  # noqa: E402
+from core.config import get_method, load_config, parse_overrides, register_method  # noqa: E402
 from core.light import LightEstimator  # noqa: E402
 from core.recordings import open_recording  # noqa: E402
 from core.synth_scene import Mesh  # noqa: E402
@@ -133,7 +133,7 @@ def _summary(est, true, up, skip=5):
 
 
 def run(sequence, albedo, frames, size, method, long_len, probe=S.PROBE_ROOM,
-        segmentation="auto", spacing=4):
+        segmentation="auto", spacing=4, overrides=None):
     if sequence not in STILL:
         raise SystemExit(f"bench_transfer_model: {sequence!r} moves the camera; use one of {STILL}")
     r = S._Renderer(sequence, albedo, frames, size, 0)
@@ -158,7 +158,7 @@ def run(sequence, albedo, frames, size, method, long_len, probe=S.PROBE_ROOM,
     pts = at_samples(st.mesh.vertices, tri, bary)
     nrm = at_samples(st.mesh.normals, tri, bary)
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
-    cfg = load_config(overrides={"method": method})
+    cfg = load_config(overrides={**(overrides or {}), "method": method})
     part = st.mesh.tri_part[p.prim[idx]]
     if segmentation == "auto":
         segmentation = "parts" if albedo == "varied" else "colour"
@@ -187,7 +187,7 @@ def run(sequence, albedo, frames, size, method, long_len, probe=S.PROBE_ROOM,
     out[f"pipeline {method}"] = [pipe.step(fr).light.sh for fr in src.frames()]
     long_m = dataclasses.replace(get_method(method), name=f"{method}-long", max_ray_length=long_len)
     register_method(long_m)
-    cfg_long = load_config(overrides={"method": long_m.name})
+    cfg_long = load_config(overrides={**(overrides or {}), "method": long_m.name})
     pipe = Pipeline(cfg_long, src.intrinsics, None, poses="recording", render=False)
     out[f"pipeline {method} {long_len:g} m"] = [pipe.step(fr).light.sh for fr in src.frames()]
     up = n_floor
@@ -202,9 +202,80 @@ def run(sequence, albedo, frames, size, method, long_len, probe=S.PROBE_ROOM,
             "samples": int(len(idx)), "transfer_s": t_transfer, "rows": rows}
 
 
+#: sequences whose room does not change (the moving-camera mode's exact transfer holds throughout)
+STATIC_ROOM = tuple(q for q in S.SEQUENCES if q != "dynamic")
+
+
+def run_moving(sequence, albedo, frames, size, method, long_len, segmentation="auto", spacing=4,
+               marks=(10, 50), overrides=None):
+    """A moving-camera sequence: per frame, the samples the camera sees (every `spacing`-th pixel)
+    with per-vertex transfers precomputed for the whole room: exact, rays of `long_len` against the
+    whole room (a complete reconstruction with long rays), rays of 0.10 m; the estimator alone on
+    each, then the pipeline (and with `long_len` rays). Dot against the distant truth at the frames
+    in `marks` and the last one, and the mean from frame 5 on."""
+    r = S._Renderer(sequence, albedo, frames, size, 0)
+    st = r.st
+    dirs = st.dirs.astype(np.float32)
+    t0 = time.time()
+    V, Nv = st.mesh.vertices, st.mesh.normals
+    variants = {"exact": st.T, f"rays {long_len:g} m, whole room": None, "rays 0.10 m": None}
+    variants[f"rays {long_len:g} m, whole room"] = _limited_transfer(st.scene, V, Nv, dirs, long_len)
+    variants["rays 0.10 m"] = _limited_transfer(st.scene, V, Nv, dirs, 0.10)
+    t_transfer = time.time() - t0
+    cfg = load_config(overrides={**(overrides or {}), "method": method})
+    if segmentation == "auto":
+        segmentation = "parts" if albedo == "varied" else "colour"
+    lcfg = cfg.light
+    if segmentation == "parts":
+        lcfg = dataclasses.replace(lcfg, albedo_clusters=max(lcfg.albedo_clusters, len(SS.PARTS)))
+    ests = {k: LightEstimator(lcfg) for k in variants}
+    out = {k: [] for k in variants}
+    true = []
+    rng = np.random.default_rng(0)
+    h, w = r.intr.height, r.intr.width
+    grid = np.arange(h * w).reshape(h, w)[::spacing, ::spacing].ravel()
+    n_samples = []
+    for f in range(frames):
+        _, _, pose, light, lin = r.render(f, rng)
+        p = SR.primary([st.scene], r.intr, pose)
+        idx = grid[p.layer[grid] == 0]
+        n_samples.append(len(idx))
+        tri, bary = st.mesh.triangles[p.prim[idx]], p.bary[idx]
+        pts = at_samples(V, tri, bary)
+        nrm = at_samples(Nv, tri, bary)
+        nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+        hint = None
+        if segmentation == "parts":
+            hint = _part_hints(len(SS.PARTS))[st.mesh.tri_part[p.prim[idx]]]
+        c = lin.reshape(-1, 3)[idx]
+        true.append(light)
+        for k, e in ests.items():
+            T = at_samples(variants[k], tri, bary)
+            out[k].append(e.update(f, c, T, pts, nrm, pose[:3, 3], cluster_hint=hint).sh)
+    src = open_recording(S.ensure_sequence(sequence, albedo, frames, size, 0, progress=False))
+    pipe = Pipeline(cfg, src.intrinsics, None, poses="recording", render=False)
+    out[f"pipeline {method}"] = [pipe.step(fr).light.sh for fr in src.frames()]
+    long_m = dataclasses.replace(get_method(method), name=f"{method}-long", max_ray_length=long_len)
+    register_method(long_m)
+    pipe = Pipeline(load_config(overrides={**(overrides or {}), "method": long_m.name}),
+                    src.intrinsics, None, poses="recording", render=False)
+    out[f"pipeline {method} {long_len:g} m"] = [pipe.step(fr).light.sh for fr in src.frames()]
+    true = np.array(true)
+    dt = M.dominant_directions(true)
+    at = [m for m in marks if m < frames] + [frames - 1]
+    rows = []
+    for k, est in out.items():
+        dots = (M.dominant_directions(np.asarray(est)) * dt).sum(1)
+        rows.append({"transfer": k, "dot_at": {int(m): float(dots[m]) for m in at},
+                     "dot_mean": float(dots[5:].mean()), "dots": dots.tolist()})
+    return {"sequence": sequence, "albedo": albedo, "frames": frames, "size": list(size),
+            "segmentation_used": segmentation, "method": method, "moving": True,
+            "samples": int(np.median(n_samples)), "transfer_s": t_transfer, "rows": rows}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--sequence", default="light-switch", choices=STILL)
+    ap.add_argument("--sequence", default="light-switch", choices=STATIC_ROOM)
     ap.add_argument("--albedo", default="uniform", choices=S.ALBEDOS)
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--size", default="320x240")
@@ -214,11 +285,28 @@ def main(argv=None):
     ap.add_argument("--segmentation", default="auto", choices=("auto", "parts", "colour"),
                     help="albedo clusters of the estimator-alone rows: one per part (perfect "
                          "segmentation) or the estimator's own, from the pixel colour")
+    ap.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                    help="config override for every row, repeatable")
     ap.add_argument("--json", metavar="FILE")
     a = ap.parse_args(argv)
     size = tuple(int(v) for v in a.size.split("x"))
     probe = tuple(float(v) for v in a.probe.split(","))
-    res = run(a.sequence, a.albedo, a.frames, size, a.method, a.long, probe, a.segmentation)
+    if a.sequence not in STILL:
+        res = run_moving(a.sequence, a.albedo, a.frames, size, a.method, a.long, a.segmentation,
+                         overrides=parse_overrides(a.set))
+        print(f"{a.sequence} / {a.albedo}, {a.frames} frames {a.size}, ~{res['samples']} samples a "
+              f"frame, segmentation {res['segmentation_used']} (estimator-alone rows), dot against "
+              "the distant truth")
+        at = list(res["rows"][0]["dot_at"])
+        print(f"{'transfer':<28}" + "".join(f"{'frame ' + str(m):>11}" for m in at) + f"{'mean 5+':>9}")
+        for row in res["rows"]:
+            print(f"{row['transfer']:<28}" + "".join(f"{row['dot_at'][m]:>11.3f}" for m in at)
+                  + f"{row['dot_mean']:>9.3f}")
+        if a.json:
+            Path(a.json).write_text(json.dumps(res, indent=1))
+        return
+    res = run(a.sequence, a.albedo, a.frames, size, a.method, a.long, probe, a.segmentation,
+              overrides=parse_overrides(a.set))
     print(f"{a.sequence} / {a.albedo}, {a.frames} frames {a.size}, {res['samples']} samples, "
           f"segmentation {res['segmentation_used']} (estimator-alone rows; the pipeline clusters "
           "by itself)")

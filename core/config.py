@@ -151,6 +151,18 @@ class LightConfig:
     mean_albedo: float = 0.5
     #: ridge weight per band l = 0..3 (relative to the data term's trace).
     ridge: tuple[float, float, float, float] = (1e-4, 1e-3, 1e-2, 1e-1)
+    #: weight (relative to the data term's trace) of the prior that the light is dark where no
+    #: observed surface can receive it (below the floor, behind the only wall in view): the
+    #: radiance there, which the data cannot see, is pulled to 0 instead of to whatever the
+    #: smallest coefficients give, which tilts the dominant direction (core.light._dark_gram).
+    #: 0 = off. Measured (bench_accuracy.py, tracked, 320x240, one albedo, 0 -> 0.1): 100 frames
+    #: RM / ART4 cam-move 0.977 / 0.976 -> 0.992 / 0.990, both-move 0.946 / 0.941 -> 0.984 /
+    #: 0.982, dynamic and handheld 0.974-0.979 -> 0.988-0.992; 30 frames within 0.01 except
+    #: light-switch with several albedos, ART4 0.968 -> 0.906 (its sky phase).
+    dark_prior: float = 0.1
+    #: a direction counts as unseen where its observability (the light-step matrix's response to
+    #: light from it) is below this fraction of the best-observed direction's, fading to it.
+    dark_coverage: float = 0.01
     #: Huber threshold, relative residual, for samples brighter than predicted. Measured (ART4,
     #: synthetic sequences, 30 frames at 320x240, the recording's poses) 0.05 against 0.1: one
     #: albedo +0.016 to +0.10 on all seven sequences (static 0.904 -> 0.978, light-move 0.843 ->
@@ -266,6 +278,8 @@ class LightConfig:
         _require(self.change_abs > 0, src, "change_abs", "must be > 0")
         _require(self.change_confirm >= 1, src, "change_confirm", "must be >= 1")
         _require(self.band_min_info >= 0, src, "band_min_info", "must be >= 0")
+        _require(self.dark_prior >= 0, src, "dark_prior", "must be >= 0")
+        _require(0 < self.dark_coverage < 1, src, "dark_coverage", "must be in (0, 1)")
 
 
 @dataclass(frozen=True)

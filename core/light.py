@@ -11,8 +11,13 @@ space with exponential forgetting (the light is fixed in the world while the cam
 
     A_k = Σ w T Tᵀ (16, 16),  b_k = Σ w (colour / g) T (16, 3),  n_k = Σ w,  Σ w n (normals),
 
-all float64. With albedos fixed, l_c solves (Σ_k a_kc² A_k + ridge) l_c = Σ_k a_kc b_kc; with l
-fixed, a_kc = (l_cᵀ b_kc + μ p_kc) / (l_cᵀ A_k l_c + μ) (p: the albedo prior). Robustness: Huber
+all float64. With albedos fixed, l_c solves (Σ_k a_kc² A_k + R) l_c = Σ_k a_kc b_kc; with l
+fixed, a_kc = (l_cᵀ b_kc + μ p_kc) / (l_cᵀ A_k l_c + μ) (p: the albedo prior). The regulariser R
+(times the data term's trace / nb) is the per-band ridge plus cfg.dark_prior times the Gram matrix
+of the directions no observed surface can receive light from (`_dark_gram`): radiance there is
+unobservable, and the smallest coefficients would fill it with ringing that tilts the dominant
+direction (a compact light near the zenith over a room whose lower hemisphere nobody faces);
+held dark, it is the light that explains the observations with nothing unseen. Robustness: Huber
 IRLS weights per sample on the relative residual. Global scale: the mean albedo (weighted by how
 much of each cluster has been seen) is cfg.mean_albedo per channel (grey world).
 
@@ -58,6 +63,7 @@ radius) does not move surfaces between clusters.
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, field
 from types import SimpleNamespace
@@ -87,8 +93,9 @@ class LightEstimate:
     bands : SH bands used this frame (1..4). fallback : True when the neutral fallback is output.
     gain : camera gain of this frame (1 = the reference exposure).
     diagnostics : samples_in, samples_used, rejected (per reason), residual, prediction_error,
-        condition_number, band_info, bands, gain, gain_source, clusters, albedo, change_detected,
-        reset, memory_frames, fallback_reason, lost, ms.
+        condition_number, band_info, dark_fraction (the share of the sphere held dark by
+        light.dark_prior), bands, gain, gain_source, clusters, albedo, change_detected, reset,
+        memory_frames, fallback_reason, lost, ms.
     """
 
     sh: np.ndarray
@@ -240,6 +247,7 @@ class LightEstimator:
         self.err_level: float | None = None
         self.frames_since_reset = 0
         self.memory = 0.0
+        self.dark_fraction = 0.0
         self.pending: list[tuple] = []
         self.last: LightEstimate | None = None
         self.frames = 0
@@ -363,7 +371,8 @@ class LightEstimator:
         self.frames_since_reset += 1
         if pred_err is not None and self.err_level is None:
             self.err_level = pred_err
-        diag.update(residual=resid, condition_number=cond, band_info=info.tolist())
+        diag.update(residual=resid, condition_number=cond, band_info=info.tolist(),
+                    dark_fraction=self.dark_fraction)
         reason = None
         n_eff = float(self.hist.n.sum())
         if n_eff < cfg.min_samples:
@@ -651,10 +660,18 @@ class LightEstimator:
         prior = np.where(carried[:, None], self.albedo_carried[ks], prior)
         rho = np.where(carried, max(cfg.albedo_carry, cfg.albedo_prior), rho)
         ridge_w = np.asarray(cfg.ridge, dtype=np.float64)[shm.BAND_OF[:nb]]
+        # regulariser relative to the data term's trace: the per-band ridge, and the light held
+        # dark where no observed surface can receive it (from the current albedos' data term)
+        reg = np.diag(ridge_w)
+        self.dark_fraction = 0.0
+        if cfg.dark_prior > 0:
+            G, self.dark_fraction = _dark_gram(np.einsum("k,kij->ij", (a * a).mean(1), A),
+                                               cfg.dark_coverage)
+            reg = reg + cfg.dark_prior * G
         wts = np.maximum(self.seen[ks], 1.0)
         s_tot = np.ones(3)
         # the joint solve starts the albedos (its light is recomputed by the first light step)
-        joint = _joint_linear(A, b, st.s[ks], ridge_w, prior, rho, wts, cfg.mean_albedo)
+        joint = _joint_linear(A, b, st.s[ks], reg, prior, rho, wts, cfg.mean_albedo)
         if joint is not None:
             a = joint[1]
 
@@ -664,7 +681,7 @@ class LightEstimator:
             r = np.einsum("kc,kic->ci", a, b)
             tr = np.trace(H, axis1=1, axis2=2) / nb
             tr = np.where(tr > 0, tr, 1.0)
-            H = H + np.eye(nb)[None] * (ridge_w[None, :, None] * tr[:, None, None])
+            H = H + reg[None] * tr[:, None, None]
             try:
                 return np.linalg.solve(H, r[..., None])[..., 0].T, H  # (nb, 3)
             except np.linalg.LinAlgError:
@@ -745,7 +762,8 @@ class LightEstimator:
             memory_frames=float(self.memory),
             fallback_reason=reason if fallback else None,
         )
-        for key in ("residual", "condition_number", "band_info", "prediction_error"):
+        for key in ("residual", "condition_number", "band_info", "prediction_error",
+                    "dark_fraction"):
             diag.setdefault(key, None)
         est = LightEstimate(
             sh=sh,
@@ -804,15 +822,46 @@ def _robust_weights(r, delta, delta_dark):
     return np.where(a > d, d / np.maximum(a, 1e-300), 1.0)
 
 
-def _joint_linear(A, b, S, ridge_w, prior, rho, wts, mean_albedo):
+#: directions on which `_dark_gram` measures observability (equal weights 4 pi / N).
+_DARK_DIRS = 512
+
+
+@functools.lru_cache(maxsize=1)
+def _dark_basis() -> np.ndarray:
+    from core.directions import fibonacci_sphere
+
+    return shm.basis(fibonacci_sphere(_DARK_DIRS).astype(np.float64))  # (N, 16)
+
+
+def _dark_gram(H: np.ndarray, coverage: float) -> tuple[np.ndarray, float]:
+    """Gram matrix of the directions the data cannot see, for the prior that the light is dark
+    there. H (nb, nb): the light step's data matrix (Σ albedo² Σ w T Tᵀ). The observability of light
+    from direction ω is o(ω) = Y(ω)ᵀ H Y(ω), the summed squared response of the samples to a unit
+    light from ω; u(ω) = clip(1 - o(ω) / (coverage · max o), 0, 1) weighs the unseen ones, and
+    G = (4π/N) Σ u(ω) Y(ω) Y(ω)ᵀ (nb, nb; G = I when nothing is seen, since the basis is
+    orthonormal), so that `dark_prior` · lᵀ G l (times the data term's trace / nb) penalises the
+    light's energy over the unseen directions. Returns (G, unseen fraction of the sphere)."""
+    nb = H.shape[0]
+    Y = _dark_basis()[:, :nb]
+    o = np.einsum("ni,ij,nj->n", Y, H, Y)
+    top = float(o.max()) if o.size else 0.0
+    if not top > 0 or not np.isfinite(top):
+        return np.eye(nb), 1.0
+    u = np.clip(1.0 - o / (coverage * top), 0.0, 1.0)
+    G = (Y * u[:, None]).T @ Y * (4.0 * np.pi / len(Y))
+    return 0.5 * (G + G.T), float(u.mean())
+
+
+def _joint_linear(A, b, S, reg, prior, rho, wts, mean_albedo):
     """Closed-form joint light + albedo solve in the inverse-albedo parametrisation.
 
     With r_k = 1 / a_k the model colour / a_k = T · l is linear in x = (l, r): per channel c,
-    minimise Σ_k [r_k² S_k - 2 r_k b_kᵀ l + lᵀ A_k l] + ridge(l) + Σ_k μ_k (r_k - 1/p_k)² subject to
+    minimise Σ_k [r_k² S_k - 2 r_k b_kᵀ l + lᵀ A_k l] + lᵀ R l + Σ_k μ_k (r_k - 1/p_k)² subject to
     Σ_k wts_k r_k = Σ_k wts_k / mean_albedo (fixes the global scale), a KKT system of size
     nb + K + 1. The global optimum of the (irradiance-domain) least squares: no alternation
     swamp where a large flat cluster and the light trade brightness. A (k, nb, nb), b (k, nb, 3),
-    S (k, 3) Σ w colour², prior (k, 3) albedo, rho (k,) prior weight relative to S_k. Returns
+    S (k, 3) Σ w colour², reg (nb, nb) the regulariser relative to the data term's trace / nb
+    (R = reg · tr), prior (k, 3) albedo, rho (k,) prior weight relative to S_k. Returns
     (l (nb, 3), a (k, 3)) or None when the system is degenerate."""
     k, nb = A.shape[0], A.shape[1]
     sigma = np.sqrt(np.maximum(S.sum(0), 0.0) / max(float(np.trace(A.sum(0))), 1e-300))
@@ -822,7 +871,7 @@ def _joint_linear(A, b, S, ridge_w, prior, rho, wts, mean_albedo):
     tr = np.trace(Asum) / nb
     if not tr > 0:
         return None
-    R = np.diag(ridge_w * tr)
+    R = reg * tr
     n = nb + k + 1
     h = wts.sum() / mean_albedo
     bc = np.moveaxis(b, 2, 0) / sigma[:, None, None]  # (3, k, nb), colours at unit RMS scale

@@ -594,3 +594,64 @@ def test_cluster_balance_limits_a_large_biased_cluster(att, balanced_min, plain_
     assert dots[1.0] >= balanced_min, dots
     if plain_max is not None:
         assert dots[0.0] < plain_max, dots  # the failure the balance fixes
+
+
+# ---------------------------------------------------------------------------------------------
+# the dark prior (light.dark_prior): light where no observed surface can receive it is held dark
+
+
+def test_dark_gram_extremes():
+    from core.light import _dark_gram
+
+    G, frac = _dark_gram(np.zeros((16, 16)), 0.01)  # nothing observed: the whole sphere is dark
+    assert frac == 1.0 and np.allclose(G, np.eye(16))
+    # every direction observed alike (the basis is orthonormal, so Y(w)^T Y(w) is constant)
+    G, frac = _dark_gram(np.eye(9), 0.01)
+    assert frac == 0.0 and np.allclose(G, 0.0)
+    # only upward normals seen (a floor, up = +z): the dark part is below, never above
+    from core.directions import fibonacci_sphere
+
+    n = np.tile([0.0, 0.0, 1.0], (100, 1))
+    T = shm.unoccluded_transfer(n)
+    G, frac = _dark_gram(T.T @ T, 0.05)
+    assert 0.1 < frac < 0.6
+    d = fibonacci_sphere(200).astype(np.float64)
+    Y = shm.basis(d)
+    dark = np.einsum("ni,ij,nj->n", Y, G, Y)
+    # (G is band-limited, so it leaks smoothly: measured 1.16 below against 0.15 above)
+    assert dark[d[:, 2] < -0.9].mean() > 5 * dark[d[:, 2] > 0.5].mean()
+
+
+def _zenith_light(elevation_deg: float) -> np.ndarray:
+    """core.synth_light's area light + sky at `elevation_deg` in the unit room (up = -y): dark
+    below the horizon, as a room's light above an opaque floor is."""
+    from core import synth_light as SL
+
+    world_from_room = np.eye(4)
+    world_from_room[:3, :3] = [[1, 0, 0], [0, 0, -1], [0, 1, 0]]  # room z (up) -> world -y
+    spec = SL.AreaSky(elevation=np.radians(elevation_deg), azimuth=np.radians(-60))
+    return SL.project_world(spec, world_from_room)
+
+
+@pytest.mark.parametrize("elevation, off_max, on_min", [(85, 0.8, 0.9), (50, 1.0, 0.995)])
+def test_dark_prior_finds_a_light_near_the_zenith(elevation, off_max, on_min):
+    """A compact light near the zenith seen by the unit room's floor, walls and furniture: without
+    the prior the unseen lower hemisphere is filled by the smallest coefficients and the dominant
+    direction tilts (measured 0.57); held dark it is found (0.94). A lower light, which the
+    normals constrain, is not changed (1.000 both)."""
+    l = _zenith_light(elevation)
+    dots = {}
+    for mu in (0.0, 0.1):
+        e = _run(l, "uniform", LightConfig(dark_prior=mu), frames=6)
+        dots[mu] = _dot(e, l)
+        frac = e.diagnostics["dark_fraction"]
+        assert frac == 0.0 if mu == 0 else (frac > 0.02 if elevation > 80 else frac < 0.01)
+    assert dots[0.0] <= off_max and dots[0.1] >= on_min, dots
+
+
+def test_dark_prior_config_is_checked():
+    with pytest.raises(ConfigError, match="dark_prior"):
+        LightConfig(dark_prior=-1).validate("test")
+    for v in (0.0, 1.0):
+        with pytest.raises(ConfigError, match="dark_coverage"):
+            LightConfig(dark_coverage=v).validate("test")
