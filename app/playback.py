@@ -102,8 +102,7 @@ def in_first_camera(record: dict, first_from_world: np.ndarray) -> dict:
     R = np.asarray(first_from_world, dtype=np.float64)[:3, :3]
     out = dict(record)
     out["sh"] = sh.rotate(np.asarray(record["sh"], dtype=np.float64), R).round(6).tolist()
-    d = R @ np.asarray(record["dominant_direction"], dtype=np.float64)
-    out["dominant_direction"] = d.round(6).tolist()
+    out["dominant_direction"] = (R @ np.asarray(record["dominant_direction"])).round(6).tolist()
     return out
 
 

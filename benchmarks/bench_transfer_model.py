@@ -218,9 +218,9 @@ def run_moving(sequence, albedo, frames, size, method, long_len, segmentation="a
     dirs = st.dirs.astype(np.float32)
     t0 = time.time()
     V, Nv = st.mesh.vertices, st.mesh.normals
-    variants = {"exact": st.T, f"rays {long_len:g} m, whole room": None, "rays 0.10 m": None}
-    variants[f"rays {long_len:g} m, whole room"] = _limited_transfer(st.scene, V, Nv, dirs, long_len)
-    variants["rays 0.10 m"] = _limited_transfer(st.scene, V, Nv, dirs, 0.10)
+    variants = {"exact": st.T,
+                f"rays {long_len:g} m, whole room": _limited_transfer(st.scene, V, Nv, dirs, long_len),
+                "rays 0.10 m": _limited_transfer(st.scene, V, Nv, dirs, 0.10)}
     t_transfer = time.time() - t0
     cfg = load_config(overrides={**(overrides or {}), "method": method})
     if segmentation == "auto":

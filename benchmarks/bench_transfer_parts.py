@@ -26,7 +26,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_transfer_model import _limited_transfer, at_samples  # noqa: E402
+from bench_transfer_model import STATIC_ROOM, _limited_transfer, at_samples  # noqa: E402
 
 from app.pipeline import Pipeline  # noqa: E402
 from core import sh  # noqa: E402
@@ -35,9 +35,6 @@ from core import synth_render as SR  # noqa: E402
 from core import synth_scene as SS  # noqa: E402
 from core.config import load_config  # noqa: E402
 from core.recordings import open_recording  # noqa: E402
-
-#: sequences whose room is the static one (core.synth's exact transfer holds for every frame).
-STATIC_ROOM = tuple(q for q in S.SEQUENCES if q != "dynamic")
 
 
 def run(sequence="static", frames=12, size=(320, 240), method="ART4"):
