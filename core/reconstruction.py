@@ -109,6 +109,9 @@ RELOCALISE_CANDIDATES = 3
 #: camera is near a keyframe, not anywhere).
 RELOCALISE_MAX_TRANSLATION = 0.3
 RELOCALISE_MAX_ROTATION = math.radians(30.0)
+#: keys repeated in the throwaway ray_cast that sizes Open3D's range-map fragment buffer
+#: (Reconstruction._reserve_range_fragments): room for 4x the need of the blocks in view then.
+RANGE_RESERVE_FACTOR = 4
 #: half-pixel shift of the principal point handed to Open3D's integrate (see module docstring).
 INTEGRATE_PIXEL_SHIFT = 0.5
 
@@ -312,6 +315,8 @@ class Reconstruction:
         self.last_mesh_ms = 0.0
         self.blocks_full = False
         self.keyframes = KeyframeDB(c.relocalise_keyframes)
+        self._range_vbg = None  # the grid whose ray_cast range-map buffer was sized, and ...
+        self._range_reserve = 0  # ... for how many frustum blocks (_reserve_range_fragments)
 
     # -- helpers ----------------------------------------------------------------------------------
     def _prep(self, frame: RGBDFrame) -> tuple[np.ndarray, np.ndarray]:
@@ -579,6 +584,7 @@ class Reconstruction:
         # the raycast); the reference path and the raw hits take Open3D's
         fast = self.refine and self.refine_steps == 0
         attrs = ["depth", "color", "index", "mask"] if fast else ["depth", "normal", "color", "index", "mask"]
+        self._reserve_range_fragments(keys, extr, w, h)
         out = self.vbg.ray_cast(
             keys,
             self._K_low,
@@ -628,6 +634,30 @@ class Reconstruction:
         n[~valid] = 0
         color[~valid] = 0
         return depth, n.astype(np.float32, copy=False), color, valid
+
+    def _reserve_range_fragments(self, keys, extr, w: int, h: int) -> None:
+        """Make Open3D's ray_cast build its whole range map on the next call.
+
+        Open3D 0.20's ray_cast projects the blocks into range-map fragments held in a buffer of
+        the VoxelBlockGrid that starts small (133 fragments) and is only resized *after* a call
+        that needed more: that call's range map misses the fragments beyond the buffer ("Could
+        not generate full range map", an Open3D warning this pipeline silences), so its rays
+        find no surface there. The need grows with the model, so without this nearly every frame
+        of a sequence lost part of its raycast, a different part from run to run (which
+        fragments are dropped depends on thread timing): measured at 320x240, frame 0 of
+        `static` kept 47,900-51,400 of 72,900 pixels. A throwaway call with the keys repeated
+        RANGE_RESERVE_FACTOR times sizes the buffer with room to spare; it is repeated only when
+        the frustum's block count outgrows half of what was reserved."""
+        n = int(keys.shape[0])
+        if self._range_vbg is self.vbg and n <= self._range_reserve:
+            return
+        big = o3c.concatenate([keys] * RANGE_RESERVE_FACTOR, 0)
+        self.vbg.ray_cast(
+            big, self._K_low, extr, w, h, ["depth"], 1.0, self.cfg.depth_min, self.cfg.depth_max,
+            RAYCAST_WEIGHT_THRESHOLD, self.cfg.trunc_voxels, range_map_factor(w, h),
+        )
+        self._range_vbg = self.vbg
+        self._range_reserve = n * RANGE_RESERVE_FACTOR // 2
 
     def _refine(self, depth, valid, out, world_from_camera) -> tuple[np.ndarray, np.ndarray]:
         """Sub-voxel zero crossing along each pixel ray, the compiled kernel (core.kernels) of

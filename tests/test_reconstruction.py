@@ -124,6 +124,30 @@ def room_seq():
     return frames, room_from_world
 
 
+def _first_and_second_raycast(frame):
+    rec = Reconstruction(_cfg(tracking_scale=0.5), INTR_M)
+    first = rec.process(frame, pose=np.eye(4)).maps
+    second = rec._upsample(*rec._raycast_low(np.eye(4)), np.eye(4))
+    return first, second
+
+
+def test_first_raycast_of_a_model_is_complete(room_seq, monkeypatch):
+    """Open3D 0.20's ray_cast sizes its range-map fragment buffer only after a call that needed
+    more; that call loses the fragments beyond it (Reconstruction._reserve_range_fragments).
+    The first raycast of a new model, the worst case (the buffer starts at 133 fragments), must
+    see as much as a second raycast of the same model, pixel for pixel."""
+    frame = room_seq[0][0]
+    first, second = _first_and_second_raycast(frame)
+    assert second.valid.mean() > 0.5
+    assert np.array_equal(first.valid, second.valid)
+    assert np.array_equal(first.depth, second.depth)
+    # the defect is there without the reservation (so this test can fail): measured 25-30 % of
+    # the pixels missing here, a different count from run to run
+    monkeypatch.setattr(Reconstruction, "_reserve_range_fragments", lambda self, *a: None)
+    first, second = _first_and_second_raycast(frame)
+    assert first.valid.sum() < 0.9 * second.valid.sum()
+
+
 def test_tracking_room_ate_below_1cm(room_seq):
     frames, _ = room_seq
     rec = Reconstruction(_cfg(tracking_scale=0.5), INTR_M)
