@@ -158,7 +158,8 @@ class LightConfig:
     #: 0 = off. Measured (bench_accuracy.py, tracked, 320x240, one albedo, 0 -> 0.1): 100 frames
     #: RM / ART4 cam-move 0.977 / 0.976 -> 0.992 / 0.990, both-move 0.946 / 0.941 -> 0.984 /
     #: 0.982, dynamic and handheld 0.974-0.979 -> 0.988-0.992; 30 frames within 0.01 except
-    #: light-switch with several albedos, ART4 0.968 -> 0.906 (its sky phase).
+    #: light-switch with several albedos, ART4 0.968 -> 0.906 (its sky phase; with the whole
+    #: raycasts of 19bbfd4 0.973 -> 0.974).
     dark_prior: float = 0.1
     #: a direction counts as unseen where its observability (the light-step matrix's response to
     #: light from it) is below this fraction of the best-observed direction's, fading to it.
