@@ -651,11 +651,14 @@ class Reconstruction:
         n = int(keys.shape[0])
         if self._range_vbg is self.vbg and n <= self._range_reserve:
             return
-        big = o3c.concatenate([keys] * RANGE_RESERVE_FACTOR, 0)
-        self.vbg.ray_cast(
-            big, self._K_low, extr, w, h, ["depth"], 1.0, self.cfg.depth_min, self.cfg.depth_max,
-            RAYCAST_WEIGHT_THRESHOLD, self.cfg.trunc_voxels, range_map_factor(w, h),
-        )
+        # in two steps, so that no call asks for more than RANGE_RESERVE_FACTOR times the
+        # buffer it finds (the first call of a grid would otherwise ask for 100x its 133)
+        for k in (1, RANGE_RESERVE_FACTOR):
+            self.vbg.ray_cast(
+                o3c.concatenate([keys] * k, 0) if k > 1 else keys, self._K_low, extr, w, h,
+                ["depth"], 1.0, self.cfg.depth_min, self.cfg.depth_max, RAYCAST_WEIGHT_THRESHOLD,
+                self.cfg.trunc_voxels, range_map_factor(w, h),
+            )
         self._range_vbg = self.vbg
         self._range_reserve = n * RANGE_RESERVE_FACTOR // 2
 
