@@ -109,8 +109,8 @@ RELOCALISE_CANDIDATES = 3
 #: camera is near a keyframe, not anywhere).
 RELOCALISE_MAX_TRANSLATION = 0.3
 RELOCALISE_MAX_ROTATION = math.radians(30.0)
-#: keys repeated in the throwaway ray_cast that sizes Open3D's range-map fragment buffer
-#: (Reconstruction._reserve_range_fragments): room for 4x the need of the blocks in view then.
+#: how many times the keys are repeated in the throwaway ray_cast that sizes Open3D's range-map
+#: fragment buffer (Reconstruction._reserve_range_fragments): room for 4x the blocks in view.
 RANGE_RESERVE_FACTOR = 4
 #: half-pixel shift of the principal point handed to Open3D's integrate (see module docstring).
 INTEGRATE_PIXEL_SHIFT = 0.5
@@ -585,20 +585,7 @@ class Reconstruction:
         fast = self.refine and self.refine_steps == 0
         attrs = ["depth", "color", "index", "mask"] if fast else ["depth", "normal", "color", "index", "mask"]
         self._reserve_range_fragments(keys, extr, w, h)
-        out = self.vbg.ray_cast(
-            keys,
-            self._K_low,
-            extr,
-            w,
-            h,
-            attrs,
-            1.0,
-            self.cfg.depth_min,
-            self.cfg.depth_max,
-            RAYCAST_WEIGHT_THRESHOLD,
-            self.cfg.trunc_voxels,
-            range_map_factor(w, h),
-        )
+        out = self._ray_cast(keys, extr, w, h, attrs)
         depth = out["depth"].cpu().numpy()[..., 0].astype(np.float32)
         color = out["color"].cpu().numpy().astype(np.float32)  # fused linear RGB, 0..1
         valid = (depth > 0) & np.isfinite(depth)
@@ -635,6 +622,14 @@ class Reconstruction:
         color[~valid] = 0
         return depth, n.astype(np.float32, copy=False), color, valid
 
+    def _ray_cast(self, keys, extr, w: int, h: int, attrs: list[str]):
+        """Open3D's ray_cast of the blocks `keys` into a w x h low-resolution view (extr:
+        camera_from_world tensor) with this reconstruction's depth range and thresholds."""
+        return self.vbg.ray_cast(
+            keys, self._K_low, extr, w, h, attrs, 1.0, self.cfg.depth_min, self.cfg.depth_max,
+            RAYCAST_WEIGHT_THRESHOLD, self.cfg.trunc_voxels, range_map_factor(w, h),
+        )
+
     def _reserve_range_fragments(self, keys, extr, w: int, h: int) -> None:
         """Make Open3D's ray_cast build its whole range map on the next call.
 
@@ -645,20 +640,16 @@ class Reconstruction:
         find no surface there. The need grows with the model, so without this nearly every frame
         of a sequence lost part of its raycast, a different part from run to run (which
         fragments are dropped depends on thread timing): measured at 320x240, frame 0 of
-        `static` kept 47,900-51,400 of 72,900 pixels. A throwaway call with the keys repeated
-        RANGE_RESERVE_FACTOR times sizes the buffer with room to spare; it is repeated only when
-        the frustum's block count outgrows half of what was reserved."""
+        `static` kept 47,900-51,400 of 72,900 pixels. Two throwaway calls, the keys once and then
+        repeated RANGE_RESERVE_FACTOR times, size the buffer with room to spare; two, so that no
+        call asks for more than RANGE_RESERVE_FACTOR times the buffer it finds (a single call
+        asks a new grid for ~100x its 133, and one such call crashed). Repeated only when the
+        frustum's block count outgrows half of what was reserved."""
         n = int(keys.shape[0])
         if self._range_vbg is self.vbg and n <= self._range_reserve:
             return
-        # in two steps, so that no call asks for more than RANGE_RESERVE_FACTOR times the
-        # buffer it finds (the first call of a grid would otherwise ask for 100x its 133)
         for k in (1, RANGE_RESERVE_FACTOR):
-            self.vbg.ray_cast(
-                o3c.concatenate([keys] * k, 0) if k > 1 else keys, self._K_low, extr, w, h,
-                ["depth"], 1.0, self.cfg.depth_min, self.cfg.depth_max, RAYCAST_WEIGHT_THRESHOLD,
-                self.cfg.trunc_voxels, range_map_factor(w, h),
-            )
+            self._ray_cast(o3c.concatenate([keys] * k, 0), extr, w, h, ["depth"])
         self._range_vbg = self.vbg
         self._range_reserve = n * RANGE_RESERVE_FACTOR // 2
 
