@@ -164,14 +164,18 @@ class LightConfig:
     #: a direction counts as unseen where its observability (the light-step matrix's response to
     #: light from it) is below this fraction of the best-observed direction's, fading to it.
     dark_coverage: float = 0.01
-    #: Huber threshold, relative residual, for samples brighter than predicted. Measured (ART4,
-    #: synthetic sequences, 30 frames at 320x240, the recording's poses) 0.05 against 0.1: one
-    #: albedo +0.016 to +0.10 on all seven sequences (static 0.904 -> 0.978, light-move 0.843 ->
-    #: 0.944), several albedos -0.021 to +0.009 (static 0.962 -> 0.941, light-move 0.982 -> 0.965).
-    huber_delta: float = 0.05
+    #: Huber threshold, relative residual, for samples brighter than predicted. 0.15 since
+    #: 2026-12-13; 0.05 before, chosen against 0.1 on an estimator without the dark prior whose
+    #: raycasts had holes, and by then 82 % of the pipeline's samples lay beyond it (median
+    #: |residual| 0.13, MAD sigma 0.19: `static`, ART4, 320x240), so the fit was nearly an L1
+    #: fit. Measured (`bench_accuracy.py`, 320x240, tracked, one albedo, RM / ART4), 0.05 ->
+    #: 0.1 -> 0.15 -> 0.3: light-switch (30 frames) 0.937 / 0.935 -> 0.950 / 0.952 -> 0.955 /
+    #: 0.959 -> 0.954 / 0.960; both-move (100 frames, the light climbing into the far field the
+    #: 0.10 m rays miss) 0.984 / 0.982 -> 0.976 / 0.976 -> 0.971 / 0.971 -> 0.958 / 0.960. The
+    #: textbook 1.345 sigma (about 0.26) would cost the long run more.
+    huber_delta: float = 0.15
     #: Huber threshold for samples darker than predicted (asymmetric Huber; = huber_delta is the
-    #: symmetric one. Measured on ART4 synthetic replays: 1.0 gives one-albedo 0.99 but several
-    #: albedos 0.87-0.88, so it is not the default).
+    #: symmetric one). 0.3 with 0.3 above: light-switch 0.946 / 0.946, both-move 0.969 / 0.971.
     huber_delta_dark: float = 0.1
     #: IRLS iterations.
     irls_iterations: int = 3

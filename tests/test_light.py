@@ -97,7 +97,7 @@ def test_several_albedos_joint_solve_beats_one_albedo():
     assert np.abs(w @ alb / w.sum() - 0.5).max() < 1e-6
 
 
-@pytest.mark.parametrize("dark", [1.0, 0.6])
+@pytest.mark.parametrize("dark", [1.0, 0.4])
 def test_floor_cluster_absorbs_unmodelled_floor_darkening(dark):
     """The floor darkened by what the transfer does not model (walls beyond the rays cutting its
     sky, here a factor on the floor's colour): with one albedo shared, the light tilts; with the
@@ -123,7 +123,7 @@ def test_floor_cluster_absorbs_unmodelled_floor_darkening(dark):
     if dark == 1.0:
         assert abs(_dot(on, l) - _dot(off, l)) <= CLUSTER_COST
     else:
-        assert _dot(off, l) < 0.9  # measured 0.651
+        assert _dot(off, l) < 0.9  # measured 0.697 (0.140 with the 0.05 Huber threshold)
         assert _dot(on, l) >= DOT_SINGLE  # measured 0.976
         fa = np.array(on.diagnostics["floor_albedo"])
         other = np.array(on.diagnostics["albedo"][0])
