@@ -442,9 +442,10 @@ def test_world_labels_agree_with_a_dict_reference(rng):
 def test_gain_does_not_walk_when_the_model_misses_shadows(albedo):
     """A fixed exposure, but 30 % of the samples in shadows the transfer does not know (half as
     bright as predicted), as through the pipeline's short visibility rays. The estimated gain
-    must stay put. Measured: 1.048 (one albedo) and 1.063 (several) from frame 4 on, over 100
-    frames; a plain ratio over the inliers (the previous estimator) walked to 1.18-1.19 by frame
-    10, 1.44 by frame 59 and 1.66-1.69 by frame 99."""
+    must stay put. Measured: 1 (within the gain's dead band) for both over 60 frames, Huber
+    threshold 0.15 above the prediction (1.048 (one albedo) and 1.063 (several) from frame 4 on
+    with 0.05); a plain ratio over the inliers (the previous estimator) walked to 1.18-1.19 by
+    frame 10, 1.44 by frame 59 and 1.66-1.69 by frame 99."""
     l = _light()
     est = LightEstimator()
     gains = []
