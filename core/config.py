@@ -171,8 +171,9 @@ class LightConfig:
     #: fit. Measured (`bench_accuracy.py`, 320x240, tracked, one albedo, RM / ART4), 0.05 ->
     #: 0.1 -> 0.15 -> 0.3: light-switch (30 frames) 0.937 / 0.935 -> 0.950 / 0.952 -> 0.955 /
     #: 0.959 -> 0.954 / 0.960; both-move (100 frames, the light climbing into the far field the
-    #: 0.10 m rays miss) 0.984 / 0.982 -> 0.976 / 0.976 -> 0.971 / 0.971 -> 0.958 / 0.960. The
-    #: textbook 1.345 sigma (about 0.26) would cost the long run more.
+    #: 0.10 m rays miss) 0.984 / 0.982 -> 0.976 / 0.976 -> 0.971 / 0.971 -> 0.958 / 0.960, and
+    #: over its 300 frames ART4 0.960 -> 0.954 -> 0.949 (0.05 -> 0.1 -> 0.15). 0.3 is near the
+    #: textbook 1.345 sigma (about 0.26) and costs the long run most.
     huber_delta: float = 0.15
     #: Huber threshold for samples darker than predicted (asymmetric Huber; = huber_delta is the
     #: symmetric one). 0.3 with 0.3 above: light-switch 0.946 / 0.946, both-move 0.969 / 0.971.
