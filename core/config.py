@@ -181,7 +181,7 @@ class LightConfig:
     #: IRLS iterations.
     irls_iterations: int = 3
     #: exponential forgetting factor per frame (1 = never forget).
-    forgetting: float = 0.9
+    forgetting: float = 0.8
     #: linear-RGB values above this (any channel) are saturated and excluded.
     saturation: float = 0.95
     #: saturated samples enter the fit as lower bounds (each clipped channel at max(observed,
