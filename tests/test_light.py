@@ -274,6 +274,38 @@ def test_static_scene_no_flicker():
     assert np.min(d @ d.mean(0) / np.linalg.norm(d.mean(0))) > 0.995
 
 
+def test_circling_light_lags_by_the_memory():
+    """A light circling the up axis at 3 degrees per frame: the history holds the light of about
+    f / (1 - f) frames back, so the estimate's azimuth trails the truth by about 3 f / (1 - f)
+    degrees (12 with the default 0.8, 27 with 0.9). Measured over one whole circle after a
+    30-frame warm-up, so that the direction-dependent bias of this unit room (16 degrees with a
+    still light at 50 degrees elevation) averages out of the signed azimuth difference. Measured:
+    13.2 degrees (default), 33.0 (0.9)."""
+    step, elev = 3.0, np.radians(50.0)
+
+    def lag(cfg):
+        est = LightEstimator(cfg)
+        rng = np.random.default_rng(3)
+        out = []
+        for f in range(30 + int(360 / step)):
+            a = np.radians(step * f)
+            d = (np.cos(elev) * np.cos(a), -np.sin(elev), np.cos(elev) * np.sin(a))
+            L = room_light(direction=d, radiance=(1.6, 1.5, 1.4), ambient=0.2)
+            o = room_observations(1000, L, "uniform", rng)
+            e = est.update(f, o.colour, o.T, o.points, o.normals, o.camera_centre)
+            assert not e.diagnostics["reset"]  # a gradual move is not a switch
+            if f >= 30:
+                t, g = shm.dominant_direction(L), e.dominant_direction
+                out.append((np.degrees(np.arctan2(t[2], t[0]) - np.arctan2(g[2], g[0])) + 180) % 360 - 180)
+        return float(np.mean(out))
+
+    cfg = LightConfig()
+    expected = step * cfg.forgetting / (1 - cfg.forgetting)
+    got = lag(cfg)
+    assert 0.7 * expected < got < 1.4 * expected, (got, expected)
+    assert lag(LightConfig(forgetting=0.9)) > 2 * got
+
+
 def test_flat_wall_uses_fewer_bands(rng):
     l = _light()
     est = LightEstimator()
