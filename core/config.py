@@ -180,7 +180,10 @@ class LightConfig:
     huber_delta_dark: float = 0.1
     #: IRLS iterations.
     irls_iterations: int = 3
-    #: exponential forgetting factor per frame (1 = never forget).
+    #: exponential forgetting factor per frame (1 = never forget). The history holds about
+    #: f / (1 - f) frames: a light that moves is trailed by that many frames of its motion, a
+    #: still one flickers less the longer the memory (0.8: 0.4 times the lag of 0.9, 1.4 times its
+    #: flicker; README, the light's memory).
     forgetting: float = 0.8
     #: linear-RGB values above this (any channel) are saturated and excluded.
     saturation: float = 0.95
