@@ -185,6 +185,16 @@ class LightConfig:
     #: still one flickers less the longer the memory (0.8: 0.4 times the lag of 0.9, 1.4 times its
     #: flicker; README, the light's memory).
     forgetting: float = 0.8
+    #: output smoothing (core.smoothing.AdaptiveSmoother) after the fit: a new estimate within
+    #: smoothing_near (relative SH change) of the last output gets this weight, rising linearly
+    #: to 1 (passed through) at smoothing_far; 1 = off. A still light's frame-to-frame wander
+    #: stays below near, a moving light's estimate leaves far behind within a frame or two, a
+    #: detected switch resets it. The fit never sees the smoothed light. Measured (`static`,
+    #: ART4, 320x240, frames 40-99, mean relative SH change per frame): 0.0054 -> 0.0030, the
+    #: forgetting 0.9 gives 0.0031; both-move over 300 frames ART4 0.9646 -> 0.9631 (README).
+    smoothing: float = 0.2
+    smoothing_near: float = 0.02
+    smoothing_far: float = 0.05
     #: linear-RGB values above this (any channel) are saturated and excluded.
     saturation: float = 0.95
     #: saturated samples enter the fit as lower bounds (each clipped channel at max(observed,
@@ -257,6 +267,10 @@ class LightConfig:
         _require(self.huber_delta_dark > 0, src, "huber_delta_dark", "must be > 0")
         _require(self.irls_iterations >= 0, src, "irls_iterations", "must be >= 0")
         _require(0 < self.forgetting <= 1, src, "forgetting", "must be in (0, 1]")
+        _require(0 < self.smoothing <= 1, src, "smoothing", "must be in (0, 1] (1 = off)")
+        _require(self.smoothing_near >= 0, src, "smoothing_near", "must be >= 0")
+        _require(self.smoothing_far > self.smoothing_near, src, "smoothing_far",
+                 "must be > smoothing_near")
         _require(0 < self.saturation <= 1, src, "saturation", "must be in (0, 1]")
         _require(0 <= self.black_level < self.saturation, src, "black_level", "must be in [0, saturation)")
         _require(0 <= self.min_view_cosine < 1, src, "min_view_cosine", "must be in [0, 1)")

@@ -41,6 +41,12 @@ estimated before the change are carried over as a strong prior (`albedo_carry`):
 its albedo when the lamp is switched, and re-fitting every albedo to the new light alone lets them
 absorb its direction.
 
+Output smoothing (`smoothing`, core.smoothing.AdaptiveSmoother): what is output is the fit
+averaged over a few more frames while it stays within `smoothing_near` of the last output (a
+still light's wander), and the fit itself once it departs by `smoothing_far` (a moving light); a
+detected change or a fallback resets it. The fit, its predictions and its robust weights use the
+unsmoothed light.
+
 Cluster balance (`cluster_balance`, `cluster_balance_floor`): in the light fit each albedo cluster
 weighs about the same, not in proportion to its area. With a free albedo a large plane says
 little about the light's direction (its albedo absorbs its brightness), but it carries the
@@ -73,6 +79,7 @@ import numpy as np
 from core import sh as shm
 from core.albedo import AlbedoClusters, FloorCluster, WorldLabels
 from core.config import LightConfig
+from core.smoothing import AdaptiveSmoother
 from core.tolerances import TOL
 
 _LUM = shm.LUMINANCE
@@ -95,7 +102,8 @@ class LightEstimate:
     diagnostics : samples_in, samples_used, rejected (per reason), residual, prediction_error,
         condition_number, band_info, dark_fraction (the share of the sphere held dark by
         light.dark_prior), bands, gain, gain_source, clusters, albedo, change_detected, reset,
-        memory_frames, fallback_reason, lost, ms.
+        memory_frames, smoothing_weight (the weight the output smoothing gave this frame's fit,
+        1 = passed through, None when not smoothed), fallback_reason, lost, ms.
     """
 
     sh: np.ndarray
@@ -250,6 +258,8 @@ class LightEstimator:
         self.dark_fraction = 0.0
         self.pending: list[tuple] = []
         self.last: LightEstimate | None = None
+        self.smoother = AdaptiveSmoother(self.cfg.smoothing, self.cfg.smoothing_near,
+                                         self.cfg.smoothing_far)
         self.frames = 0
 
     # ------------------------------------------------------------------ public
@@ -513,6 +523,7 @@ class LightEstimator:
             self.carried |= seen
         self.hist.clear()
         self.has_model = False
+        self.smoother.reset()
         self.err_level = None
         self.frames_since_reset = 0
         self.memory = 0.0
@@ -747,6 +758,11 @@ class LightEstimator:
             sh = self._fallback_sh()
             fallback = True
             reason = "non-finite solution"
+        smooth_w = None
+        if fallback:
+            self.smoother.reset()  # the first estimate after a fallback is output as it is
+        elif not hold:
+            sh, smooth_w = self.smoother(sh)
         bands = int(bands or 1)
         K = self.clusters.n
         diag.update(
@@ -760,6 +776,7 @@ class LightEstimator:
             floor_albedo=(self.albedo[self.floor.label].tolist()
                           if self.use_floor and self.seen[self.floor.label] > 0 else None),
             memory_frames=float(self.memory),
+            smoothing_weight=smooth_w,
             fallback_reason=reason if fallback else None,
         )
         for key in ("residual", "condition_number", "band_info", "prediction_error",

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from core import metrics
 from core import sh as shm
 from core.albedo import AlbedoClusters, chromaticity
 from core.config import ConfigError, LightConfig
@@ -250,14 +251,17 @@ def test_light_switch_followed_within_frames():
     l_off = l_off + shm.directional_light(np.array([-0.5, -0.6, 0.6]), np.array([0.8, 0.8, 0.8]))
     est = LightEstimator()
     rng = np.random.default_rng(4)
-    follow = None
+    follow, resets = None, 0
     for f in range(30):
         L = l_on if f < 15 else l_off
         o = room_observations(2000, L, "varied", rng)
         e = est.update(f, o.colour, o.T, o.points, o.normals, o.camera_centre)
+        if e.diagnostics["reset"]:
+            resets += 1
+            assert e.diagnostics["smoothing_weight"] == 1.0  # a detected switch is not smoothed
         if f >= 15 and follow is None and _dot(e, l_off) > 0.9:
             follow = f - 15
-    assert follow is not None and follow <= 10
+    assert follow is not None and follow <= 10 and resets == 1
 
 
 def test_static_scene_no_flicker():
@@ -279,14 +283,15 @@ def test_circling_light_lags_by_the_memory():
     f / (1 - f) frames back, so the estimate's azimuth trails the truth by about 3 f / (1 - f)
     degrees (12 with the default 0.8, 27 with 0.9). Measured over one whole circle after a
     30-frame warm-up, so that the direction-dependent bias of this unit room (16 degrees with a
-    still light at 50 degrees elevation) averages out of the signed azimuth difference. Measured:
-    13.2 degrees (default), 33.0 (0.9)."""
+    still light at 50 degrees elevation) averages out of the signed azimuth difference. Measured
+    without the output smoothing (the memory alone): 13.2 degrees (0.8), 33.0 (0.9); the default
+    smoothing adds 1.4 (14.6), passing most frames (mean weight 0.66)."""
     step, elev = 3.0, np.radians(50.0)
 
     def lag(cfg):
         est = LightEstimator(cfg)
         rng = np.random.default_rng(3)
-        out = []
+        out, weights = [], []
         for f in range(30 + int(360 / step)):
             a = np.radians(step * f)
             d = (np.cos(elev) * np.cos(a), -np.sin(elev), np.cos(elev) * np.sin(a))
@@ -297,13 +302,43 @@ def test_circling_light_lags_by_the_memory():
             if f >= 30:
                 t, g = shm.dominant_direction(L), e.dominant_direction
                 out.append((np.degrees(np.arctan2(t[2], t[0]) - np.arctan2(g[2], g[0])) + 180) % 360 - 180)
-        return float(np.mean(out))
+                weights.append(e.diagnostics["smoothing_weight"])
+        return float(np.mean(out)), float(np.mean(weights))
 
-    cfg = LightConfig()
+    cfg = LightConfig(smoothing=1.0)
     expected = step * cfg.forgetting / (1 - cfg.forgetting)
-    got = lag(cfg)
+    got, w = lag(cfg)
     assert 0.7 * expected < got < 1.4 * expected, (got, expected)
-    assert lag(LightConfig(forgetting=0.9)) > 2 * got
+    assert w == 1.0
+    assert lag(LightConfig(forgetting=0.9, smoothing=1.0))[0] > 2 * got
+    smoothed, w = lag(LightConfig())
+    assert 0 < smoothed - got < 2.5 and w > 0.5, (smoothed, got, w)
+
+
+def test_output_smoothing_steadies_a_still_light():
+    """A still light, noisy colours (3 %): the output's frame-to-frame change with the default
+    smoothing is a quarter of the fit's (measured 0.00033 against 0.00142, frames 10 on), its
+    direction the same; the first frame and every frame after a fallback pass unsmoothed."""
+    L = room_light(direction=LIGHT_DIR, radiance=(1.6, 1.5, 1.4), ambient=0.2)
+
+    def run(cfg):
+        est, rng, out, ws = LightEstimator(cfg), np.random.default_rng(5), [], []
+        for f in range(40):
+            o = room_observations(2000, L, "uniform", rng, noise=0.03)
+            e = est.update(f, o.colour, o.T, o.points, o.normals, o.camera_centre)
+            out.append(e.sh)
+            ws.append(e.diagnostics["smoothing_weight"])
+        return np.array(out), ws
+
+    raw, w_raw = run(LightConfig(smoothing=1.0))
+    sm, w_sm = run(LightConfig())
+    assert set(w_raw) == {1.0} and w_sm[0] == 1.0 and set(w_sm[1:]) == {0.2}
+    fl_raw = metrics.sh_relative_change(raw)[10:].mean()
+    fl_sm = metrics.sh_relative_change(sm)[10:].mean()
+    assert fl_sm < 0.35 * fl_raw, (fl_sm, fl_raw)
+    d = shm.dominant_direction(L)
+    dots = [metrics.dominant_directions(x[10:]) @ d for x in (raw, sm)]
+    assert abs(dots[0].mean() - dots[1].mean()) < 0.002
 
 
 def test_flat_wall_uses_fewer_bands(rng):

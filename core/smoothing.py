@@ -1,0 +1,60 @@
+"""Output smoothing of the estimated light that steps aside when the light moves, numpy.
+
+The light estimator's history forgets with a fixed factor per frame (`light.forgetting`): a short
+memory follows a moving light closely but lets each frame's noise through, a long one is steady
+but trails a moving light and keeps stale robust weights in the fit. This smoother sits after the
+fit, on what is output, and adapts its weight to how far the new estimate departs from the last
+output:
+
+    r_f = |x_f - x̂_{f-1}| / |x̂_{f-1}|                          (relative departure, Frobenius)
+    a_f = weight + (1 - weight) · clip((r_f - near) / (far - near), 0, 1)
+    x̂_f = x̂_{f-1} + a_f (x_f - x̂_{f-1})
+
+A still light's estimate wanders by a few tenths of a percent per frame and stays within `near`
+of the output, which then averages it over about (1 - weight) / weight frames more. A moving
+light's estimate runs ahead of the output by more than `far` within a frame or two and is passed
+through; a switched light resets the smoother (the estimator calls `reset`). The fit itself never
+sees the smoothed light: its predictions, robust weights and change detection use the raw one,
+so the smoothing adds no lag to them.
+
+One Euro filters (Casiez et al., CHI 2012), whose cutoff rises with the filtered derivative's
+speed, were tried first on the same recorded estimates and smoothed less for more lag (README,
+the light's memory): the estimate's wander on a still light is not white, so its derivative does
+not average out, and its speed is only about three times smaller than a light moving at 1.2
+degrees per frame.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class AdaptiveSmoother:
+    """x̂ += a (x - x̂) with the weight a of the module docstring; one call per frame."""
+
+    def __init__(self, weight: float, near: float, far: float):
+        if not (0 < weight <= 1 and 0 <= near < far):
+            raise ValueError(f"AdaptiveSmoother: need 0 < weight <= 1 and 0 <= near < far, got "
+                             f"weight={weight}, near={near}, far={far}")
+        self.weight = float(weight)
+        self.near = float(near)
+        self.far = float(far)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the past: the next input is output unchanged."""
+        self.x: np.ndarray | None = None
+
+    def __call__(self, x: np.ndarray) -> tuple[np.ndarray, float]:
+        """(smoothed x, the weight a the new input got: 1 = passed through)."""
+        x = np.asarray(x, dtype=np.float64)
+        if (self.x is None or self.x.shape != x.shape or not np.all(np.isfinite(x))
+                or self.weight >= 1):
+            self.x = x.copy() if np.all(np.isfinite(x)) else None
+            return x.copy(), 1.0
+        scale = float(np.linalg.norm(self.x))
+        r = float(np.linalg.norm(x - self.x)) / scale if scale > 0 else np.inf
+        a = self.weight + (1.0 - self.weight) * float(
+            np.clip((r - self.near) / (self.far - self.near), 0.0, 1.0))
+        self.x = self.x + a * (x - self.x)
+        return self.x.copy(), a
