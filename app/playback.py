@@ -75,7 +75,8 @@ DIAGNOSTIC_KEYS = (
     "samples_in", "samples_used", "rejected", "censored", "unclustered", "settled", "residual",
     "prediction_error", "condition_number", "band_info", "dark_fraction", "gain_source", "clusters",
     "albedo",
-    "change_detected", "reset", "memory_frames", "fallback_reason", "dominant_intensity",
+    "change_detected", "reset", "memory_frames", "smoothing_weight", "fallback_reason",
+    "dominant_intensity",
     "floor_albedo",
 )
 
