@@ -5,7 +5,7 @@ Table 1 and Figure 8 measures).
     .venv/bin/python benchmarks/bench_accuracy.py [--frames 60] [--size 320x240]
         [--methods RM,ART4] [--sequences static,cam-move,...] [--albedo uniform,varied]
         [--poses track|recording] [--set light.key=value ...] [--ray-length L]
-        [--per-frame K] [--json out.json]
+        [--per-frame K] [--flicker] [--json out.json]
 
 Prints a table (dominant-direction dot product mean and std against ground truth, env-map error
 median, frames where tracking was lost, ms per frame of rt + light, the dot product mean against
@@ -16,7 +16,9 @@ intensity on the floor's normal, against the distant truth and against the probe
 max_ray_length (named M@Lm in the table). --per-frame K prints under each row the dot product of
 every K-th frame and of the last one (how an estimate drifts over a long sequence); the JSON holds
 every scored frame's dot product either way (`dots` at `dot_frames`: from frame 5 on, fallback
-frames left out).
+frames left out). --flicker prints under each row the output light's mean relative SH change per
+frame (core.metrics.sh_relative_change) over all frames and from frame 40 on, once the
+reconstruction has settled (the JSON's `flicker`, `flicker_settled`).
 """
 
 from __future__ import annotations
@@ -73,6 +75,7 @@ def run_one(seq: str, albedo: str, method: str, frames: int, size, poses: str, s
     follow = M.frames_to_follow(est_all, true_all, sw, up=up) if len(sw) else []
     follow_probe = M.frames_to_follow(est_all, probe, sw, up=up) if len(sw) else []
     dots_probe = (M.dominant_directions(est_all[used]) * M.dominant_directions(probe[used])).sum(1)
+    change = M.sh_relative_change(est_all)  # frame-to-frame flicker of the output light
     return {
         "sequence": seq, "albedo": albedo, "method": method, "poses": poses, "follow": follow,
         "follow_probe": follow_probe,
@@ -83,7 +86,15 @@ def run_one(seq: str, albedo: str, method: str, frames: int, size, poses: str, s
         "frames_used": len(dots), "lost": lost, "dots": dots, "dot_frames": used,
         "bands_median": float(np.median(bands)) if bands else 0,
         "rt_light_ms": float(np.median(ms)) if ms else float("nan"),
+        "flicker": float(np.mean(change)) if len(change) else float("nan"),
+        "flicker_settled": (float(np.mean(change[SETTLED - 1:])) if len(change) >= SETTLED
+                            else float("nan")),
     }
+
+
+#: frames the reconstruction needs to settle on `static` (its estimate drifts with the model
+#: before): the settled flicker is the mean relative SH change from this frame on.
+SETTLED = 40
 
 
 def _follow(v, p) -> str:
@@ -124,6 +135,9 @@ def main(argv=None):
                     help="visibility rays of L metres instead of each preset's max_ray_length")
     ap.add_argument("--per-frame", type=int, metavar="K",
                     help="print every K-th frame's dot product under each row")
+    ap.add_argument("--flicker", action="store_true",
+                    help="print under each row the light's flicker: mean relative SH change per "
+                         f"frame, over all frames and from frame {SETTLED} on")
     ap.add_argument("--json", metavar="FILE")
     a = ap.parse_args(argv)
     if a.ray_length is not None and not a.ray_length > 0:
@@ -148,6 +162,9 @@ def main(argv=None):
                       f"{_follow(r['follow'], r['follow_probe'])}", flush=True)
                 if a.per_frame and r["dots"]:
                     print(per_frame_line(r, a.per_frame), flush=True)
+                if a.flicker:
+                    print(f"    flicker {r['flicker']:.5f}, from frame {SETTLED} on "
+                          f"{r['flicker_settled']:.5f}", flush=True)
     out = {"frames": a.frames, "size": list(size), "poses": a.poses, "set": a.set,
            "ray_length": a.ray_length, "rows": rows,
            "wall_s": time.time() - t0}

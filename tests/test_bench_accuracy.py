@@ -39,6 +39,7 @@ def test_run_one_records_each_scored_frames_dot(ba):
     assert set(r["dot_frames"]) <= {5, 6, 7} and r["dot_frames"] == sorted(r["dot_frames"])
     assert len(r["dots"]) == r["frames_used"] > 0
     assert abs(sum(r["dots"]) / len(r["dots"]) - r["dot_mean"]) < 1e-12
+    assert 0 <= r["flicker"] < 1 and r["flicker_settled"] != r["flicker_settled"]  # 8 < 40 frames
 
 
 def test_plot_accuracy_labels_rows_and_writes_a_png(tmp_path):
