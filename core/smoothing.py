@@ -12,16 +12,20 @@ output:
 
 A still light's estimate wanders by a few tenths of a percent per frame and stays within `near`
 of the output, which then averages it over about (1 - weight) / weight frames more. A moving
-light's estimate runs ahead of the output by more than `far` within a frame or two and is passed
-through; a switched light resets the smoother (the estimator calls `reset`). The fit itself never
+light's estimate runs ahead of the output by more than `near` within a frame or two, and the
+weight grows with the lead until the output moves as fast as the estimate (a steady lead r with
+a(r) r = the estimate's relative change per frame; beyond `far` it is passed through); a switched
+light resets the smoother (the estimator calls `reset`). The fit itself never
 sees the smoothed light: its predictions, robust weights and change detection use the raw one,
 so the smoothing adds no lag to them.
 
 One Euro filters (Casiez et al., CHI 2012), whose cutoff rises with the filtered derivative's
-speed, were tried first on the same recorded estimates and smoothed less for more lag (README,
-the light's memory): the estimate's wander on a still light is not white, so its derivative does
-not average out, and its speed is only about three times smaller than a light moving at 1.2
-degrees per frame.
+speed, were tried first on the same recorded estimates (`static` 100 frames, `both-move` 300,
+ART4, 320x240) and did worse: at the settled flicker of this smoother (0.0030 per frame, from
+0.0054) the One Euro filter cost `both-move` 0.005 of dot product (this one: 0.0015), and with a
+speed term that kept `both-move` within 0.001 it still flickered 0.0039-0.0042. A still light's
+estimate wanders rather than jitters, so its derivative does not average out, and its speed is
+only about three times smaller than that of a light moving at 1.2 degrees per frame.
 """
 
 from __future__ import annotations
