@@ -763,6 +763,10 @@ class LightEstimator:
             self.smoother.reset()  # the first estimate after a fallback is output as it is
         elif not hold:
             sh, smooth_w = self.smoother(sh)
+            # only the bands the fit used this frame (a band dropped is not faded out)
+            nb = int(bands or 1) ** 2
+            sh[nb:] = 0.0
+            self.smoother.x[nb:] = 0.0
         bands = int(bands or 1)
         K = self.clusters.n
         diag.update(

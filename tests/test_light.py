@@ -3,6 +3,8 @@ cost, camera gain, light switch, static stability."""
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -339,6 +341,25 @@ def test_output_smoothing_steadies_a_still_light():
     d = shm.dominant_direction(L)
     dots = [metrics.dominant_directions(x[10:]) @ d for x in (raw, sm)]
     assert abs(dots[0].mean() - dots[1].mean()) < 0.002
+
+
+def test_smoothed_output_keeps_only_the_bands_used():
+    """The output smoothing does not fade a dropped band out: with 4 bands output in one frame and
+    3 in the next (a small change, so the smoother averages: weight 0.2), band 3's coefficients
+    are zero in the output and in the smoother's state, the bands kept smoothed."""
+    est = LightEstimator()
+    est.has_model = True
+    est.l = _light()
+    est.l[9:] = 0.002
+    first = est._output({}, time.perf_counter(), samples_used=100, reason=None, bands=4)
+    assert np.all(first.sh[9:] == 0.002)
+    prev = est.l.copy()
+    est.l = prev * 1.001
+    est.l[9:] = 0.0
+    e = est._output({}, time.perf_counter(), samples_used=100, reason=None, bands=3)
+    assert e.diagnostics["smoothing_weight"] == 0.2
+    assert e.bands == 3 and np.all(e.sh[9:] == 0) and np.all(est.smoother.x[9:] == 0)
+    np.testing.assert_allclose(e.sh[:9], prev[:9] + 0.2 * (est.l[:9] - prev[:9]))
 
 
 def test_flat_wall_uses_fewer_bands(rng):
