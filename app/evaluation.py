@@ -394,6 +394,7 @@ def run_summary(run: dict) -> dict:
         "flicker_light": float(np.mean(M.sh_relative_change(run["sh"])))
         if len(run["sh"]) > 1
         else 0.0,
+        "flicker_light_settled": M.settled_flicker(run["sh"]),
         "flicker_image": float(np.mean(run["change_region"])) if len(run["change_region"]) else 0.0,
         "fallback_frac": float(np.mean(run["fallback"])),
     }
@@ -495,6 +496,7 @@ def summarise(runs: list[dict], spec: EvalSpec) -> dict:
         st = [s for s in ss if s["sequence"] == "static"]
         if st:
             pm["flicker_light"] = _nanmean([s["flicker_light"] for s in st])
+            pm["flicker_light_settled"] = _nanmean([s.get("flicker_light_settled") for s in st])
             pm["flicker_image"] = _nanmean([s["flicker_image"] for s in st])
         ls = [s for s in ss if s["sequence"] == "light-switch" and "frames_to_follow" in s]
         if ls:
@@ -794,16 +796,18 @@ def tables_markdown(results: dict) -> str:
         "",
         "**Light** (dominant-direction dot product against ground truth, mean / std over frames; "
         "the paper's Table 1) and **temporal stability** (flicker on `static`: mean relative SH "
-        "change and mean AR-image change in the affected region per frame, 8-bit levels; on "
+        f"change per frame, over all frames and, settled, from frame {M.FLICKER_SETTLED} on, "
+        "when the reconstruction has filled in, and mean AR-image change in the affected region "
+        "per frame, 8-bit levels; on "
         "`light-switch`, per switch (off, on): frames until the estimate settles at its new level "
         "and stays there, and frames until it also agrees with the truth, intensity (irradiance on "
         "the floor's normal) within 20 % and direction within dot 0.9, `never` when it does not "
         "before the next switch), against the distant light and against a light probe above the "
         "table (the light the room's walls let through, `core.synth.probe_light_sh`))",
         "",
-        "| method | dot static | paper | dot moving | paper | light flicker | image flicker | "
-        "frames to settle | frames to follow | to follow (probe) |",
-        "|---|---:|---:|---:|---:|---:|---:|---|---|---|",
+        "| method | dot static | paper | dot moving | paper | light flicker | settled | "
+        "image flicker | frames to settle | frames to follow | to follow (probe) |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---|---|---|",
     ]
     for m in order:
         p = pm[m]
@@ -828,7 +832,8 @@ def tables_markdown(results: dict) -> str:
         lines.append(
             f"| {m} | {dot('static')} | {_f(p.get('paper_dot_static'), '{:.3f}')} | "
             f"{dot('moving')} | {_f(p.get('paper_dot_moving'), '{:.3f}')} | "
-            f"{_f(p.get('flicker_light'), '{:.4f}')} | {_f(p.get('flicker_image'), '{:.3f}')} | "
+            f"{_f(p.get('flicker_light'), '{:.4f}')} | "
+            f"{_f(p.get('flicker_light_settled'), '{:.4f}')} | {_f(p.get('flicker_image'), '{:.3f}')} | "
             f"{fts_s} | {ftf_s} | {ftp_s} |"
         )
     if "auto" in results:

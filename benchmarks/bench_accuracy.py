@@ -87,14 +87,8 @@ def run_one(seq: str, albedo: str, method: str, frames: int, size, poses: str, s
         "bands_median": float(np.median(bands)) if bands else 0,
         "rt_light_ms": float(np.median(ms)) if ms else float("nan"),
         "flicker": float(np.mean(change)) if len(change) else float("nan"),
-        "flicker_settled": (float(np.mean(change[SETTLED - 1:])) if len(change) >= SETTLED
-                            else float("nan")),
+        "flicker_settled": M.settled_flicker(est_all),
     }
-
-
-#: frames the reconstruction needs to settle on `static` (its estimate drifts with the model
-#: before): the settled flicker is the mean relative SH change from this frame on.
-SETTLED = 40
 
 
 def _follow(v, p) -> str:
@@ -137,7 +131,7 @@ def main(argv=None):
                     help="print every K-th frame's dot product under each row")
     ap.add_argument("--flicker", action="store_true",
                     help="print under each row the light's flicker: mean relative SH change per "
-                         f"frame, over all frames and from frame {SETTLED} on")
+                         f"frame, over all frames and from frame {M.FLICKER_SETTLED} on")
     ap.add_argument("--json", metavar="FILE")
     a = ap.parse_args(argv)
     if a.ray_length is not None and not a.ray_length > 0:
@@ -163,7 +157,7 @@ def main(argv=None):
                 if a.per_frame and r["dots"]:
                     print(per_frame_line(r, a.per_frame), flush=True)
                 if a.flicker:
-                    print(f"    flicker {r['flicker']:.5f}, from frame {SETTLED} on "
+                    print(f"    flicker {r['flicker']:.5f}, from frame {M.FLICKER_SETTLED} on "
                           f"{r['flicker_settled']:.5f}", flush=True)
     out = {"frames": a.frames, "size": list(size), "poses": a.poses, "set": a.set,
            "ray_length": a.ray_length, "rows": rows,

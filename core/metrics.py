@@ -12,7 +12,8 @@ images. Every function is vectorised over pixels; loops run over frames at most.
 - `flip_map`, `flip_stats`: NVIDIA FLIP (LDR) mean error and fraction of pixels above a threshold.
 - `dot_stats`: dominant-direction dot product against ground truth, mean and std.
 - `envmap`, `envmap_error`: DESIGN.md section 2's environment-map error (core.envmap's).
-- `sh_relative_change`, `image_change`: frame-to-frame flicker of the light and of the AR image.
+- `sh_relative_change`, `settled_flicker`, `image_change`: frame-to-frame flicker of the light
+  (all frames; from `FLICKER_SETTLED` on) and of the AR image.
 - `light_switches`, `frames_to_follow`: how many frames the estimate needs after a switch to
   agree with the truth again; `frames_to_settle`: to reach its new level and stay there.
 """
@@ -236,6 +237,18 @@ def sh_relative_change(sh_seq: np.ndarray) -> np.ndarray:
     num = np.linalg.norm((s[1:] - s[:-1]).reshape(len(s) - 1, -1), axis=1)
     den = np.linalg.norm(s[:-1].reshape(len(s) - 1, -1), axis=1)
     return num / np.maximum(den, TOL.eval_sh_norm_floor)
+
+
+#: frames the reconstruction needs to settle on a still camera: before, the light estimate
+#: drifts with the model as it fills in, which `sh_relative_change` counts as flicker too.
+FLICKER_SETTLED = 40
+
+
+def settled_flicker(sh_seq: np.ndarray, start: int = FLICKER_SETTLED) -> float:
+    """Mean `sh_relative_change` from frame `start` on (the steps into frames start..F-1): the
+    wander of a settled estimate. NaN when the sequence has fewer than start + 2 frames."""
+    ch = sh_relative_change(sh_seq)
+    return float(np.mean(ch[start - 1:])) if len(ch) > start else float("nan")
 
 
 def image_change(prev: np.ndarray, cur: np.ndarray, mask: np.ndarray | None = None) -> float:

@@ -343,6 +343,7 @@ def test_write_readme_between_markers(tmp_path):
     t = readme.read_text()
     assert "old table" not in t and t.startswith("# x\n\nbefore\n") and t.endswith("after\n")
     assert t.count("| ART4 |") == 3 and t.count(README_BEGIN) == 1
+    assert "| light flicker | settled | image flicker |" in t  # 8 frames: settled is "-"
     readme.write_text("no markers")
     with pytest.raises(ValueError):
         write_readme(res, readme)
@@ -452,3 +453,22 @@ def test_run_summary_scores_against_the_probe_too():
     assert at_probe["dot_mean"] == pytest.approx(at_true["dot_probe_mean"], abs=1e-9)
     assert at_probe["dot_mean"] < 0.999  # the sky phase: the walls tilt the probe's light
     assert at_probe["frames_to_follow_probe"] == [0, 0]
+
+
+def test_run_summary_flicker_all_frames_and_settled():
+    """`flicker_light` counts every frame's step, `flicker_light_settled` those from frame 40 on
+    (core.metrics.settled_flicker): an estimate that drifts for 40 frames and then holds still
+    flickers over all frames and not once settled."""
+    from app.evaluation import run_summary
+    from core import metrics as M
+    from core import synth
+
+    F = 50
+    true = np.stack([synth.light_sh("static", f, F, "uniform") for f in range(F)])
+    sh = true * np.minimum(1.0, 0.22 + 0.02 * np.arange(F))[:, None, None]  # still from frame 39
+    run = {"sequence": "static", "albedo": "uniform", "frames": F, "true_sh": true, "sh": sh,
+           "dom": M.dominant_directions(sh), "rays": np.ones(F), "sad": np.zeros(F),
+           "q_region": np.full(F, 100.0), "q_whole": np.full(F, 100.0), "flip_mean": np.zeros(F),
+           "flip_frac": np.zeros(F), "change_region": np.zeros(F), "fallback": np.zeros(F, bool)}
+    s = run_summary(run)
+    assert s["flicker_light"] > 0.02 and s["flicker_light_settled"] == 0.0

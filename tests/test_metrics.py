@@ -209,6 +209,20 @@ def test_sh_relative_change(rng):
         M.sh_relative_change(np.zeros((3, 9, 3)))
 
 
+def test_settled_flicker_counts_the_steps_from_its_start_frame():
+    """Steps into frames start..F-1 only: a drift over the first frames is left out."""
+    base = np.ones((16, 3))
+    seq = np.stack([base * (2.0 if f < 3 else 1.0) + (0.01 * base if f % 2 and f >= 3 else 0)
+                    for f in range(8)])
+    ch = M.sh_relative_change(seq)
+    assert M.settled_flicker(seq, start=3) == pytest.approx(np.mean(ch[2:]))
+    assert M.settled_flicker(seq, start=4) == pytest.approx(np.mean(ch[3:]))
+    assert M.settled_flicker(seq, start=4) < 0.011 < M.settled_flicker(seq, start=3)
+    assert np.isnan(M.settled_flicker(seq, start=7)) and np.isnan(M.settled_flicker(seq[:1]))
+    assert np.isfinite(M.settled_flicker(seq, start=6))
+    assert M.FLICKER_SETTLED == 40
+
+
 def test_image_change(img):
     assert M.image_change(img, img) == 0.0
     b = np.clip(img.astype(int) + 3, 0, 255).astype(np.uint8)
