@@ -496,7 +496,7 @@ def summarise(runs: list[dict], spec: EvalSpec) -> dict:
         st = [s for s in ss if s["sequence"] == "static"]
         if st:
             pm["flicker_light"] = _nanmean([s["flicker_light"] for s in st])
-            pm["flicker_light_settled"] = _nanmean([s.get("flicker_light_settled") for s in st])
+            pm["flicker_light_settled"] = _nanmean([s["flicker_light_settled"] for s in st])
             pm["flicker_image"] = _nanmean([s["flicker_image"] for s in st])
         ls = [s for s in ss if s["sequence"] == "light-switch" and "frames_to_follow" in s]
         if ls:

@@ -188,8 +188,8 @@ class LightConfig:
     #: output smoothing (core.smoothing.AdaptiveSmoother) after the fit: a new estimate within
     #: smoothing_near (relative SH change) of the last output gets this weight, rising linearly
     #: to 1 (passed through) at smoothing_far; 1 = off. A still light's frame-to-frame wander
-    #: stays below near, a moving light's estimate leaves far behind within a frame or two, a
-    #: detected switch resets it. The fit never sees the smoothed light. Measured (`static`,
+    #: stays below near, a moving light's estimate runs ahead of the output and gets more weight
+    #: the further it leads, a detected switch resets it. The fit never sees the smoothed light. Measured (`static`,
     #: ART4, 320x240, frames 40-99, mean relative SH change per frame): 0.0054 -> 0.0027, the
     #: forgetting 0.9 gives 0.0031; both-move over 300 frames ART4 0.9646 -> 0.9634 (README,
     #: the light's memory).

@@ -762,11 +762,8 @@ class LightEstimator:
         if fallback:
             self.smoother.reset()  # the first estimate after a fallback is output as it is
         elif not hold:
-            sh, smooth_w = self.smoother(sh)
             # only the bands the fit used this frame (a band dropped is not faded out)
-            nb = int(bands or 1) ** 2
-            sh[nb:] = 0.0
-            self.smoother.x[nb:] = 0.0
+            sh, smooth_w = self.smoother(sh, keep=int(bands or 1) ** 2)
         bands = int(bands or 1)
         K = self.clusters.n
         diag.update(

@@ -49,16 +49,24 @@ class AdaptiveSmoother:
         """Forget the past: the next input is output unchanged."""
         self.x: np.ndarray | None = None
 
-    def __call__(self, x: np.ndarray) -> tuple[np.ndarray, float]:
-        """(smoothed x, the weight a the new input got: 1 = passed through)."""
-        x = np.asarray(x, dtype=np.float64)
-        if (self.x is None or self.x.shape != x.shape or not np.all(np.isfinite(x))
-                or self.weight >= 1):
-            self.x = x.copy() if np.all(np.isfinite(x)) else None
+    def __call__(self, x: np.ndarray, keep: int | None = None) -> tuple[np.ndarray, float]:
+        """(smoothed x, the weight a the new input got: 1 = passed through). keep: rows of x from
+        this one on are zero in the output and in the state (SH bands the fit no longer uses are
+        dropped, not faded out); None = all rows kept."""
+        x = np.array(x, dtype=np.float64)
+        if keep is not None:
+            x[keep:] = 0.0
+        if not np.all(np.isfinite(x)):
+            self.x = None
+            return x, 1.0
+        if self.x is None or self.x.shape != x.shape or self.weight >= 1:
+            self.x = x
             return x.copy(), 1.0
         scale = float(np.linalg.norm(self.x))
         r = float(np.linalg.norm(x - self.x)) / scale if scale > 0 else np.inf
         a = self.weight + (1.0 - self.weight) * float(
             np.clip((r - self.near) / (self.far - self.near), 0.0, 1.0))
         self.x = self.x + a * (x - self.x)
+        if keep is not None:
+            self.x[keep:] = 0.0
         return self.x.copy(), a
