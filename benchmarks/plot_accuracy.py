@@ -3,7 +3,12 @@ sequence x albedo x method of one run), labelled with the run's overrides: how e
 a long sequence, and what a setting changes.
 
     .venv/bin/python benchmarks/plot_accuracy.py A.json [B.json ...] --out docs/decline.png
-        [--title "both-move, 100 frames"]
+        [--title "both-move, 100 frames"] [--follow]
+
+--follow draws the rows with light switches (`light-switch`) in two panels, against the distant
+truth (solid) and against the probe above the table (dashed): the dot product, and the
+irradiance on the floor's normal over the truth's with the scale removed, the band that
+`core.metrics.frames_to_follow` accepts (within 20 %) shaded; the switches as vertical lines.
 """
 
 from __future__ import annotations
@@ -65,13 +70,55 @@ def plot(runs: list[dict], out: str, title: str | None = None) -> None:
     plt.close(fig)
 
 
+def plot_follow(runs: list[dict], out: str, title: str | None = None, rel_tol: float = 0.2) -> None:
+    """The rows with switches: dot product and floor-irradiance ratio per frame (module doc)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [(run, r) for run in runs for r in run["rows"] if r.get("switches")]
+    if not rows:
+        raise SystemExit("plot_accuracy --follow: no row with light switches (run bench_accuracy.py "
+                         "--sequences light-switch; rows carry `switches` and `floor_ratio` since "
+                         "the follow plot came)")
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 6.5), dpi=110, sharex=True)
+    several = len(rows) > 1
+    for i, (run, r) in enumerate(rows):
+        c = f"C{i}"
+        lab = row_label(run, r, several)
+        ax1.plot(r["dot_frames"], r["dots"], c=c, lw=1.6, label=f"{lab}, distant")
+        ax1.plot(r["dot_frames"], r["dots_probe"], c=c, lw=1.2, ls="--", label=f"{lab}, probe")
+        f = range(len(r["floor_ratio"]))
+        ax2.plot(f, r["floor_ratio"], c=c, lw=1.6)
+        ax2.plot(f, r["floor_ratio_probe"], c=c, lw=1.2, ls="--")
+    for ax in (ax1, ax2):
+        for s in rows[0][1]["switches"]:
+            ax.axvline(s, color="k", lw=0.8, alpha=0.5)
+        ax.grid(alpha=0.3)
+    ax1.axhline(0.95, color="k", lw=0.8, ls=":")
+    ax1.set_ylabel("dominant-direction dot product")
+    ax2.axhspan(1 - rel_tol, 1 + rel_tol, color="g", alpha=0.12, lw=0)
+    ax2.set_ylabel("floor irradiance / truth")
+    ax2.set_xlabel("frame (vertical lines: light switched off, on)")
+    ax1.legend(fontsize=8, loc="lower left")
+    if title:
+        ax1.set_title(title)
+    fig.tight_layout()
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("json", nargs="+", help="bench_accuracy.py --json files")
     ap.add_argument("--out", required=True, help="PNG to write")
     ap.add_argument("--title")
+    ap.add_argument("--follow", action="store_true",
+                    help="light switches: dot product and floor irradiance against both truths")
     a = ap.parse_args(argv)
-    plot(load_runs(a.json), a.out, a.title)
+    (plot_follow if a.follow else plot)(load_runs(a.json), a.out, a.title)
     print(f"plot_accuracy: wrote {a.out}")
     return 0
 

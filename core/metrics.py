@@ -296,6 +296,60 @@ def _switch_phases(sw: np.ndarray, F: int) -> list[tuple[int, int]]:
     return list(zip(sw.tolist(), sw[1:].tolist() + [F], strict=True))
 
 
+def follow_terms(
+    est_sh: np.ndarray,
+    true_sh: np.ndarray,
+    switches: np.ndarray | None = None,
+    dot_tol: float = 0.9,
+    rel_tol: float = 0.2,
+    directional_min: float = 0.1,
+    up: np.ndarray | None = None,
+) -> dict:
+    """Per frame, what `frames_to_follow` tests (arguments as there):
+
+    - `switches` (S,) int64: the switch frames used;
+    - `ratio` (F,): the estimate's intensity over the truth's, after removing the global scale;
+    - `err_i` (F,): the intensity error, |est / scale - true| / max(true, 0.25 x pre-switch true);
+    - `dot` (F,): the dominant-direction dot product;
+    - `directional` (F,) bool: the true light is directional (its direction is tested);
+    - `good` (F,) bool: within tolerance (intensity, and direction where directional).
+
+    With no switches only `switches` (empty) is returned: the scale is calibrated on the frames
+    before the first one.
+    """
+    est_sh = np.asarray(est_sh, dtype=np.float64)
+    true_sh = np.asarray(true_sh, dtype=np.float64)
+    check_shape("est_sh", est_sh, (None, 16, 3))
+    _same(est_sh, true_sh, "SH sequences")
+    if up is None:
+        ie, it = sh_intensity(est_sh), sh_intensity(true_sh)
+    else:
+        try:
+            ie, it = sh_irradiance(est_sh, up), sh_irradiance(true_sh, up)
+        except ValueError as e:
+            raise ValueError(f"up: {e}") from None
+    sw = light_switches(true_sh) if switches is None else np.asarray(switches, dtype=np.int64)
+    if len(sw) == 0:
+        return {"switches": sw}
+    _switch_phases(sw, len(est_sh))  # validates
+    pre = np.arange(min(5, sw[0] // 2), sw[0])
+    ok = it[pre] > TOL.eval_sh_norm_floor
+    if not ok.any():
+        raise ValueError("no lit frames before the first switch to calibrate the scale")
+    scale = max(float(np.median(ie[pre][ok] / it[pre][ok])), TOL.eval_sh_norm_floor)
+    i_ref = float(np.median(it[pre][ok]))
+    de, dt = dominant_directions(est_sh), dominant_directions(true_sh)
+    lt = true_sh @ shm.LUMINANCE
+    band1 = np.linalg.norm(lt[:, 1:4], axis=1)
+    directional = band1 >= directional_min * np.abs(lt[:, 0])
+    err_i = np.abs(ie / scale - it) / np.maximum(it, 0.25 * i_ref)
+    dot = np.einsum("fi,fi->f", de, dt)
+    good = (err_i <= rel_tol) & (~directional | (dot >= dot_tol))
+    ratio = (ie / scale) / np.maximum(it, TOL.eval_sh_norm_floor)
+    return {"switches": sw, "ratio": ratio, "err_i": err_i, "dot": dot,
+            "directional": directional, "good": good}
+
+
 def frames_to_follow(
     est_sh: np.ndarray,
     true_sh: np.ndarray,
@@ -307,7 +361,7 @@ def frames_to_follow(
 ) -> list[int | None]:
     """For each light switch at frame s: the number of frames after s until the estimate is back
     within tolerance of the truth (0 = already right at frame s); None when it never gets there
-    before the next switch / the end.
+    before the next switch / the end. The per-frame terms: `follow_terms`.
 
     "Within tolerance": intensity (DC luminance; with `up` (3,), the irradiance on an unoccluded
     surface facing `up`, luminance) after removing the unobservable global scale
@@ -324,37 +378,13 @@ def frames_to_follow(
     lights every visible surface right. The irradiance on the floor's normal is what the floor and
     anything standing on it receive, and is observed.
     """
-    est_sh = np.asarray(est_sh, dtype=np.float64)
-    true_sh = np.asarray(true_sh, dtype=np.float64)
-    check_shape("est_sh", est_sh, (None, 16, 3))
-    _same(est_sh, true_sh, "SH sequences")
-    if up is None:
-        ie, it = sh_intensity(est_sh), sh_intensity(true_sh)
-    else:
-        try:
-            ie, it = sh_irradiance(est_sh, up), sh_irradiance(true_sh, up)
-        except ValueError as e:
-            raise ValueError(f"up: {e}") from None
-    F = len(est_sh)
-    sw = light_switches(true_sh) if switches is None else np.asarray(switches, dtype=np.int64)
+    t = follow_terms(est_sh, true_sh, switches, dot_tol, rel_tol, directional_min, up)
+    sw = t["switches"]
     if len(sw) == 0:
         return []
-    phases = _switch_phases(sw, F)
-    pre = np.arange(min(5, sw[0] // 2), sw[0])
-    ok = it[pre] > TOL.eval_sh_norm_floor
-    if not ok.any():
-        raise ValueError("no lit frames before the first switch to calibrate the scale")
-    scale = float(np.median(ie[pre][ok] / it[pre][ok]))
-    i_ref = float(np.median(it[pre][ok]))
-    de, dt = dominant_directions(est_sh), dominant_directions(true_sh)
-    lt = true_sh @ shm.LUMINANCE
-    band1 = np.linalg.norm(lt[:, 1:4], axis=1)
-    directional = band1 >= directional_min * np.abs(lt[:, 0])
-    err_i = np.abs(ie / max(scale, TOL.eval_sh_norm_floor) - it) / np.maximum(it, 0.25 * i_ref)
-    good = (err_i <= rel_tol) & (~directional | (np.einsum("fi,fi->f", de, dt) >= dot_tol))
     out: list[int | None] = []
-    for s, e in phases:
-        hit = np.nonzero(good[s:e])[0]
+    for s, e in _switch_phases(sw, len(t["good"])):
+        hit = np.nonzero(t["good"][s:e])[0]
         out.append(int(hit[0]) if len(hit) else None)
     return out
 

@@ -63,3 +63,23 @@ def test_plot_accuracy_labels_rows_and_writes_a_png(tmp_path):
     old.write_text(json.dumps({"rows": [{"method": "RM"}]}))
     with pytest.raises(SystemExit, match="old.json: no per-frame dots"):
         pa.load_runs([str(old)])
+
+
+def test_run_one_on_light_switch_records_the_follow_terms(ba, tmp_path):
+    r = ba.run_one("light-switch", "uniform", "REG8", 12, (80, 60), "recording")
+    assert len(r["switches"]) == 2 and r["switches"] == sorted(r["switches"])
+    assert len(r["floor_ratio"]) == len(r["floor_ratio_probe"]) == 12
+    assert len(r["dots_probe"]) == len(r["dots"])
+    # the scale is calibrated on the lit frames before the first switch: near 1 there
+    pre = r["floor_ratio"][2:r["switches"][0]]
+    assert all(0.5 < v < 2 for v in pre)
+    pa = load_benchmark("plot_accuracy")
+    f = tmp_path / "ls.json"
+    f.write_text(json.dumps({"set": [], "rows": [r]}))
+    out = tmp_path / "follow.png"
+    pa.main([str(f), "--out", str(out), "--follow"])
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    static = {**r, "switches": [], "floor_ratio": [], "floor_ratio_probe": []}
+    f.write_text(json.dumps({"set": [], "rows": [static]}))
+    with pytest.raises(SystemExit, match="no row with light switches"):
+        pa.main([str(f), "--out", str(out), "--follow"])

@@ -250,6 +250,23 @@ def test_frames_to_follow_counts_the_lag(rng, lag):
     assert M.frames_to_follow(est, true) == [lag, lag]
 
 
+def test_follow_terms_per_frame(rng):
+    est, true = _switch_sequence(rng, 4)
+    t = M.follow_terms(est, true)
+    assert t["switches"].tolist() == [10, 20]
+    # the scale (0.7) is removed: ratio 1 and no error wherever the estimate has caught up
+    caught = np.r_[0:10, 14:20, 24:30]
+    assert np.allclose(t["ratio"][caught], 1.0, rtol=1e-9)
+    assert np.allclose(t["err_i"][caught], 0.0, atol=1e-9)
+    assert t["good"][caught].all() and not t["good"][[10, 13, 20, 23]].any()
+    # the lagging frames after the switch off hold the lit level: far too bright
+    assert (t["ratio"][10:14] > 2).all()
+    assert np.allclose(t["dot"][caught][t["directional"][caught]], 1.0)
+    assert M.follow_terms(true[:10], true[:10])["switches"].tolist() == []
+    # frames_to_follow counts from these terms
+    assert M.frames_to_follow(est, true) == [4, 4]
+
+
 def test_frames_to_follow_never_and_none(rng):
     est, true = _switch_sequence(rng, 0)
     est[10:20] = est[9]  # never switches off
