@@ -17,8 +17,8 @@ max_ray_length (named M@Lm in the table). --per-frame K prints under each row th
 every K-th frame and of the last one (how an estimate drifts over a long sequence); the JSON holds
 every scored frame's dot product either way (`dots` at `dot_frames`: from frame 5 on, fallback
 frames left out; `dots_probe` against the probe) and, on light-switch, at every frame the
-irradiance on the floor's normal over the truth's with the scale removed (`floor_ratio`,
-`floor_ratio_probe`, core.metrics.follow_terms; `switches`: the switch frames). --flicker prints under each row the output light's mean relative SH change per
+error of the irradiance on the floor's normal that the follow test bounds by 0.2 (`floor_error`,
+`floor_error_probe`: core.metrics.follow_terms' err_i; `switches`: the switch frames). --flicker prints under each row the output light's mean relative SH change per
 frame (core.metrics.sh_relative_change) over all frames and from frame 40 on, once the
 reconstruction has settled (the JSON's `flicker`, `flicker_settled`).
 """
@@ -76,15 +76,15 @@ def run_one(seq: str, albedo: str, method: str, frames: int, size, poses: str, s
     up = floor_plane()[0]
     follow = M.frames_to_follow(est_all, true_all, sw, up=up) if len(sw) else []
     follow_probe = M.frames_to_follow(est_all, probe, sw, up=up) if len(sw) else []
-    # per frame (every frame): the irradiance on the floor's normal over the truth's, the scale
+    # per frame (every frame): the error of the irradiance on the floor's normal, the scale
     # removed, against either truth (what `follow` tests; plot_accuracy.py --follow draws it)
-    ratios = {k: M.follow_terms(est_all, t, sw, up=up)["ratio"].tolist() if len(sw) else []
-              for k, t in (("floor_ratio", true_all), ("floor_ratio_probe", probe))}
+    floor = {k: M.follow_terms(est_all, t, sw, up=up)["err_i"].tolist() if len(sw) else []
+             for k, t in (("floor_error", true_all), ("floor_error_probe", probe))}
     dots_probe = (M.dominant_directions(est_all[used]) * M.dominant_directions(probe[used])).sum(1)
     change = M.sh_relative_change(est_all)  # frame-to-frame flicker of the output light
     return {
         "sequence": seq, "albedo": albedo, "method": method, "poses": poses, "follow": follow,
-        "follow_probe": follow_probe, "switches": sw.tolist(), **ratios,
+        "follow_probe": follow_probe, "switches": sw.tolist(), **floor,
         "dots_probe": dots_probe.tolist(),
         "dot_probe_mean": float(np.mean(dots_probe)) if used else float("nan"),
         "dot_mean": float(np.mean(dots)) if dots else float("nan"),

@@ -6,9 +6,10 @@ a long sequence, and what a setting changes.
         [--title "both-move, 100 frames"] [--follow]
 
 --follow draws the rows with light switches (`light-switch`) in two panels, against the distant
-truth (solid) and against the probe above the table (dashed): the dot product, and the
-irradiance on the floor's normal over the truth's with the scale removed, the band that
-`core.metrics.frames_to_follow` accepts (within 20 %) shaded; the switches as vertical lines.
+truth (solid) and against the probe above the table (dashed): the dot product, and the error of
+the irradiance on the floor's normal with the scale removed, relative to the truth or to a
+quarter of the lit level, whichever is larger (`core.metrics.follow_terms`' err_i), with the 0.2
+that `frames_to_follow` accepts; the switches as vertical lines.
 """
 
 from __future__ import annotations
@@ -80,28 +81,29 @@ def plot_follow(runs: list[dict], out: str, title: str | None = None, rel_tol: f
     rows = [(run, r) for run in runs for r in run["rows"] if r.get("switches")]
     if not rows:
         raise SystemExit("plot_accuracy --follow: no row with light switches (run bench_accuracy.py "
-                         "--sequences light-switch; rows carry `switches` and `floor_ratio` since "
+                         "--sequences light-switch; rows carry `switches` and `floor_error` since "
                          "the follow plot came)")
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 6.5), dpi=110, sharex=True)
-    several = len(rows) > 1
     for i, (run, r) in enumerate(rows):
         c = f"C{i}"
-        lab = row_label(run, r, several)
-        ax1.plot(r["dot_frames"], r["dots"], c=c, lw=1.6, label=f"{lab}, distant")
-        ax1.plot(r["dot_frames"], r["dots_probe"], c=c, lw=1.2, ls="--", label=f"{lab}, probe")
-        f = range(len(r["floor_ratio"]))
-        ax2.plot(f, r["floor_ratio"], c=c, lw=1.6)
-        ax2.plot(f, r["floor_ratio_probe"], c=c, lw=1.2, ls="--")
+        lab = " ".join([r["albedo"], r["method"], *(run.get("set") or [])])
+        ax1.plot(r["dot_frames"], r["dots"], c=c, lw=1.6, label=lab)
+        ax1.plot(r["dot_frames"], r["dots_probe"], c=c, lw=1.2, ls="--")
+        f = range(len(r["floor_error"]))
+        ax2.plot(f, r["floor_error"], c=c, lw=1.6, label=lab)
+        ax2.plot(f, r["floor_error_probe"], c=c, lw=1.2, ls="--")
     for ax in (ax1, ax2):
         for s in rows[0][1]["switches"]:
             ax.axvline(s, color="k", lw=0.8, alpha=0.5)
         ax.grid(alpha=0.3)
     ax1.axhline(0.95, color="k", lw=0.8, ls=":")
     ax1.set_ylabel("dominant-direction dot product")
-    ax2.axhspan(1 - rel_tol, 1 + rel_tol, color="g", alpha=0.12, lw=0)
-    ax2.set_ylabel("floor irradiance / truth")
-    ax2.set_xlabel("frame (vertical lines: light switched off, on)")
-    ax1.legend(fontsize=8, loc="lower left")
+    ax2.axhline(rel_tol, color="g", lw=1.0, ls=":")
+    ax2.set_ylim(0, 1)  # the switch frame itself (the old level, 5-7 x off) is cut off
+    ax2.set_ylabel("floor irradiance error")
+    ax2.set_xlabel("frame (vertical lines: light switched off, on; solid: against the distant "
+                   "light, dashed: against the probe)")
+    ax2.legend(fontsize=8, loc="upper right")
     if title:
         ax1.set_title(title)
     fig.tight_layout()

@@ -68,18 +68,22 @@ def test_plot_accuracy_labels_rows_and_writes_a_png(tmp_path):
 def test_run_one_on_light_switch_records_the_follow_terms(ba, tmp_path):
     r = ba.run_one("light-switch", "uniform", "REG8", 12, (80, 60), "recording")
     assert len(r["switches"]) == 2 and r["switches"] == sorted(r["switches"])
-    assert len(r["floor_ratio"]) == len(r["floor_ratio_probe"]) == 12
+    assert len(r["floor_error"]) == len(r["floor_error_probe"]) == 12
     assert len(r["dots_probe"]) == len(r["dots"])
-    # the scale is calibrated on the lit frames before the first switch: near 1 there
-    pre = r["floor_ratio"][2:r["switches"][0]]
-    assert all(0.5 < v < 2 for v in pre)
+    assert all(v >= 0 for v in r["floor_error"] + r["floor_error_probe"])
+    # the frame where `follow` says the estimate caught up has the floor error the test accepts
+    assert any(n is not None for n in r["follow"] + r["follow_probe"])  # (here: the switch on)
+    for errs, follow in ((r["floor_error"], r["follow"]), (r["floor_error_probe"], r["follow_probe"])):
+        for s, n in zip(r["switches"], follow, strict=True):
+            if n is not None:
+                assert errs[s + n] <= 0.2
     pa = load_benchmark("plot_accuracy")
     f = tmp_path / "ls.json"
     f.write_text(json.dumps({"set": [], "rows": [r]}))
     out = tmp_path / "follow.png"
     pa.main([str(f), "--out", str(out), "--follow"])
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    static = {**r, "switches": [], "floor_ratio": [], "floor_ratio_probe": []}
+    static = {**r, "switches": [], "floor_error": [], "floor_error_probe": []}
     f.write_text(json.dumps({"set": [], "rows": [static]}))
     with pytest.raises(SystemExit, match="no row with light switches"):
         pa.main([str(f), "--out", str(out), "--follow"])
