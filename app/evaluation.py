@@ -528,9 +528,14 @@ def _machine() -> dict:
     import os
     import platform
 
+    from core import determinism
+
     return {
         "cpu": platform.processor() or platform.machine(),
         "cores": os.cpu_count(),
+        # the CPUs this process may run on (1 with PROBELESS_DETERMINISTIC=1: core.determinism)
+        "cpus_usable": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        "deterministic": determinism.requested(),
         "python": platform.python_version(),
     }
 

@@ -37,8 +37,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from app.pipeline import Pipeline  # noqa: E402
+from core import determinism, sh  # noqa: E402
 from core import metrics as M  # noqa: E402
-from core import sh  # noqa: E402
 from core.config import METHODS, get_method, load_config, parse_overrides, register_method  # noqa: E402
 from core.envmap import env_error, equirect  # noqa: E402
 from core.recordings import open_recording  # noqa: E402
@@ -167,7 +167,7 @@ def main(argv=None):
                     print(f"    flicker {r['flicker']:.5f}, from frame {M.FLICKER_SETTLED} on "
                           f"{r['flicker_settled']:.5f}", flush=True)
     out = {"frames": a.frames, "size": list(size), "poses": a.poses, "set": a.set,
-           "ray_length": a.ray_length, "rows": rows,
+           "ray_length": a.ray_length, "deterministic": determinism.requested(), "rows": rows,
            "wall_s": time.time() - t0}
     if a.json:
         Path(a.json).write_text(json.dumps(out, indent=1))
