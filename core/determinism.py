@@ -9,8 +9,8 @@ it; one CPU does, and with the recording's poses every stage is reproducible alr
 
 The pin has to be in place before Open3D is loaded (its thread pool reads the CPU mask then), so
 it runs when `core` is first imported, which every entry point of this project does before Open3D:
-the CLI, the benchmarks and the tests. One CPU makes a run slower (the README's determinism note
-says by how much).
+the CLI, the benchmarks and the tests. One CPU makes a run slower (the README's Reproducible runs
+section says by how much).
 """
 
 from __future__ import annotations
