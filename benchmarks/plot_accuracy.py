@@ -92,8 +92,9 @@ def plot_follow(runs: list[dict], out: str, title: str | None = None, rel_tol: f
         f = range(len(r["floor_error"]))
         ax2.plot(f, r["floor_error"], c=c, lw=1.6, label=lab)
         ax2.plot(f, r["floor_error_probe"], c=c, lw=1.2, ls="--")
+    switches = sorted({s for _, r in rows for s in r["switches"]})  # every row's
     for ax in (ax1, ax2):
-        for s in rows[0][1]["switches"]:
+        for s in switches:
             ax.axvline(s, color="k", lw=0.8, alpha=0.5)
         ax.grid(alpha=0.3)
     ax1.axhline(0.95, color="k", lw=0.8, ls=":")
