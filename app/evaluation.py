@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from app.jsonable import jsonable as _jsonable
+from core import determinism
 from core import metrics as M
 from core.config import PRESET_ORDER, Config, MethodConfig, get_method, load_config
 
@@ -527,8 +528,6 @@ def summarise(runs: list[dict], spec: EvalSpec) -> dict:
 def _machine() -> dict:
     import os
     import platform
-
-    from core import determinism
 
     return {
         "cpu": platform.processor() or platform.machine(),

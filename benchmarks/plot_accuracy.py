@@ -72,7 +72,8 @@ def plot(runs: list[dict], out: str, title: str | None = None) -> None:
 
 
 def plot_follow(runs: list[dict], out: str, title: str | None = None, rel_tol: float = 0.2) -> None:
-    """The rows with switches: dot product and floor-irradiance ratio per frame (module doc)."""
+    """The rows with switches: dot product and floor-irradiance error per frame, against both
+    truths (module doc)."""
     import matplotlib
 
     matplotlib.use("Agg")
