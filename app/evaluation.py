@@ -713,8 +713,9 @@ def main_eval(args) -> int:
     """CLI entry: args.out, args.quick, args.json, args.frames, args.budget_ms, args.readme."""
     frames = args.frames if getattr(args, "frames", None) else 100
     size = (640, 480)
-    if getattr(args, "size", None):  # optional "WxH" (the CLI may add --size)
-        size = tuple(int(v) for v in str(args.size).lower().split("x"))
+    if getattr(args, "size", None):  # (w, h) from the CLI's --size, or a "WxH" string
+        size = args.size if isinstance(args.size, tuple) else tuple(
+            int(v) for v in str(args.size).lower().split("x"))
     albedo = DEFAULT_ALBEDOS
     if getattr(args, "albedo", None):  # optional "uniform", "varied" or "both"
         albedo = ALBEDOS if args.albedo == "both" else (args.albedo,)

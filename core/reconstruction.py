@@ -942,6 +942,7 @@ def track_recording(
     """
     from core.recordings import pose_to_tum
 
+    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)  # as app.pipeline: no spam
     rec = Reconstruction(cfg, source.intrinsics)
     n = len(source)
     stop = n if count is None else min(n, start + count)

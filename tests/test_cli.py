@@ -64,3 +64,68 @@ def test_synth_list_names_seven():
     names = out.split()
     assert names == ["static", "light-move", "cam-move", "both-move", "dynamic", "handheld",
                      "light-switch"]
+
+
+@pytest.mark.parametrize("argv,option", [
+    (["synth", "static", "OUT", "--frames", "0"], "--frames"),
+    (["synth", "static", "OUT", "--size", "4x48"], "--size"),
+    (["synth", "static", "OUT", "--size", "640by480"], "--size"),
+    (["synth", "static", "OUT", "--seed", "-1"], "--seed"),
+    (["eval", "--frames", "0"], "--frames"),  # 0 used to mean the default: a full evaluation
+    (["eval", "--budget-ms", "-5"], "--budget-ms"),
+    (["eval", "--size", "0x0"], "--size"),
+    (["estimate", "REC", "--frames", "-3"], "--frames"),  # used to run no frame and write a JSON
+    (["track", "REC", "--frames", "0"], "--frames"),
+    (["play", "REC", "--start", "-1"], "--start"),
+    (["demo", "--frames", "two"], "--frames"),
+    (["record", "OUT", "--frames", "0"], "--frames"),
+    (["estimate", "REC", "--depth-scale", "nan"], "--depth-scale"),
+])
+def test_bad_numbers_stop_before_running(argv, option, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    last = err.strip().splitlines()[-1]
+    assert f"argument {option}" in last and argv[argv.index(option) + 1] in last, err
+
+
+def test_good_numbers_parse():
+    from app.cli import build_parser
+
+    a = build_parser().parse_args(["synth", "static", "OUT", "--frames", "1", "--size", "8X8",
+                                   "--seed", "0"])
+    assert (a.frames, a.size, a.seed) == (1, (8, 8), 0)
+    a = build_parser().parse_args(["eval", "--budget-ms", "150", "--size", "320x240"])
+    assert (a.budget_ms, a.size, a.frames) == (150.0, (320, 240), None)
+
+
+def test_track_report_counts_not_arrays():
+    import numpy as np
+
+    from app.cli import track_report
+
+    summary = {
+        "frames": 4, "states": {"initial": 1, "tracking": 2, "lost": 1},
+        "ok": np.array([True, True, False, True]), "reasons": [None, None, "too few points", None],
+        "poses": np.zeros((4, 4, 4)), "timestamps": np.zeros(4), "ms": {"track": 1.0},
+        "ms_mean": {"track": 1.5}, "memory_bytes": 3 * 2**20, "blocks": 7, "mesh_ms": 12.0,
+        "reconstruction": object(),
+    }
+    r = track_report(summary, start=10, traj="t.txt", mesh="m.ply")
+    assert r["lost"] == "1: 12 (too few points)"
+    assert r["memory_mib"] == 3.0 and r["blocks"] == 7
+    assert r["trajectory"] == "t.txt (3 poses, TUM)" and r["mesh"] == "m.ply (12 ms to extract)"
+    assert not {"poses", "timestamps", "reconstruction", "ok", "reasons"} & set(r)
+    assert track_report({**summary, "ok": np.ones(4, bool)})["lost"] == "none"
+    assert "trajectory" not in track_report(summary)
+
+
+def test_track_prints_a_summary(tmp_path):
+    rc, out, err = _run("track", str(ROOT / "recordings" / "sample"), "--frames", "2",
+                        "--out", str(tmp_path / "t.txt"))
+    assert rc == 0, err
+    assert "frames: 2" in out and "lost: none" in out and "(2 poses, TUM)" in out, out
+    assert "[[" not in out and "object at" not in out, out  # no arrays, no reprs
+    assert "Open3D WARNING" not in out + err
+    assert len((tmp_path / "t.txt").read_text().splitlines()) == 2
