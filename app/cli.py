@@ -393,11 +393,16 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return COMMANDS[args.command](args) or 0
     except user_errors as e:
-        print(f"probeless {args.command}: {e}", file=sys.stderr)
+        print(f"probeless {args.command}: {_with_notes(e)}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"probeless {args.command}: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as e:
+        print(f"probeless {args.command}: {_with_notes(e, 'interrupted')}", file=sys.stderr)
         return 130
+
+
+def _with_notes(e: BaseException, text: str | None = None) -> str:
+    """The error's message and its notes (core.frames.keep_partial: what was kept) on one line."""
+    return "; ".join([text if text is not None else str(e), *getattr(e, "__notes__", [])])
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ import numpy as np
 from app.jsonable import jsonable
 from core import sh
 from core.config import Config
+from core.frames import keep_partial
 from core.scene_config import load_scene_spec
 
 HUD_STATES = {"tracking": (90, 220, 90), "recovered": (230, 200, 60), "lost": (230, 70, 60),
@@ -126,8 +127,12 @@ class LightRecords:
             rec = in_first_camera(rec, self.first_from_world)
         self.frames.append(rec)
 
-    def write(self, path, method: str) -> None:
-        meta = {"poses": self.poses}
+    def write(self, path, method: str, stopped: str | None = None) -> None:
+        """stopped : why the run ended before its last frame (None: it did not); the JSON says
+        `"complete": false` and `"stopped": stopped` then."""
+        meta = {"poses": self.poses, "complete": stopped is None}
+        if stopped is not None:
+            meta["stopped"] = stopped
         if self.first_from_world is not None:
             meta["recording_world_from_first_camera"] = (
                 np.linalg.inv(self.first_from_world).round(9).tolist())
@@ -171,16 +176,26 @@ def estimate_recording(source, cfg: Config, out_json="light.json", poses="track"
     records, mss, states = LightRecords(poses), [], []
     bar = _progress(n, "estimate") if progress else None
     res = None
-    for frame in source.frames(start=start, count=n):
-        res = pipe.step(frame)
-        records.add(frame, res)
-        mss.append(res.ms)
-        states.append(res.state)
-        if bar:
-            bar.update(1)
-            bar.set_postfix(state=res.state, bands=res.light.bands)
-    if bar:
-        bar.close()
+
+    def save_partial(reason: str) -> str | None:
+        if not records.frames:
+            return None
+        records.write(out_json, cfg.method, stopped=reason)
+        return f"the {len(records.frames)} frames before it are in {out_json} (\"complete\": false)"
+
+    with keep_partial(save_partial):
+        try:
+            for frame in source.frames(start=start, count=n):
+                res = pipe.step(frame)
+                records.add(frame, res)
+                mss.append(res.ms)
+                states.append(res.state)
+                if bar:
+                    bar.update(1)
+                    bar.set_postfix(state=res.state, bands=res.light.bands)
+        finally:  # before a partial save: its message starts on a line of its own
+            if bar:
+                bar.close()
     records.write(out_json, cfg.method)
     extra = {"light_json": str(out_json)}
     last = records.last(res.light.bands) if res is not None else None
@@ -284,17 +299,29 @@ def play(source, cfg: Config, scene=None, headless=True, out_dir=None, start=0, 
     res = None
     bar = _progress(n, "play") if progress else None
     t_start = time.perf_counter()
-    for frame in source.frames(start=start, count=n, realtime=realtime):
-        res = pipe.step(frame)
-        mss.append(res.ms)
-        states.append(res.state)
-        records.add(frame, res)
-        sink.write(res, res.ar_image)
-        if bar:
-            bar.update(1)
-            bar.set_postfix(state=res.state, ms=f"{res.ms['total']:.0f}")
-    if bar:
-        bar.close()
+
+    def save_partial(reason: str) -> str | None:
+        if not records.frames:
+            return None
+        sink.close()  # the video ends at the last whole frame, last.png is that frame
+        records.write(Path(out_dir) / "light.json", cfg.method, stopped=reason)
+        return (f"the {len(records.frames)} frames before it are in {out_dir} (ar.mp4, frames/, "
+                f"light.json with \"complete\": false)")
+
+    with keep_partial(save_partial):
+        try:
+            for frame in source.frames(start=start, count=n, realtime=realtime):
+                res = pipe.step(frame)
+                mss.append(res.ms)
+                states.append(res.state)
+                records.add(frame, res)
+                sink.write(res, res.ar_image)
+                if bar:
+                    bar.update(1)
+                    bar.set_postfix(state=res.state, ms=f"{res.ms['total']:.0f}")
+        finally:  # before a partial save: its message starts on a line of its own
+            if bar:
+                bar.close()
     sink.close()
     records.write(Path(out_dir) / "light.json", cfg.method)
     wall = time.perf_counter() - t_start

@@ -6,7 +6,9 @@ colour 8-bit sRGB on entry, depth float32 metres with 0 = invalid, poses `world_
 
 from __future__ import annotations
 
+import contextlib
 import json
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -15,6 +17,26 @@ import numpy as np
 
 class FrameError(ValueError):
     """Bad input data (file, frame, key named in the message)."""
+
+
+@contextlib.contextmanager
+def keep_partial(save: Callable[[str], str | None]) -> Iterator[None]:
+    """Around a per-frame loop whose outputs are written at the end: if the loop stops early (a
+    bad frame, any other error, Ctrl-C), `save(reason)` writes what was done so far and returns a
+    phrase saying where it is (None: nothing to keep). The phrase is added to the exception as a
+    note (the CLI prints it on the error's line) and the exception goes on unchanged. A failing
+    `save` only adds a note saying so: the first error is the one reported."""
+    try:
+        yield
+    except (Exception, KeyboardInterrupt) as e:
+        reason = "interrupted" if isinstance(e, KeyboardInterrupt) else (str(e) or type(e).__name__)
+        try:
+            kept = save(reason)
+        except Exception as e2:  # noqa: BLE001 - reported as a note, the first error goes on
+            kept = f"could not keep the frames done so far ({type(e2).__name__}: {e2})"
+        if kept:
+            e.add_note(kept)
+        raise
 
 
 def check_shape(name: str, a: np.ndarray, shape: tuple, dtype=None) -> None:

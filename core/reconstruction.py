@@ -67,7 +67,7 @@ import open3d as o3d
 import open3d.core as o3c
 
 from core.config import ReconstructionConfig
-from core.frames import SRGB8_TO_LINEAR, FrameError, Intrinsics, RGBDFrame
+from core.frames import SRGB8_TO_LINEAR, FrameError, Intrinsics, RGBDFrame, keep_partial
 from core.kernels import (
     cap_weights,
     normals_from_points,
@@ -959,40 +959,57 @@ def track_recording(
     ms: dict[str, list[float]] = {
         "track": [], "integrate": [], "raycast": [], "mesh": [], "track+integrate+raycast": []
     }
-    for i in it:
-        f = source[i]
-        given = f.world_from_camera if use_recording_poses else None
-        if use_recording_poses and given is None:
-            raise FrameError(f"frame {i}: --poses recording but the recording has no pose for it")
-        r = rec.process(f, pose=given)
-        ts.append(f.timestamp)
-        poses.append(r.world_from_camera)
-        states.append(r.state)
-        reasons.append(r.info.get("reason") or r.info.get("first_try"))
-        ok.append(r.state != "lost")
-        for k in ("track", "integrate", "raycast", "mesh"):
-            ms[k].append(r.ms.get(k, 0.0))
-        ms["track+integrate+raycast"].append(r.ms["track"] + r.ms["integrate"] + r.ms["raycast"])
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix_str(r.state)
-    if bar is not None:
-        bar.close()
-    poses_a = np.array(poses).reshape(-1, 4, 4)
-    ok_a = np.array(ok, bool)
-    if out_traj is not None:
-        lines = [
-            f"{t:.6f} " + " ".join(f"{v:.7f}" for v in pose_to_tum(P))
-            for t, P, g in zip(ts, poses_a, ok_a)
-            if g
-        ]
-        Path(out_traj).write_text("\n".join(lines) + ("\n" if lines else ""))
-    mesh_ms = 0.0
-    if out_mesh is not None:
+
+    def write_outputs() -> float:
+        """The trajectory and the mesh of the frames so far; returns the mesh's ms."""
+        if out_traj is not None:
+            lines = [
+                f"{t:.6f} " + " ".join(f"{v:.7f}" for v in pose_to_tum(P))
+                for t, P, g in zip(ts, poses, ok)
+                if g
+            ]
+            Path(out_traj).write_text("\n".join(lines) + ("\n" if lines else ""))
+        if out_mesh is None:
+            return 0.0
         t0 = time.perf_counter()
         mesh = rec.mesh()
-        mesh_ms = (time.perf_counter() - t0) * 1e3
+        took = (time.perf_counter() - t0) * 1e3
         o3d.t.io.write_triangle_mesh(str(out_mesh), mesh.cpu())
+        return took
+
+    def save_partial(reason: str) -> str | None:
+        if not ts or (out_traj is None and out_mesh is None):
+            return None
+        write_outputs()
+        kept = [f"{out_traj} ({sum(ok)} poses)"] if out_traj is not None else []
+        kept += [str(out_mesh)] if out_mesh is not None else []
+        return f"the {len(ts)} frames before it are in {' and '.join(kept)}"
+
+    with keep_partial(save_partial):
+        try:
+            for i in it:
+                f = source[i]
+                given = f.world_from_camera if use_recording_poses else None
+                if use_recording_poses and given is None:
+                    raise FrameError(f"frame {i}: --poses recording but the recording has no pose for it")
+                r = rec.process(f, pose=given)
+                ts.append(f.timestamp)
+                poses.append(r.world_from_camera)
+                states.append(r.state)
+                reasons.append(r.info.get("reason") or r.info.get("first_try"))
+                ok.append(r.state != "lost")
+                for k in ("track", "integrate", "raycast", "mesh"):
+                    ms[k].append(r.ms.get(k, 0.0))
+                ms["track+integrate+raycast"].append(r.ms["track"] + r.ms["integrate"] + r.ms["raycast"])
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix_str(r.state)
+        finally:  # before a partial save: its message starts on a line of its own
+            if bar is not None:
+                bar.close()
+    poses_a = np.array(poses).reshape(-1, 4, 4)
+    ok_a = np.array(ok, bool)
+    mesh_ms = write_outputs()
     counts: dict[str, int] = {}
     for s in states:
         counts[s] = counts.get(s, 0) + 1

@@ -129,3 +129,26 @@ def test_track_prints_a_summary(tmp_path):
     assert "[[" not in out and "object at" not in out, out  # no arrays, no reprs
     assert "Open3D WARNING" not in out + err
     assert len((tmp_path / "t.txt").read_text().splitlines()) == 2
+
+
+def test_a_bad_frame_is_one_line_naming_what_was_kept(synth_seq, tmp_path):
+    import shutil
+
+    d = tmp_path / "cut"
+    shutil.copytree(synth_seq("static", frames=6, size=(160, 120)), d)
+    png = d / "depth" / "000004.png"
+    png.write_bytes(png.read_bytes()[:300])
+    rc, out, err = _run("estimate", str(d), "--out", str(tmp_path / "l.json"))
+    assert rc == 2
+    last = err.strip().splitlines()[-1]  # the lines before it are the progress bar's
+    assert last.startswith("probeless estimate: frame 4: cannot decode depth image"), err
+    assert last.endswith(f'the 4 frames before it are in {tmp_path / "l.json"} ("complete": false)'), err
+
+
+def test_interrupt_and_error_lines_carry_the_notes():
+    from app.cli import _with_notes
+
+    e = KeyboardInterrupt()
+    e.add_note("the 12 frames before it are in t.txt (12 poses)")
+    assert _with_notes(e, "interrupted") == "interrupted; the 12 frames before it are in t.txt (12 poses)"
+    assert _with_notes(ValueError("frame 3: bad")) == "frame 3: bad"

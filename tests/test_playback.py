@@ -80,3 +80,85 @@ def test_recording_poses_in_another_world_give_the_same_json(synth_seq, tmp_path
     Tn = sh.unoccluded_transfer(fibonacci_sphere(200).astype(np.float64))
     ea, eb = Tn @ la, Tn @ lb
     assert np.linalg.norm(ea - eb) < 0.1 * np.linalg.norm(ea)
+
+
+def test_keep_partial_notes_what_was_kept():
+    from core.frames import FrameError, keep_partial
+
+    seen = []
+    with pytest.raises(FrameError) as e:
+        with keep_partial(lambda reason: seen.append(reason) or "kept 3 frames in x.json"):
+            raise FrameError("frame 3: bad depth")
+    assert seen == ["frame 3: bad depth"] and e.value.__notes__ == ["kept 3 frames in x.json"]
+    with pytest.raises(KeyboardInterrupt) as e:
+        with keep_partial(lambda reason: seen.append(reason) or "kept"):
+            raise KeyboardInterrupt
+    assert seen[-1] == "interrupted" and e.value.__notes__ == ["kept"]
+    with pytest.raises(FrameError) as e:  # nothing to keep: no note
+        with keep_partial(lambda reason: None):
+            raise FrameError("frame 0: bad")
+    assert not getattr(e.value, "__notes__", None)
+
+    def broken(reason):
+        raise OSError("disk full")
+
+    with pytest.raises(FrameError, match="frame 5") as e:  # the first error is the one reported
+        with keep_partial(broken):
+            raise FrameError("frame 5: bad")
+    assert "could not keep" in e.value.__notes__[0] and "disk full" in e.value.__notes__[0]
+    with keep_partial(broken):  # no error: save is not called
+        pass
+
+
+@pytest.fixture
+def cut_recording(synth_seq, tmp_path):
+    """A 6-frame synthetic recording whose frame 4 has a depth image cut off mid-write."""
+    d = tmp_path / "cut"
+    shutil.copytree(synth_seq("static", frames=6, size=(160, 120)), d)
+    png = d / "depth" / "000004.png"
+    png.write_bytes(png.read_bytes()[:300])
+    return d
+
+
+@pytest.mark.timeout(300)
+def test_a_bad_frame_keeps_what_came_before(cut_recording, tmp_path):
+    """estimate, track and play stop at the bad frame with an error naming it, and the frames
+    before it are kept: the JSON (marked incomplete), the trajectory, the video."""
+    from core.frames import FrameError
+    from core.reconstruction import track_recording
+
+    cfg = load_config(overrides={"method": "ART4"})
+    js = tmp_path / "light.json"
+    with pytest.raises(FrameError, match="frame 4") as e:
+        estimate_recording(open_recording(cut_recording), cfg, out_json=js, progress=False)
+    assert e.value.__notes__ == [f'the 4 frames before it are in {js} ("complete": false)']
+    doc = json.loads(js.read_text())
+    assert doc["complete"] is False and "frame 4" in doc["stopped"] and len(doc["frames"]) == 4
+
+    traj = tmp_path / "t.txt"
+    with pytest.raises(FrameError, match="frame 4") as e:
+        track_recording(open_recording(cut_recording), cfg.reconstruction, out_traj=traj,
+                        progress=False)
+    n_poses = len(traj.read_text().splitlines())
+    assert 1 <= n_poses <= 4 and f"({n_poses} poses)" in e.value.__notes__[0]
+
+    out = tmp_path / "play"
+    with pytest.raises(FrameError, match="frame 4"):
+        play(open_recording(cut_recording), cfg, out_dir=out, progress=False)
+    doc = json.loads((out / "light.json").read_text())
+    assert doc["complete"] is False and len(doc["frames"]) == 4
+    import cv2
+
+    cap = cv2.VideoCapture(str(out / "ar.mp4"))
+    n = 0
+    while cap.read()[0]:
+        n += 1
+    assert n == 4 and (out / "last.png").is_file()
+
+
+def test_a_whole_run_is_marked_complete(synth_seq, tmp_path):
+    js = tmp_path / "light.json"
+    estimate_recording(open_recording(synth_seq("static", frames=6, size=(160, 120))),
+                       load_config(overrides={"method": "ART4"}), out_json=js, progress=False)
+    doc = json.loads(js.read_text())
+    assert doc["complete"] is True and "stopped" not in doc and len(doc["frames"]) == 6
