@@ -406,4 +406,8 @@ def _with_notes(e: BaseException, text: str | None = None) -> str:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # `python -m app.cli` runs this file as __main__: call the main of the importable module, so
+    # that UserError raised by other modules (they import app.cli) is the class caught above
+    from app.cli import main as _main
+
+    sys.exit(_main())

@@ -13,6 +13,7 @@ under the cursor, left drag moves it, right drag rotates it.
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -40,7 +41,11 @@ void main() { colour = vec4(texture(image, uv).rgb, 1.0); }
 
 def run_live(cfg: Config, sensor="auto", scene=None, args=None) -> int:
     """Open the sensor (or a recording path) and run the window."""
+    from app.cli import has_display
     from core.sensors import SensorError, open_sensor
+
+    if not has_display():
+        raise no_display()
 
     p = Path(sensor)
     if sensor not in ("auto", "openni", "depthai", "realsense") and p.exists():
@@ -63,6 +68,29 @@ def run_live(cfg: Config, sensor="auto", scene=None, args=None) -> int:
     return 0
 
 
+def no_display(what: str | None = None):
+    """The one-line error (app.cli.UserError) when the live window cannot open: what failed (None:
+    no display is set at all), and how to run without a display."""
+    from app.cli import UserError
+
+    if what is None:
+        why = "the live window needs a display: DISPLAY and WAYLAND_DISPLAY are not set"
+    else:
+        shown = os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY") or "none set"
+        why = f"the live window cannot open on display {shown!r}: {what}"
+    return UserError(f"{why}. Without a display: probeless play REC --headless --out DIR, or "
+                     "xvfb-run -s '-screen 0 1280x1024x24' probeless live ...")
+
+
+def _glfw_description(e: Exception) -> str:
+    """GLFWError "(65550) b'X11: Failed to open display :99'" -> "X11: Failed to open display :99"."""
+    text = str(e)
+    for q in ("b'", 'b"'):
+        if q in text:
+            return text.split(q, 1)[1].rstrip("'\"")
+    return text
+
+
 class LiveApp:
     """The window, the pipeline and the input handling. `frame()` runs one iteration."""
 
@@ -72,8 +100,14 @@ class LiveApp:
 
         from app.pipeline import Pipeline
 
-        if not glfw.init():
-            raise RuntimeError("glfw could not initialise (no display? set DISPLAY or use --headless)")
+        glfw.ERROR_REPORTING = "raise"  # the reason into the one-line error, not a warning
+        try:
+            if not glfw.init():
+                raise no_display("glfw could not initialise")
+        except glfw.GLFWError as e:
+            raise no_display(f"glfw could not initialise ({_glfw_description(e)})") from None
+        finally:
+            glfw.ERROR_REPORTING = "warn"
         self.glfw = glfw
         w, h = source.intrinsics.width, source.intrinsics.height
         self.win_size = size or (w, h)
@@ -84,7 +118,7 @@ class LiveApp:
         self.window = glfw.create_window(*self.win_size, "probeless-ar", None, None)
         if not self.window:
             glfw.terminate()
-            raise RuntimeError("glfw could not open a window with an OpenGL 3.3 core context")
+            raise no_display("glfw could not open a window with an OpenGL 3.3 core context")
         glfw.make_context_current(self.window)
         glfw.swap_interval(0)
         self.ctx = moderngl.create_context()

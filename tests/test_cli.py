@@ -152,3 +152,23 @@ def test_interrupt_and_error_lines_carry_the_notes():
     e.add_note("the 12 frames before it are in t.txt (12 poses)")
     assert _with_notes(e, "interrupted") == "interrupted; the 12 frames before it are in t.txt (12 poses)"
     assert _with_notes(ValueError("frame 3: bad")) == "frame 3: bad"
+
+
+@pytest.mark.parametrize("display", [None, ":86"])  # none set / set but nothing listens there
+def test_live_without_a_display_is_one_line(display):
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    if display:
+        env["DISPLAY"] = display
+    p = subprocess.run([sys.executable, "-m", "app.cli", "live", "--sensor",
+                        str(ROOT / "recordings" / "sample")], cwd=ROOT, capture_output=True,
+                       text=True, timeout=120, env=env)
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("probeless live: the live window"), p.stderr
+    assert "probeless play REC --headless" in lines[0] and "xvfb-run" in lines[0]
+    if display:
+        assert f"display '{display}'" in lines[0] and "Failed to open display" in lines[0]
+    else:
+        assert "DISPLAY and WAYLAND_DISPLAY are not set" in lines[0]
