@@ -383,7 +383,9 @@ def main(argv: list[str] | None = None) -> int:
     from core.config import ConfigError
     from core.frames import FrameError
 
-    user_errors: tuple = (UserError, ConfigError, FrameError, FileNotFoundError, FileExistsError)
+    # OSError: a path that cannot be read or written (missing, a file where a folder goes, no
+    # permission, disk full) is the user's to fix, said in one line with the path
+    user_errors: tuple = (UserError, ConfigError, FrameError, OSError)
     try:
         from core.sensors import SensorError
 
@@ -401,8 +403,15 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _with_notes(e: BaseException, text: str | None = None) -> str:
-    """The error's message and its notes (core.frames.keep_partial: what was kept) on one line."""
-    return "; ".join([text if text is not None else str(e), *getattr(e, "__notes__", [])])
+    """The error's message and its notes (core.frames.keep_partial: what was kept) on one line;
+    an OSError as "PATH: reason" (not "[Errno 20] Not a directory: 'PATH'")."""
+    if text is None:
+        text = str(e)
+        if isinstance(e, OSError) and e.filename is not None and e.strerror:
+            text = f"{e.filename}: {e.strerror.lower()}"
+            if e.filename2 is not None:
+                text += f" ({e.filename2})"
+    return "; ".join([text, *getattr(e, "__notes__", [])])
 
 
 if __name__ == "__main__":

@@ -172,3 +172,21 @@ def test_live_without_a_display_is_one_line(display):
         assert f"display '{display}'" in lines[0] and "Failed to open display" in lines[0]
     else:
         assert "DISPLAY and WAYLAND_DISPLAY are not set" in lines[0]
+
+
+def test_an_output_path_that_is_a_file_is_one_line(tmp_path):
+    f = tmp_path / "a_file"
+    f.write_text("x")
+    rc, out, err = _run("play", str(ROOT / "recordings" / "sample"), "--headless", "--frames", "1",
+                        "--out", str(f))
+    assert rc == 2
+    lines = err.strip().splitlines()
+    assert lines[-1] == f"probeless play: {f / 'frames'}: not a directory", err
+    assert "Traceback" not in err
+
+
+def test_os_errors_read_as_path_and_reason():
+    from app.cli import _with_notes
+
+    assert _with_notes(NotADirectoryError(20, "Not a directory", "/x/frames")) == "/x/frames: not a directory"
+    assert _with_notes(FileNotFoundError("recording.json is missing")) == "recording.json is missing"
