@@ -225,3 +225,23 @@ def test_pipeline_gives_the_estimator_the_floor(synth_seq):
                    src.intrinsics, None, poses="recording", render=False)
     r = off.step(src[0])
     assert not off.estimator.has_floor and r.light.diagnostics["floor_albedo"] is None
+
+
+@pytest.mark.timeout(300)
+def test_readme_library_example_runs(shared_data):
+    """The README's "Use it from your own code" block, run as written on two frames of the
+    Redwood sample (640x480, fx 525, depth in millimetres: the intrinsics the block names)."""
+    import re
+
+    text = (ROOT / "README.md").read_text()
+    sec = text.split("## Use it from your own code", 1)[1]
+    code = re.search(r"```python\n(.*?)```", sec, re.S).group(1)
+    assert "my_colour_and_depth_files" in code
+    d = shared_data / "open3d_redwood_sample"
+    files = [(str(d / "color" / f"{i:05d}.jpg"), str(d / "depth" / f"{i:05d}.png")) for i in range(2)]
+    ns = {"my_colour_and_depth_files": files}
+    exec(compile(code, "README.md", "exec"), ns)  # noqa: S102 - the README's own example
+    res = ns["res"]
+    assert res.ar_image.shape == (480, 640, 3) and res.ar_image.dtype == np.uint8
+    assert res.light.sh.shape == (16, 3) and np.isfinite(res.light.sh).all()
+    assert res.state in ("tracking", "initial") and abs(np.linalg.norm(res.light.dominant_direction) - 1) < 1e-6
