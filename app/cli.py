@@ -11,6 +11,8 @@ import os
 import sys
 from pathlib import Path
 
+from app import args as argtypes
+
 EXAMPLES = {
     "demo": "examples:\n  probeless demo\n  probeless demo --out out/demo --frames 40 --headless",
     "live": "examples:\n  probeless live\n  probeless live --sensor depthai --method ART8\n"
@@ -36,57 +38,6 @@ class UserError(Exception):
     """An error in what the user asked for; printed as one line, exit status 2."""
 
 
-# argparse types: a bad value ends in argparse's usage line and one error line naming the option,
-# exit status 2, before anything runs (a count of 0 would otherwise run nothing, or everything).
-def _count(s: str) -> int:
-    """A number of frames: an integer >= 1."""
-    try:
-        v = int(s)
-    except ValueError:
-        v = 0
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {s!r}")
-    return v
-
-
-def _index(s: str) -> int:
-    """A frame index or a seed: an integer >= 0."""
-    try:
-        v = int(s)
-    except ValueError:
-        v = -1
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {s!r}")
-    return v
-
-
-#: smallest image side `probeless synth` renders (core.synth.generate's limit)
-MIN_SIDE = 8
-
-
-def _size(s: str) -> tuple[int, int]:
-    """'WxH' -> (width, height), both integers >= MIN_SIDE."""
-    parts = str(s).lower().split("x")
-    try:
-        w, h = (int(v) for v in parts)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected WxH, e.g. 640x480, got {s!r}") from None
-    if min(w, h) < MIN_SIDE:
-        raise argparse.ArgumentTypeError(f"width and height must be >= {MIN_SIDE} pixels, got {s!r}")
-    return w, h
-
-
-def _positive(s: str) -> float:
-    """A float > 0 (milliseconds, units per metre)."""
-    try:
-        v = float(s)
-    except ValueError:
-        v = float("nan")
-    if not v > 0 or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a number > 0, got {s!r}")
-    return v
-
-
 def _add_common(p: argparse.ArgumentParser, recording: bool = True) -> None:
     p.add_argument("--config", metavar="FILE", help="user config TOML (overrides config/default.toml)")
     p.add_argument(
@@ -98,7 +49,7 @@ def _add_common(p: argparse.ArgumentParser, recording: bool = True) -> None:
     )
     if recording:
         p.add_argument("--intrinsics", metavar="FILE", help="Open3D PinholeCameraIntrinsic JSON")
-        p.add_argument("--depth-scale", type=_positive, metavar="S", help="depth units per metre")
+        p.add_argument("--depth-scale", type=argtypes.positive, metavar="S", help="depth units per metre")
 
 
 def _add_method(p):
@@ -106,8 +57,8 @@ def _add_method(p):
 
 
 def _add_range(p):
-    p.add_argument("--start", type=_index, default=0, metavar="I", help="first frame index")
-    p.add_argument("--frames", type=_count, default=None, metavar="N", help="number of frames")
+    p.add_argument("--start", type=argtypes.index, default=0, metavar="I", help="first frame index")
+    p.add_argument("--frames", type=argtypes.count, default=None, metavar="N", help="number of frames")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -154,7 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=fmt)
     p.add_argument("--sensor", default="auto", metavar="S", help="auto | openni | depthai | realsense")
     p.add_argument("out", metavar="OUT", help="output recording folder")
-    p.add_argument("--frames", type=_count, default=None, metavar="N", help="stop after N frames")
+    p.add_argument("--frames", type=argtypes.count, default=None, metavar="N", help="stop after N frames")
 
     p = sub.add_parser("synth", help="write a synthetic sequence with ground truth",
                        epilog=EXAMPLES["synth"], formatter_class=fmt)
@@ -162,9 +113,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("out", nargs="?", metavar="OUT", help="output recording folder")
     p.add_argument("--list", action="store_true", help="list the sequence names")
     p.add_argument("--albedo", choices=("uniform", "varied"), default="uniform")
-    p.add_argument("--frames", type=_count, default=300, metavar="N")
-    p.add_argument("--size", type=_size, default=(640, 480), metavar="WxH")
-    p.add_argument("--seed", type=_index, default=0, metavar="S")
+    p.add_argument("--frames", type=argtypes.count, default=300, metavar="N")
+    p.add_argument("--size", type=argtypes.size, default=(640, 480), metavar="WxH")
+    p.add_argument("--seed", type=argtypes.index, default=0, metavar="S")
 
     p = sub.add_parser("track", help="tracking + fusion only; TUM trajectory out",
                        epilog=EXAMPLES["track"], formatter_class=fmt)
@@ -190,10 +141,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="out/eval", metavar="DIR")
     p.add_argument("--quick", action="store_true", help="short, small sequences")
     p.add_argument("--json", action="store_true", help="print the numbers as JSON")
-    p.add_argument("--frames", type=_count, default=None, metavar="N")
-    p.add_argument("--budget-ms", type=_positive, default=None, metavar="B",
+    p.add_argument("--frames", type=argtypes.count, default=None, metavar="N")
+    p.add_argument("--budget-ms", type=argtypes.positive, default=None, metavar="B",
                    help="frame-time budget for the auto preset")
-    p.add_argument("--size", type=_size, default=None, metavar="WxH", help="sequence size (default 640x480)")
+    p.add_argument("--size", type=argtypes.size, default=None, metavar="WxH", help="sequence size (default 640x480)")
     p.add_argument("--albedo", choices=("uniform", "varied", "both"), default=None,
                    help="albedo variants (default uniform, the paper's protocol)")
     p.add_argument("--readme", action="store_true", help="write the tables into README.md")

@@ -36,13 +36,20 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from app import args as argtypes  # noqa: E402
 from app.pipeline import Pipeline  # noqa: E402
 from core import determinism, sh  # noqa: E402
 from core import metrics as M  # noqa: E402
-from core.config import METHODS, get_method, load_config, parse_overrides, register_method  # noqa: E402
+from core.config import (  # noqa: E402
+    METHODS,
+    get_method,
+    load_config,
+    parse_overrides,
+    register_method,
+)
 from core.envmap import env_error, equirect  # noqa: E402
 from core.recordings import open_recording  # noqa: E402
-from core.synth import SEQUENCES, ensure_sequence, floor_plane, probe_light_sh  # noqa: E402
+from core.synth import ALBEDOS, SEQUENCES, ensure_sequence, floor_plane, probe_light_sh  # noqa: E402
 
 
 def run_one(seq: str, albedo: str, method: str, frames: int, size, poses: str, skip: int = 5,
@@ -124,36 +131,32 @@ def per_frame_line(r: dict, every: int) -> str:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--frames", type=int, default=60)
-    ap.add_argument("--size", default="320x240")
-    ap.add_argument("--methods", default="RM,ART4")
-    ap.add_argument("--sequences", default=",".join(SEQUENCES))
-    ap.add_argument("--albedo", default="uniform,varied")
+    ap.add_argument("--frames", type=argtypes.count, default=60)
+    ap.add_argument("--size", type=argtypes.size, default="320x240")
+    ap.add_argument("--methods", type=argtypes.names(sorted(METHODS), "preset"), default="RM,ART4")
+    ap.add_argument("--sequences", type=argtypes.names(SEQUENCES, "sequence"), default=",".join(SEQUENCES))
+    ap.add_argument("--albedo", type=argtypes.names(ALBEDOS, "albedo"), default="uniform,varied")
     ap.add_argument("--poses", default="track", choices=("track", "recording"))
     ap.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
                     help="config override, e.g. --set light.use_saturated=false (repeatable)")
-    ap.add_argument("--ray-length", type=float, metavar="L",
+    ap.add_argument("--ray-length", type=argtypes.positive, metavar="L",
                     help="visibility rays of L metres instead of each preset's max_ray_length")
-    ap.add_argument("--per-frame", type=int, metavar="K",
+    ap.add_argument("--per-frame", type=argtypes.count, metavar="K",
                     help="print every K-th frame's dot product under each row")
     ap.add_argument("--flicker", action="store_true",
                     help="print under each row the light's flicker: mean relative SH change per "
                          f"frame, over all frames and from frame {M.FLICKER_SETTLED} on")
     ap.add_argument("--json", metavar="FILE")
     a = ap.parse_args(argv)
-    if a.ray_length is not None and not a.ray_length > 0:
-        ap.error(f"--ray-length must be > 0 metres, got {a.ray_length}")
-    if a.per_frame is not None and a.per_frame < 1:
-        ap.error(f"--per-frame must be >= 1, got {a.per_frame}")
-    methods = [with_ray_length(m, a.ray_length) for m in a.methods.split(",")]
+    methods = [with_ray_length(m, a.ray_length) for m in a.methods]
     overrides = parse_overrides(a.set)
-    size = tuple(int(v) for v in a.size.split("x"))
+    size = a.size
     rows = []
     t0 = time.time()
     print(f"{'sequence':<13}{'albedo':<9}{'method':<10}{'dot mean':>9}{'std':>7}{'env err':>9}"
           f"{'lost':>6}{'bands':>6}{'rt+light ms':>12}{'probe dot':>10}  follow (distant; probe)")
-    for seq in a.sequences.split(","):
-        for alb in a.albedo.split(","):
+    for seq in a.sequences:
+        for alb in a.albedo:
             for m in methods:
                 r = run_one(seq, alb, m, a.frames, size, a.poses, overrides=overrides)
                 rows.append(r)

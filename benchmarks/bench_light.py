@@ -26,11 +26,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from app import args as argtypes  # noqa: E402
 from core import envmap as em  # noqa: E402
 from core import sh as shm  # noqa: E402
 from core.config import LightConfig, load_config  # noqa: E402
 from core.frames import backproject, srgb_to_linear  # noqa: E402
 from core.light import LightEstimator  # noqa: E402
+from core.synth import ALBEDOS, SEQUENCES  # noqa: E402
 
 
 def depth_normals(points: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -117,11 +119,12 @@ def summarise(rows) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=30)
-    ap.add_argument("--size", default="160x120")
-    ap.add_argument("--sequences", default=None, help="comma list (default: all)")
-    ap.add_argument("--albedo", default="uniform,varied")
-    ap.add_argument("--spacing", type=int, default=2)
+    ap.add_argument("--frames", type=argtypes.count, default=30)
+    ap.add_argument("--size", type=argtypes.size, default="160x120")
+    ap.add_argument("--sequences", type=argtypes.names(SEQUENCES, "sequence"), default=None,
+                    help="comma list (default: all)")
+    ap.add_argument("--albedo", type=argtypes.names(ALBEDOS, "albedo"), default="uniform,varied")
+    ap.add_argument("--spacing", type=argtypes.count, default=2)
     ap.add_argument("--recording", default=None)
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
@@ -134,12 +137,12 @@ def main(argv=None) -> int:
         rows = run_source(src, cfg, max(a.spacing, 4), a.frames)
         results[Path(a.recording).name] = summarise(rows)
     else:
-        from core.synth import SEQUENCES, ensure_sequence
+        from core.synth import ensure_sequence
 
-        w, h = (int(x) for x in a.size.lower().split("x"))
-        names = a.sequences.split(",") if a.sequences else list(SEQUENCES)
+        w, h = a.size
+        names = a.sequences or list(SEQUENCES)
         for name in names:
-            for alb in a.albedo.split(","):
+            for alb in a.albedo:
                 path = ensure_sequence(name, alb, a.frames, (w, h), 0, progress=False)
                 rows = run_source(open_recording(path), cfg, a.spacing, a.frames)
                 s = summarise(rows)

@@ -25,11 +25,15 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from app import args as argtypes  # noqa: E402
 from app.capture import ClockedFrames, ProcessGrabber, ThreadGrabber  # noqa: E402
 from app.pipeline import Pipeline  # noqa: E402
-from core.config import load_config  # noqa: E402
+from core.config import METHODS, load_config  # noqa: E402
 from core.recordings import open_recording  # noqa: E402
 from core.scene_config import load_scene_spec  # noqa: E402
+
+#: how frames reach the pipeline: read in the loop, at the recorded pace, from a thread, from a process
+MODES = ("serial", "clocked", "thread", "process")
 
 
 def run(mode: str, path: str, frames: int, method: str) -> dict:
@@ -69,19 +73,18 @@ def run(mode: str, path: str, frames: int, method: str) -> dict:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rec")
-    ap.add_argument("--frames", type=int, default=40)
-    ap.add_argument("--method", default="ART4")
-    ap.add_argument("--size", default="640x480")
-    ap.add_argument("--modes", default="serial,clocked,thread,process")
+    ap.add_argument("--frames", type=argtypes.count, default=40)
+    ap.add_argument("--method", default="ART4", choices=sorted(METHODS))
+    ap.add_argument("--size", type=argtypes.size, default="640x480")
+    ap.add_argument("--modes", type=argtypes.names(MODES, "mode"), default=",".join(MODES))
     ap.add_argument("--json")
     a = ap.parse_args(argv)
     path = a.rec
     if path is None:
         from core.synth import ensure_sequence
 
-        size = tuple(int(v) for v in a.size.split("x"))
-        path = str(ensure_sequence("cam-move", "varied", max(a.frames, 40), size, 0))
-    rows = [run(m, path, a.frames, a.method) for m in a.modes.split(",")]
+        path = str(ensure_sequence("cam-move", "varied", max(a.frames, 40), a.size, 0))
+    rows = [run(m, path, a.frames, a.method) for m in a.modes]
     stages = ("track", "integrate", "raycast", "gbuffer", "rt", "light", "render", "total")
     print(f"recording {path}, {a.method}")
     print(f"{'mode':<9}{'FPS':>6}{'proc':>6}{'drop':>6} " + " ".join(f"{s:>9}" for s in stages))

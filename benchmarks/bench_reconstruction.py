@@ -29,10 +29,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from app import args as argtypes  # noqa: E402
 from core.config import ReconstructionConfig, load_config  # noqa: E402
 from core.reconstruction import track_recording  # noqa: E402
 from core.reconstruction_traj import ate, rpe  # noqa: E402
 from core.recordings import open_recording  # noqa: E402
+from core.synth import SEQUENCES, ensure_sequence  # noqa: E402
 
 SHARED = ROOT.parent / "shared" / "data"
 
@@ -85,24 +87,21 @@ def run_one(name: str, src, cfg: ReconstructionConfig, frames: int | None) -> di
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=None, help="frames per synthetic sequence (default 300, quick 30)")
+    ap.add_argument("--frames", type=argtypes.count, default=None, help="frames per synthetic sequence (default 300, quick 30)")
     ap.add_argument("--quick", action="store_true", help="two synthetic sequences, few frames")
-    ap.add_argument("--size", default="640x480")
+    ap.add_argument("--size", type=argtypes.size, default="640x480")
     ap.add_argument("--json", default=None)
     ap.add_argument("--compare-odometry", action="store_true", help="also run cam-move with each odometry method")
-    ap.add_argument("--sequences", default=None, help="comma-separated synthetic sequence names")
+    ap.add_argument("--sequences", type=argtypes.names(SEQUENCES, "sequence"), default=None,
+                    help="comma-separated synthetic sequence names")
     args = ap.parse_args(argv)
-    w, h = (int(v) for v in args.size.lower().split("x"))
+    w, h = args.size
     frames = args.frames or (30 if args.quick else 300)
     cfg = load_config().reconstruction
     rows = []
-    try:
-        from core.synth import SEQUENCES, ensure_sequence
-    except ImportError:
-        SEQUENCES, ensure_sequence = {}, None
     names = list(SEQUENCES)
     if args.sequences:
-        names = args.sequences.split(",")
+        names = args.sequences
     elif args.quick:
         names = ["cam-move", "handheld"]
     for n in names:

@@ -25,6 +25,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from app import args as argtypes  # noqa: E402
 from app.render import Renderer, create_context  # noqa: E402
 from app.render.context import context_info  # noqa: E402
 from core import sh  # noqa: E402
@@ -76,13 +77,13 @@ def dense_from_mask(mask: np.ndarray, T: np.ndarray, band: int = 6):
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--size", default="640x480")
-    ap.add_argument("--frames", type=int, default=10)
-    ap.add_argument("--spacing", type=int, default=4)
+    ap.add_argument("--size", type=argtypes.size, default="640x480")
+    ap.add_argument("--frames", type=argtypes.count, default=10)
+    ap.add_argument("--spacing", type=argtypes.count, default=4)
     ap.add_argument("--msaa", type=int, default=4)
     ap.add_argument("--json", default=None, help="also write the JSON here")
     a = ap.parse_args(argv)
-    w, h = (int(x) for x in a.size.lower().split("x"))
+    w, h = a.size
     ctx = create_context()
     info = context_info(ctx)
     intr, wfc, scene, real, cam, T, light = make_inputs(w, h, a.spacing)

@@ -27,9 +27,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from app import args as argtypes  # noqa: E402
 from app.auto_preset import AutoPreset, FrontPoint, front_from_points, save_front  # noqa: E402
 from app.evaluation import EvalSpec, Runner, run_summary  # noqa: E402
 from core.config import get_method  # noqa: E402
+from core.synth import ALBEDOS, SEQUENCES  # noqa: E402
 
 FULL = {
     "spacing": (1, 2, 4, 8, 16),
@@ -224,11 +226,11 @@ def main(argv=None) -> int:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("--out", default="out/sweep")
-    ap.add_argument("--sequence", default="cam-move")
-    ap.add_argument("--albedo", default="uniform")
-    ap.add_argument("--frames", type=int, default=20)
-    ap.add_argument("--size", default="320x240")
-    ap.add_argument("--budget-ms", type=float, default=None)
+    ap.add_argument("--sequence", default="cam-move", choices=SEQUENCES)
+    ap.add_argument("--albedo", default="uniform", choices=ALBEDOS)
+    ap.add_argument("--frames", type=argtypes.count, default=20)
+    ap.add_argument("--size", type=argtypes.size, default="320x240")
+    ap.add_argument("--budget-ms", type=argtypes.positive, default=None)
     ap.add_argument(
         "--quick",
         action="store_true",
@@ -236,7 +238,7 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
-    w, h = (int(v) for v in a.size.lower().split("x"))
+    w, h = a.size
     grid, frames = (QUICK, 6) if a.quick else (FULL, a.frames)
     if a.quick:
         w, h = 192, 144

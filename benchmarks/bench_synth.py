@@ -17,20 +17,21 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from app import args as argtypes  # noqa: E402
 from core import synth  # noqa: E402
 
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=300)
-    ap.add_argument("--size", default="640x480")
-    ap.add_argument("--names", default=",".join(synth.SEQUENCES))
-    ap.add_argument("--albedos", default=",".join(synth.ALBEDOS))
+    ap.add_argument("--frames", type=argtypes.count, default=300)
+    ap.add_argument("--size", type=argtypes.size, default="640x480")
+    ap.add_argument("--names", type=argtypes.names(synth.SEQUENCES, "sequence"), default=",".join(synth.SEQUENCES))
+    ap.add_argument("--albedos", type=argtypes.names(synth.ALBEDOS, "albedo"), default=",".join(synth.ALBEDOS))
     ap.add_argument("--json", default=None, help="also write the JSON here")
     a = ap.parse_args(argv)
-    size = tuple(int(v) for v in a.size.split("x"))
-    names = [n for n in a.names.split(",") if n]
-    albedos = [x for x in a.albedos.split(",") if x]
+    size = a.size
+    names = a.names
+    albedos = a.albedos
 
     t0 = time.perf_counter()
     st = synth._static_state()

@@ -23,6 +23,7 @@ import open3d as o3d
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from app import args as argtypes  # noqa: E402
 from app.pipeline import light_sample_indices  # noqa: E402
 from core import sh  # noqa: E402
 from core.caches import _look_at  # noqa: E402
@@ -104,11 +105,11 @@ def run_preset(method, vis, intr, mesh, vms, seq, warm):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--frames", type=int, default=10, help="frames per preset (RM: 2)")
-    ap.add_argument("--size", default="640x480")
+    ap.add_argument("--frames", type=argtypes.count, default=10, help="frames per preset (RM: 2)")
+    ap.add_argument("--size", type=argtypes.size, default="640x480")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
-    w, h = (int(x) for x in a.size.split("x"))
+    w, h = a.size
     f = w * 525.0 / 640.0
     intr = Intrinsics(f, f, (w - 1) / 2, (h - 1) / 2, w, h)
     mesh, vms = scene()

@@ -49,13 +49,14 @@ import open3d as o3d
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from app import args as argtypes  # noqa: E402
 from app.pipeline import Pipeline  # noqa: E402
 from core import metrics as M  # noqa: E402
 from core import sh  # noqa: E402
 from core import synth as S  # noqa: E402
 from core import synth_render as SR  # noqa: E402
 from core import synth_scene as SS  # noqa: E402
-from core.config import get_method, load_config, parse_overrides, register_method  # noqa: E402
+from core.config import METHODS, get_method, load_config, parse_overrides, register_method  # noqa: E402
 from core.light import LightEstimator  # noqa: E402
 from core.recordings import open_recording  # noqa: E402
 from core.synth_scene import Mesh  # noqa: E402
@@ -277,10 +278,10 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sequence", default="light-switch", choices=STATIC_ROOM)
     ap.add_argument("--albedo", default="uniform", choices=S.ALBEDOS)
-    ap.add_argument("--frames", type=int, default=100)
-    ap.add_argument("--size", default="320x240")
-    ap.add_argument("--method", default="RM")
-    ap.add_argument("--long", type=float, default=5.0, help="ray length of the 'in view' transfer, m")
+    ap.add_argument("--frames", type=argtypes.count, default=100)
+    ap.add_argument("--size", type=argtypes.size, default="320x240")
+    ap.add_argument("--method", default="RM", choices=sorted(METHODS))
+    ap.add_argument("--long", type=argtypes.positive, default=5.0, help="ray length of the 'in view' transfer, m")
     ap.add_argument("--probe", default="0,0.4,0.85", help="probe position, room frame x,y,z m")
     ap.add_argument("--segmentation", default="auto", choices=("auto", "parts", "colour"),
                     help="albedo clusters of the estimator-alone rows: one per part (perfect "
@@ -289,12 +290,12 @@ def main(argv=None):
                     help="config override for every row, repeatable")
     ap.add_argument("--json", metavar="FILE")
     a = ap.parse_args(argv)
-    size = tuple(int(v) for v in a.size.split("x"))
+    size = a.size
     probe = tuple(float(v) for v in a.probe.split(","))
     if a.sequence not in STILL:
         res = run_moving(a.sequence, a.albedo, a.frames, size, a.method, a.long, a.segmentation,
                          overrides=parse_overrides(a.set))
-        print(f"{a.sequence} / {a.albedo}, {a.frames} frames {a.size}, ~{res['samples']} samples a "
+        print(f"{a.sequence} / {a.albedo}, {a.frames} frames {size[0]}x{size[1]}, ~{res['samples']} samples a "
               f"frame, segmentation {res['segmentation_used']} (estimator-alone rows), dot against "
               "the distant truth")
         at = list(res["rows"][0]["dot_at"])
@@ -307,7 +308,7 @@ def main(argv=None):
         return
     res = run(a.sequence, a.albedo, a.frames, size, a.method, a.long, probe, a.segmentation,
               overrides=parse_overrides(a.set))
-    print(f"{a.sequence} / {a.albedo}, {a.frames} frames {a.size}, {res['samples']} samples, "
+    print(f"{a.sequence} / {a.albedo}, {a.frames} frames {size[0]}x{size[1]}, {res['samples']} samples, "
           f"segmentation {res['segmentation_used']} (estimator-alone rows; the pipeline clusters "
           "by itself)")
     ph = res["rows"][0]["phases"]

@@ -24,6 +24,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from app import args as argtypes  # noqa: E402
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_transfer_model import STATIC_ROOM, _limited_transfer, at_samples  # noqa: E402
@@ -33,7 +35,7 @@ from core import sh  # noqa: E402
 from core import synth as S  # noqa: E402
 from core import synth_render as SR  # noqa: E402
 from core import synth_scene as SS  # noqa: E402
-from core.config import load_config  # noqa: E402
+from core.config import METHODS, load_config  # noqa: E402
 from core.recordings import open_recording  # noqa: E402
 
 
@@ -98,11 +100,11 @@ def run(sequence="static", frames=12, size=(320, 240), method="ART4"):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sequence", default="static", choices=STATIC_ROOM)
-    ap.add_argument("--frames", type=int, default=12)
-    ap.add_argument("--size", default="320x240")
-    ap.add_argument("--method", default="ART4")
+    ap.add_argument("--frames", type=argtypes.count, default=12)
+    ap.add_argument("--size", type=argtypes.size, default="320x240")
+    ap.add_argument("--method", default="ART4", choices=sorted(METHODS))
     a = ap.parse_args(argv)
-    rows = run(a.sequence, a.frames, tuple(int(v) for v in a.size.split("x")), a.method)
+    rows = run(a.sequence, a.frames, a.size, a.method)
     print(f"{'part':<12}{'samples':>8}{'n err med':>10}{'p90':>7}{'tilt up':>8}"
           f"{'unocc p/t':>10}{'pipe/0.1m':>10}{'exact/0.1m':>11}")
     for r in rows:

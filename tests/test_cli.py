@@ -190,3 +190,35 @@ def test_os_errors_read_as_path_and_reason():
 
     assert _with_notes(NotADirectoryError(20, "Not a directory", "/x/frames")) == "/x/frames: not a directory"
     assert _with_notes(FileNotFoundError("recording.json is missing")) == "recording.json is missing"
+
+
+def test_name_lists_check_every_name():
+    import argparse
+
+    from app import args as argtypes
+
+    parse = argtypes.names(("static", "cam-move"), "sequence")
+    assert parse("static, cam-move") == ["static", "cam-move"]
+    for bad in ("static,foo", "", ","):
+        with pytest.raises(argparse.ArgumentTypeError, match="known: static, cam-move"):
+            parse(bad)
+    with pytest.raises(argparse.ArgumentTypeError, match="'foo'"):
+        parse("static,foo")
+
+
+@pytest.mark.parametrize("script,argv,option", [
+    ("bench_accuracy.py", ["--frames", "0"], "--frames"),
+    ("bench_accuracy.py", ["--methods", "RM,FAST"], "--methods"),
+    ("bench_accuracy.py", ["--sequences", "static,kitchen"], "--sequences"),
+    ("bench_accuracy.py", ["--ray-length", "-1"], "--ray-length"),
+    ("bench_light.py", ["--size", "160"], "--size"),
+    ("bench_sweep.py", ["--albedo", "blue"], "--albedo"),
+    ("bench_live.py", ["--modes", "serial,fast"], "--modes"),
+    ("bench_synth.py", ["--names", "nope"], "--names"),
+])
+def test_benchmarks_check_their_arguments(script, argv, option):
+    p = subprocess.run([sys.executable, str(ROOT / "benchmarks" / script), *argv], cwd=ROOT,
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2, p.stderr
+    last = p.stderr.strip().splitlines()[-1]
+    assert f"argument {option}" in last and "Traceback" not in p.stderr, p.stderr
