@@ -132,7 +132,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--poses", choices=("track", "recording"), default="track")
     p.add_argument("--scene", metavar="S", help="scene TOML (default: no virtual objects)")
     p.add_argument("--out", default="light.json", metavar="FILE", help="light JSON")
-    p.add_argument("--envmap", metavar="DIR", help="also write the final environment map here")
+    p.add_argument("--envmap", metavar="DIR",
+                   help="also write the final light here: environment map (equirect + cube, EXR + PNG) "
+                        "and the Unity / three.js SH exports")
     _add_range(p)
     _add_common(p)
 

@@ -154,15 +154,44 @@ class LightRecords:
 
 
 def write_envmap(sh_coeffs, out_dir, floor_normal=None, stem="envmap") -> list[str]:
-    from core import envmap
+    """The final light for other tools, into out_dir (returns the paths):
+    - `{stem}.exr` / `.png`: the environment map, equirectangular 256 x 128;
+    - `{stem}_cube.exr` / `.png`: the cube map, 64 x 64 faces side by side in core.envmap.CUBE_FACES
+      order (+X, -X, +Y, -Y, +Z, -Z, OpenGL orientation);
+    - `{stem}_engines.json`: the first three bands for game engines (core.sh_export: Unity's
+      SphericalHarmonicsL2 and its shader constants, three.js's SphericalHarmonics3).
+    EXR float32 linear radiance, PNG an sRGB preview. Up = floor_normal (world) when known, else
+    -y of the world (DESIGN.md section 2), for the maps and the engines' +y alike."""
+    from core import envmap, sh_export
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    img = envmap.equirect(np.asarray(sh_coeffs), 256, 128, up=floor_normal)
-    files = [str(out_dir / f"{stem}.exr"), str(out_dir / f"{stem}.png")]
+    l = np.asarray(sh_coeffs, dtype=np.float64)
+    up = None if floor_normal is None else np.asarray(floor_normal, dtype=np.float64)
+    img = envmap.equirect(l, 256, 128, up=up)
+    cube = envmap.cube_strip(envmap.cube_map(l, 64, up=up))
+    files = [out_dir / f"{stem}.exr", out_dir / f"{stem}.png", out_dir / f"{stem}_cube.exr",
+             out_dir / f"{stem}_cube.png", out_dir / f"{stem}_engines.json"]
     envmap.write_exr(files[0], img)
     envmap.write_png(files[1], img)
-    return files
+    envmap.write_exr(files[2], cube)
+    envmap.write_png(files[3], cube)
+    doc = {"world": "first camera frame",
+           "up": (up if up is not None else np.array([0.0, -1.0, 0.0])).tolist(),
+           **sh_export.export_json(l, up)}
+    files[4].write_text(json.dumps(_rounded(doc, 7)))
+    return [str(f) for f in files]
+
+
+def _rounded(obj, digits: int):
+    """Floats of nested dicts / lists rounded (a JSON without 1.2032759999999998)."""
+    if isinstance(obj, float):
+        return round(obj, digits)
+    if isinstance(obj, dict):
+        return {k: _rounded(v, digits) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_rounded(v, digits) for v in obj]
+    return obj
 
 
 def estimate_recording(source, cfg: Config, out_json="light.json", poses="track", scene=None,

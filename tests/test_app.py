@@ -32,7 +32,8 @@ def test_demo_writes_every_output(demo_out):
     assert (out / "ar.mp4").stat().st_size > 1000
     pngs = sorted((out / "frames").glob("*.png"))
     assert len(pngs) >= 2
-    assert (out / "envmap.exr").stat().st_size > 0 and (out / "envmap.png").stat().st_size > 0
+    for name in ("envmap.exr", "envmap.png", "envmap_cube.exr", "envmap_cube.png", "envmap_engines.json"):
+        assert (out / name).stat().st_size > 0, name
     light = json.loads((out / "light.json").read_text())
     assert light["method"] == "ART4" and len(light["frames"]) == 6
     f0 = light["frames"][-1]

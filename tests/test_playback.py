@@ -162,3 +162,34 @@ def test_a_whole_run_is_marked_complete(synth_seq, tmp_path):
                        load_config(overrides={"method": "ART4"}), out_json=js, progress=False)
     doc = json.loads(js.read_text())
     assert doc["complete"] is True and "stopped" not in doc and len(doc["frames"]) == 6
+
+
+def test_write_envmap_writes_maps_and_engine_exports(tmp_path):
+    """`--envmap DIR` (and the demo): equirect and cube map as EXR (linear, read back exactly)
+    and PNG, and the game-engine SH exports, all with the same up."""
+    from app.playback import write_envmap
+    from core import envmap, sh_export
+
+    d = np.array([0.3, -0.8, 0.52])
+    d /= np.linalg.norm(d)
+    l = sh.directional_light(d, np.array([1.0, 0.9, 0.8])) + 0.3 * sh.directional_light(-d)
+    up = np.array([0.0, -0.96, -0.28])
+    up /= np.linalg.norm(up)
+    files = write_envmap(l, tmp_path, floor_normal=up)
+    names = [f.rsplit("/", 1)[1] for f in files]
+    assert names == ["envmap.exr", "envmap.png", "envmap_cube.exr", "envmap_cube.png",
+                     "envmap_engines.json"]
+    eq = envmap.read_exr(tmp_path / "envmap.exr")
+    assert eq.shape == (128, 256, 3) and np.allclose(eq, envmap.equirect(l, 256, 128, up=up), atol=1e-6)
+    cube = envmap.read_exr(tmp_path / "envmap_cube.exr")
+    assert cube.shape == (64, 6 * 64, 3)
+    assert np.allclose(cube, envmap.cube_strip(envmap.cube_map(l, 64, up=up)), atol=1e-6)
+    doc = json.loads((tmp_path / "envmap_engines.json").read_text())
+    assert doc["world"] == "first camera frame" and np.allclose(doc["up"], up, atol=1e-6)
+    assert np.allclose(doc["threejs_SphericalHarmonics3"], sh_export.to_threejs(l, up), atol=1e-6)
+    assert np.allclose(doc["unity_SphericalHarmonicsL2"], sh_export.to_unity(l, up), atol=1e-6)
+    # without a floor: up = -y of the world
+    write_envmap(l, tmp_path / "nofloor")
+    doc = json.loads((tmp_path / "nofloor" / "envmap_engines.json").read_text())
+    assert doc["up"] == [0.0, -1.0, 0.0]
+    assert np.allclose(doc["threejs_SphericalHarmonics3"], sh_export.to_threejs(l), atol=1e-6)
