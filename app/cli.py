@@ -94,6 +94,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_method(p)
     p.add_argument("--headless", action="store_true", help="no window; write frames to --out")
     p.add_argument("--out", metavar="DIR", help="output folder for PNG/MP4 (headless)")
+    p.add_argument("--envmap", metavar="DIR",
+                   help="also write the final light here (headless; as estimate --envmap)")
     p.add_argument("--realtime", action="store_true", help="pace at the recorded timestamps")
     p.add_argument("--loop", action="store_true", help="loop the recording (windowed)")
     p.add_argument("--poses", choices=("track", "recording"), default="track",
@@ -269,7 +271,8 @@ def cmd_play(args) -> int:
     headless = args.headless or not has_display()
     out = args.out or (f"out/play/{Path(args.recording).name}" if headless else None)
     summary = play(src, cfg, scene=args.scene, headless=headless, out_dir=out, start=args.start,
-                   count=args.frames, realtime=args.realtime, poses=args.poses, loop=args.loop)
+                   count=args.frames, realtime=args.realtime, poses=args.poses, loop=args.loop,
+                   envmap_dir=args.envmap)
     _print_summary(summary)
     return 0
 

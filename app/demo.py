@@ -28,20 +28,14 @@ def run_demo(cfg: Config, out_dir="out/demo", headless=True, start=0, count=None
 
         return run_window(cfg, source, scene=SCENE, start=start, count=count, realtime=True,
                           poses="track", loop=True)
-    from app.playback import play, write_envmap
+    from app.playback import play
 
     out = Path(out_dir)
     print(f"demo: playing the bundled recording {SAMPLE.relative_to(ROOT)} ({len(source)} frames, "
           f"{source.intrinsics.width}x{source.intrinsics.height}) headless with {cfg.method}; "
           f"scene '{SCENE}' on the detected floor")
     summary = play(source, cfg, scene=SCENE, headless=True, out_dir=out, start=start, count=count,
-                   poses="track")
-    light = json.loads((out / "light.json").read_text())["frames"]
-    if light:
-        import numpy as np
-
-        files = write_envmap(np.asarray(light[-1]["sh"]), out)
-        summary["envmap"] = ", ".join(files)
+                   poses="track", envmap_dir=out)
     summary["video"] = str(out / "ar.mp4")
     summary["light_json"] = str(out / "light.json")
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))

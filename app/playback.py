@@ -311,8 +311,9 @@ class FrameSink:
 
 
 def play(source, cfg: Config, scene=None, headless=True, out_dir=None, start=0, count=None,
-         realtime=False, poses="track", loop=False, progress=True) -> dict:
-    """Play a recording through the whole pipeline; headless: PNG + MP4 into out_dir."""
+         realtime=False, poses="track", loop=False, progress=True, envmap_dir=None) -> dict:
+    """Play a recording through the whole pipeline; headless: PNG + MP4 into out_dir, and with
+    envmap_dir the final light as `write_envmap` writes it (up = the detected floor's normal)."""
     if not headless:
         from app.live import run_window
 
@@ -356,8 +357,12 @@ def play(source, cfg: Config, scene=None, headless=True, out_dir=None, start=0, 
     wall = time.perf_counter() - t_start
     extra = {"out": str(out_dir), "wall_s": wall,
              "objects": ", ".join(o.name for o in pipe._visible_objects()) or "none (no floor found)"}
+    last = records.last(res.light.bands) if res is not None else None
+    if envmap_dir and last is not None:
+        fl = records.to_first_camera(pipe.floor.normal if pipe.floor is not None else None)
+        extra["envmap"] = ", ".join(write_envmap(last.sh, envmap_dir, fl))
     pipe.close()
-    return summarise(mss, states, records.last(res.light.bands) if res else None, extra)
+    return summarise(mss, states, last, extra)
 
 
 def _recorded_fps(source) -> float:

@@ -34,6 +34,9 @@ def test_demo_writes_every_output(demo_out):
     assert len(pngs) >= 2
     for name in ("envmap.exr", "envmap.png", "envmap_cube.exr", "envmap_cube.png", "envmap_engines.json"):
         assert (out / name).stat().st_size > 0, name
+    # the demo finds the floor (its pieces stand on it): the maps' and the engines' up is its normal
+    up = np.array(json.loads((out / "envmap_engines.json").read_text())["up"])
+    assert abs(np.linalg.norm(up) - 1) < 1e-6 and up @ [0, -1, 0] > 0.5 and not np.allclose(up, [0, -1, 0])
     light = json.loads((out / "light.json").read_text())
     assert light["method"] == "ART4" and len(light["frames"]) == 6
     f0 = light["frames"][-1]
