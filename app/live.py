@@ -6,7 +6,8 @@ callbacks; moderngl-window would add a resource system we do not need, pyglet it
 
 Keys: 1-6 method presets (RM REG4 REG8 ART1 ART4 ART8), D cycle debug views (AR / side by side /
 sample pattern / shading maps / virtual mask), R reset the reconstruction, SPACE start/stop
-recording, S screenshot, TAB select the next piece, H hide/show the selected piece, arrows move it
+recording, S screenshot, L export the current light (environment maps, game-engine SH, JSON),
+TAB select the next piece, H hide/show the selected piece, arrows move it
 on the floor, Q/E rotate it, ESC quit. Mouse: left click puts the selected piece on the floor
 under the cursor, left drag moves it, right drag rotates it.
 """
@@ -140,6 +141,9 @@ class LiveApp:
         self.last_display = None
         self.fps = None
         self.screenshots: list[str] = []
+        self.exports: list[str] = []
+        #: screenshots go to out_root/screenshots, light exports to out_root/light
+        self.out_root = Path("out")
         self._drag = None
         glfw.set_key_callback(self.window, self._on_key_cb)
         glfw.set_mouse_button_callback(self.window, self._on_mouse_cb)
@@ -160,6 +164,8 @@ class LiveApp:
             self.pipe.reset()
         elif key == g.KEY_S:
             self.screenshot()
+        elif key == g.KEY_L:
+            self.export_light()
         elif key == g.KEY_SPACE:
             self.toggle_recording()
         elif key == g.KEY_TAB and self.pipe.scene is not None:
@@ -249,7 +255,8 @@ class LiveApp:
     def screenshot(self, path=None) -> str:
         import cv2
 
-        path = Path(path or f"out/screenshots/probeless-{time.strftime('%Y%m%d-%H%M%S')}-{len(self.screenshots)}.png")
+        stamp = f"probeless-{time.strftime('%Y%m%d-%H%M%S')}-{len(self.screenshots)}.png"
+        path = Path(path or self.out_root / "screenshots" / stamp)
         path.parent.mkdir(parents=True, exist_ok=True)
         w, h = self.fbo.size  # the frame shown in the window (moderngl cannot read ctx.screen)
         raw = self.fbo.read(components=3)
@@ -257,6 +264,24 @@ class LiveApp:
         cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
         self.screenshots.append(str(path))
         return str(path)
+
+    def export_light(self, out_dir=None) -> str | None:
+        """The light of the last frame for other tools (key L): app.playback.write_envmap's files
+        (equirect and cube maps, EXR + PNG; envmap_engines.json for Unity and three.js; up = the
+        floor's normal once found) and light.json (that frame, DESIGN.md section 5), into out_dir
+        (default out_root/light/<time>). Returns the folder, None before the first frame."""
+        from app.playback import light_record, write_envmap, write_light_json
+
+        if self.last is None:
+            return None
+        stamp = f"probeless-{time.strftime('%Y%m%d-%H%M%S')}-{len(self.exports)}"
+        out = Path(out_dir or self.out_root / "light" / stamp)
+        floor = self.pipe.floor.normal if self.pipe.floor is not None else None
+        write_envmap(self.last.light.sh, out, floor)
+        write_light_json(out / "light.json", self.pipe.method.name, [light_record(self.last)],
+                         {"poses": self.pipe.poses, "complete": True})
+        self.exports.append(str(out))
+        return str(out)
 
     def toggle_recording(self) -> None:
         from core.recordings import RecordingWriter
@@ -357,7 +382,8 @@ def run_window(cfg: Config, source, scene="shop", start=0, count=None, realtime=
     finally:
         app.close()
     return summarise(mss, states, app.last.light if app.last else None,
-                     {"screenshots": ", ".join(app.screenshots) or "none"})
+                     {"screenshots": ", ".join(app.screenshots) or "none",
+                      "light_exports": ", ".join(app.exports) or "none"})
 
 
 def _has_len(source) -> bool:

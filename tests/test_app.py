@@ -8,6 +8,7 @@ import shutil
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -96,6 +97,7 @@ def xvfb():
 
 LIVE_SCRIPT = r"""
 import json, sys
+from pathlib import Path
 import numpy as np
 import glfw
 from app.live import LiveApp
@@ -113,6 +115,9 @@ try:
     app.frame(src[4])
     out["method_after"] = app.pipe.method.name
     out["shot"] = app.screenshot(sys.argv[2])
+    app.out_root = Path(sys.argv[4])
+    app.on_key(glfw.KEY_L)  # the light of the last frame, into out_root/light/<time>
+    out["light"] = app.exports[-1]
     np.save(sys.argv[3], app.last.virtual_mask)
 finally:
     app.close()
@@ -129,7 +134,8 @@ def test_live_window_keys_and_screenshot(xvfb, tmp_path):
     from core.recordings import open_recording
 
     shot, mask = tmp_path / "shot.png", tmp_path / "mask.npy"
-    p = subprocess.run([sys.executable, "-c", LIVE_SCRIPT, str(SAMPLE), str(shot), str(mask)],
+    p = subprocess.run([sys.executable, "-c", LIVE_SCRIPT, str(SAMPLE), str(shot), str(mask),
+                        str(tmp_path / "out")],
                        cwd=ROOT, capture_output=True, text=True, timeout=300,
                        env={**os.environ, "DISPLAY": xvfb})
     assert p.returncode == 0, p.stderr[-2000:]
@@ -143,6 +149,12 @@ def test_live_window_keys_and_screenshot(xvfb, tmp_path):
     assert vm.sum() > 50, "the furniture should be in view"
     diff = np.abs(img.astype(int) - src[4].color.astype(int)).max(-1)
     assert np.median(diff[vm]) > 10  # differs from the camera image where the furniture is
+    light = Path(out["light"])
+    assert light.parent == tmp_path / "out" / "light"
+    for name in ("envmap.exr", "envmap_cube.png", "envmap_engines.json", "light.json"):
+        assert (light / name).stat().st_size > 0, name
+    doc = json.loads((light / "light.json").read_text())
+    assert doc["method"] == "RM" and [f["index"] for f in doc["frames"]] == [4]
 
 
 def test_floor_detection_on_synthetic(synth_seq):
