@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_long.py [--frames 3000] [--sequence cam-move]
         [--albedo varied] [--size 320x240] [--method ART4] [--no-render] [--every 100]
-        [--json out.json] [--plot out.png]
+        [--set key=value ...] [--json out.json] [--plot out.png]
 
 A short synthetic sequence (60 frames) is played forwards and backwards again and again (a
 ping-pong, so the camera never jumps) through tracking, fusion, the RT sampler, the estimator and
@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from app import args as argtypes  # noqa: E402
 from app.pipeline import Pipeline  # noqa: E402
 from core import sh  # noqa: E402
-from core.config import METHODS, load_config  # noqa: E402
+from core.config import METHODS, load_config, parse_overrides  # noqa: E402
 from core.recordings import open_recording  # noqa: E402
 from core.scene_config import load_scene_spec  # noqa: E402
 from core.synth import ALBEDOS, SEQUENCES, ensure_sequence  # noqa: E402
@@ -79,9 +79,9 @@ def held(pipe: Pipeline) -> dict:
 
 
 def run(sequence: str, albedo: str, size, frames: int, method: str, render: bool, every: int,
-        src_frames: int = 60, progress: bool = True) -> dict:
+        src_frames: int = 60, progress: bool = True, overrides: dict | None = None) -> dict:
     src = open_recording(ensure_sequence(sequence, albedo, src_frames, size, 0, progress=False))
-    cfg = load_config(overrides={"method": method})
+    cfg = load_config(overrides={**(overrides or {}), "method": method})
     pipe = Pipeline(cfg, src.intrinsics, load_scene_spec("single") if render else None,
                     poses="track", render=render)
     windows, ms, dots, states = [], [], [], []
@@ -180,6 +180,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--every", type=argtypes.count, default=100, help="frames per reported window")
     ap.add_argument("--source-frames", type=argtypes.count, default=60,
                     help="frames of the synthetic sequence played back and forth")
+    ap.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                    help="config override, e.g. --set reconstruction.weight_cap=100 (repeatable)")
     ap.add_argument("--json", metavar="FILE")
     ap.add_argument("--plot", metavar="PNG")
     a = ap.parse_args(argv)
@@ -187,7 +189,8 @@ def main(argv=None) -> dict:
           f"{a.size[0]}x{a.size[1]}, {a.method}, {'no ' if a.no_render else ''}rendering")
     print(header())
     res = run(a.sequence, a.albedo, a.size, a.frames, a.method, not a.no_render, a.every,
-              a.source_frames)
+              a.source_frames, overrides=parse_overrides(a.set))
+    res["set"] = a.set
     g = res["growth"]
     print(f"first -> last window: memory {g['rss_mb']:+.0f} MB, total ms x{g['total_ms_ratio']:.2f}, "
           f"voxel blocks {g['blocks']:+d}, drift {g['drift_mm']:+.1f} mm, dot {g['dot']:+.3f}")
