@@ -713,9 +713,8 @@ def main_eval(args) -> int:
     """CLI entry: args.out, args.quick, args.json, args.frames, args.budget_ms, args.readme."""
     frames = args.frames if getattr(args, "frames", None) else 100
     size = (640, 480)
-    if getattr(args, "size", None):  # (w, h) from the CLI's --size, or a "WxH" string
-        size = args.size if isinstance(args.size, tuple) else tuple(
-            int(v) for v in str(args.size).lower().split("x"))
+    if getattr(args, "size", None):  # (w, h): the CLI's --size (app.args.size)
+        size = tuple(args.size)
     albedo = DEFAULT_ALBEDOS
     if getattr(args, "albedo", None):  # optional "uniform", "varied" or "both"
         albedo = ALBEDOS if args.albedo == "both" else (args.albedo,)

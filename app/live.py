@@ -270,7 +270,7 @@ class LiveApp:
         (equirect and cube maps, EXR + PNG; envmap_engines.json for Unity and three.js; up = the
         floor's normal once found) and light.json (that frame, DESIGN.md section 5), into out_dir
         (default out_root/light/<time>). Returns the folder, None before the first frame."""
-        from app.playback import light_record, write_envmap, write_light_json
+        from app.playback import LightRecords, light_record, write_envmap
 
         if self.last is None:
             return None
@@ -278,8 +278,9 @@ class LiveApp:
         out = Path(out_dir or self.out_root / "light" / stamp)
         floor = self.pipe.floor.normal if self.pipe.floor is not None else None
         write_envmap(self.last.light.sh, out, floor)
-        write_light_json(out / "light.json", self.pipe.method.name, [light_record(self.last)],
-                         {"poses": self.pipe.poses, "complete": True})
+        records = LightRecords(self.pipe.poses)
+        records.frames.append(light_record(self.last))  # the live world is the JSON's frame
+        records.write(out / "light.json", self.pipe.method.name)
         self.exports.append(str(out))
         return str(out)
 

@@ -94,13 +94,10 @@ class Pipeline:
 
     def __init__(self, cfg: Config, intrinsics: Intrinsics, scene: VirtualScene | SceneSpec | None = None,
                  poses: str = "track", render: bool = True, ctx=None):
-        import open3d as o3d
-
         from core.light import LightEstimator
         from core.reconstruction import Reconstruction
         from core.transfer import RadianceTransferSampler
 
-        o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)  # no per-frame INFO spam
         if poses not in ("track", "recording"):
             raise ValueError(f"poses must be 'track' or 'recording', got {poses!r}")
         self.cfg = cfg

@@ -179,19 +179,8 @@ def write_envmap(sh_coeffs, out_dir, floor_normal=None, stem="envmap") -> list[s
     doc = {"world": "first camera frame",
            "up": (up if up is not None else np.array([0.0, -1.0, 0.0])).tolist(),
            **sh_export.export_json(l, up)}
-    files[4].write_text(json.dumps(_rounded(doc, 7)))
+    files[4].write_text(json.dumps(jsonable(doc, 7)))
     return [str(f) for f in files]
-
-
-def _rounded(obj, digits: int):
-    """Floats of nested dicts / lists rounded (a JSON without 1.2032759999999998)."""
-    if isinstance(obj, float):
-        return round(obj, digits)
-    if isinstance(obj, dict):
-        return {k: _rounded(v, digits) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_rounded(v, digits) for v in obj]
-    return obj
 
 
 def estimate_recording(source, cfg: Config, out_json="light.json", poses="track", scene=None,
@@ -212,26 +201,30 @@ def estimate_recording(source, cfg: Config, out_json="light.json", poses="track"
         records.write(out_json, cfg.method, stopped=reason)
         return f"the {len(records.frames)} frames before it are in {out_json} (\"complete\": false)"
 
-    with keep_partial(save_partial):
-        try:
-            for frame in source.frames(start=start, count=n):
-                res = pipe.step(frame)
-                records.add(frame, res)
-                mss.append(res.ms)
-                states.append(res.state)
-                if bar:
-                    bar.update(1)
-                    bar.set_postfix(state=res.state, bands=res.light.bands)
-        finally:  # before a partial save: its message starts on a line of its own
+    with keep_partial(save_partial, bar):
+        for frame in source.frames(start=start, count=n):
+            res = pipe.step(frame)
+            records.add(frame, res)
+            mss.append(res.ms)
+            states.append(res.state)
             if bar:
-                bar.close()
+                bar.update(1)
+                bar.set_postfix(state=res.state, bands=res.light.bands)
     records.write(out_json, cfg.method)
     extra = {"light_json": str(out_json)}
+    last = _final_light(records, res, pipe, envmap_dir, extra)
+    return summarise(mss, states, last, extra)
+
+
+def _final_light(records: LightRecords, res, pipe, envmap_dir, extra: dict):
+    """The last frame's light (`LightRecords.last`, None without frames); with envmap_dir also
+    written there (`write_envmap`, up = the floor's normal in the JSON's frame), extra["envmap"]
+    naming the files."""
     last = records.last(res.light.bands) if res is not None else None
     if envmap_dir and last is not None:
         fl = records.to_first_camera(pipe.floor.normal if pipe.floor is not None else None)
         extra["envmap"] = ", ".join(write_envmap(last.sh, envmap_dir, fl))
-    return summarise(mss, states, last, extra)
+    return last
 
 
 def hud(image: np.ndarray, res, method: str, fps: float | None = None, env_inset=None) -> np.ndarray:
@@ -338,29 +331,22 @@ def play(source, cfg: Config, scene=None, headless=True, out_dir=None, start=0, 
         return (f"the {len(records.frames)} frames before it are in {out_dir} (ar.mp4, frames/, "
                 f"light.json with \"complete\": false)")
 
-    with keep_partial(save_partial):
-        try:
-            for frame in source.frames(start=start, count=n, realtime=realtime):
-                res = pipe.step(frame)
-                mss.append(res.ms)
-                states.append(res.state)
-                records.add(frame, res)
-                sink.write(res, res.ar_image)
-                if bar:
-                    bar.update(1)
-                    bar.set_postfix(state=res.state, ms=f"{res.ms['total']:.0f}")
-        finally:  # before a partial save: its message starts on a line of its own
+    with keep_partial(save_partial, bar):
+        for frame in source.frames(start=start, count=n, realtime=realtime):
+            res = pipe.step(frame)
+            mss.append(res.ms)
+            states.append(res.state)
+            records.add(frame, res)
+            sink.write(res, res.ar_image)
             if bar:
-                bar.close()
+                bar.update(1)
+                bar.set_postfix(state=res.state, ms=f"{res.ms['total']:.0f}")
     sink.close()
     records.write(Path(out_dir) / "light.json", cfg.method)
     wall = time.perf_counter() - t_start
     extra = {"out": str(out_dir), "wall_s": wall,
              "objects": ", ".join(o.name for o in pipe._visible_objects()) or "none (no floor found)"}
-    last = records.last(res.light.bands) if res is not None else None
-    if envmap_dir and last is not None:
-        fl = records.to_first_camera(pipe.floor.normal if pipe.floor is not None else None)
-        extra["envmap"] = ", ".join(write_envmap(last.sh, envmap_dir, fl))
+    last = _final_light(records, res, pipe, envmap_dir, extra)
     pipe.close()
     return summarise(mss, states, last, extra)
 

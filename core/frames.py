@@ -20,14 +20,20 @@ class FrameError(ValueError):
 
 
 @contextlib.contextmanager
-def keep_partial(save: Callable[[str], str | None]) -> Iterator[None]:
+def keep_partial(save: Callable[[str], str | None], bar=None) -> Iterator[None]:
     """Around a per-frame loop whose outputs are written at the end: if the loop stops early (a
     bad frame, any other error, Ctrl-C), `save(reason)` writes what was done so far and returns a
     phrase saying where it is (None: nothing to keep). The phrase is added to the exception as a
     note (the CLI prints it on the error's line) and the exception goes on unchanged. A failing
-    `save` only adds a note saying so: the first error is the one reported."""
+    `save` only adds a note saying so: the first error is the one reported. `bar` (a progress bar,
+    or None) is closed when the loop ends either way, before `save`, so that the error's line
+    starts on a line of its own."""
     try:
-        yield
+        try:
+            yield
+        finally:
+            if bar is not None:
+                bar.close()
     except (Exception, KeyboardInterrupt) as e:
         reason = "interrupted" if isinstance(e, KeyboardInterrupt) else (str(e) or type(e).__name__)
         try:

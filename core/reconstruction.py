@@ -268,6 +268,9 @@ class Reconstruction:
 
     def __init__(self, cfg: ReconstructionConfig, intrinsics: Intrinsics):
         cfg.validate("ReconstructionConfig")
+        # Open3D's per-frame INFO / WARNING lines ("Could not generate full range map", the
+        # raycast's reallocations): errors only
+        o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
         self.cfg = cfg
         self.intrinsics = intrinsics.validate("Reconstruction intrinsics")
         self.device = resolve_device(cfg.device)
@@ -942,7 +945,6 @@ def track_recording(
     """
     from core.recordings import pose_to_tum
 
-    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)  # as app.pipeline: no spam
     rec = Reconstruction(cfg, source.intrinsics)
     n = len(source)
     stop = n if count is None else min(n, start + count)
@@ -985,28 +987,24 @@ def track_recording(
         kept += [str(out_mesh)] if out_mesh is not None else []
         return f"the {len(ts)} frames before it are in {' and '.join(kept)}"
 
-    with keep_partial(save_partial):
-        try:
-            for i in it:
-                f = source[i]
-                given = f.world_from_camera if use_recording_poses else None
-                if use_recording_poses and given is None:
-                    raise FrameError(f"frame {i}: --poses recording but the recording has no pose for it")
-                r = rec.process(f, pose=given)
-                ts.append(f.timestamp)
-                poses.append(r.world_from_camera)
-                states.append(r.state)
-                reasons.append(r.info.get("reason") or r.info.get("first_try"))
-                ok.append(r.state != "lost")
-                for k in ("track", "integrate", "raycast", "mesh"):
-                    ms[k].append(r.ms.get(k, 0.0))
-                ms["track+integrate+raycast"].append(r.ms["track"] + r.ms["integrate"] + r.ms["raycast"])
-                if bar is not None:
-                    bar.update(1)
-                    bar.set_postfix_str(r.state)
-        finally:  # before a partial save: its message starts on a line of its own
+    with keep_partial(save_partial, bar):
+        for i in it:
+            f = source[i]
+            given = f.world_from_camera if use_recording_poses else None
+            if use_recording_poses and given is None:
+                raise FrameError(f"frame {i}: --poses recording but the recording has no pose for it")
+            r = rec.process(f, pose=given)
+            ts.append(f.timestamp)
+            poses.append(r.world_from_camera)
+            states.append(r.state)
+            reasons.append(r.info.get("reason") or r.info.get("first_try"))
+            ok.append(r.state != "lost")
+            for k in ("track", "integrate", "raycast", "mesh"):
+                ms[k].append(r.ms.get(k, 0.0))
+            ms["track+integrate+raycast"].append(r.ms["track"] + r.ms["integrate"] + r.ms["raycast"])
             if bar is not None:
-                bar.close()
+                bar.update(1)
+                bar.set_postfix_str(r.state)
     poses_a = np.array(poses).reshape(-1, 4, 4)
     ok_a = np.array(ok, bool)
     mesh_ms = write_outputs()
