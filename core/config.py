@@ -92,6 +92,11 @@ class ReconstructionConfig:
     odometry: str = "point_to_plane"
     #: keyframes kept for global relocalisation (core.relocalise); 0 = off.
     relocalise_keyframes: int = 200
+    #: depth anchors against tracking drift (core.anchors): each well-tracked frame's pose moves
+    #: this fraction of the way to its pose tracked against the nearest anchor; 0 = off.
+    anchor_blend: float = 0.5
+    #: anchors kept at most (one per 15 cm / 15 degrees of camera motion).
+    anchors: int = 64
 
     def validate(self, src: str) -> None:
         _require(self.voxel_size > 0, src, "voxel_size", "must be > 0 metres")
@@ -103,6 +108,8 @@ class ReconstructionConfig:
         _require(0 < self.tracking_scale <= 1, src, "tracking_scale", "must be in (0, 1]")
         _require(self.mesh_every >= 1, src, "mesh_every", "must be >= 1")
         _require(self.relocalise_keyframes >= 0, src, "relocalise_keyframes", "must be >= 0")
+        _require(0 <= self.anchor_blend <= 1, src, "anchor_blend", "must be in [0, 1]")
+        _require(self.anchors >= 0, src, "anchors", "must be >= 0")
         _require(
             self.odometry in ("point_to_plane", "hybrid", "intensity"),
             src,

@@ -43,6 +43,15 @@ grey + depth images, PTAM style) most like the frame are tried, the model raycas
 the frame tracked against it; the first that passes the checks gives the pose ("recovered",
 info["relocalised_from"] = the keyframe's frame).
 
+Drift (core.anchors): frame-to-model tracking alone walks away from the truth (23 mm over 400
+frames of a still camera, 194 mm over 3000 of a camera going back and forth), because the fused
+model's raycast is biased against the frames it was fused from. Each well-tracked frame is also
+tracked against the nearest depth anchor (a raw low-resolution frame kept with its pose, one per
+15 cm / 15 degrees) and moved `anchor_blend` of the way to that pose (info["anchor"] = the
+anchor's frame, info["anchor_mm"] = how far the two poses were apart, info["anchor_skip"] = why
+not, when the anchor's tracking failed or disagreed by more than ANCHOR_MAX_TRANSLATION /
+ANCHOR_MAX_ROTATION).
+
 Raycast resolution: the model is raycast at `tracking_scale` (default 0.5: 320x240 for 640x480)
 and upsampled to the frame resolution (bilinear in depth along the full-resolution pixel rays
 where the 2x2 low-resolution neighbours are valid and agree within `_UPSAMPLE_DEPTH_JUMP`
@@ -66,6 +75,7 @@ import numpy as np
 import open3d as o3d
 import open3d.core as o3c
 
+from core.anchors import AnchorSet, blend_poses, pose_distance
 from core.config import ReconstructionConfig
 from core.frames import SRGB8_TO_LINEAR, FrameError, Intrinsics, RGBDFrame, keep_partial
 from core.kernels import (
@@ -109,6 +119,10 @@ RELOCALISE_CANDIDATES = 3
 #: camera is near a keyframe, not anywhere).
 RELOCALISE_MAX_TRANSLATION = 0.3
 RELOCALISE_MAX_ROTATION = math.radians(30.0)
+#: a pose tracked against a depth anchor that differs from the model-tracked one by more than
+#: this is not blended in (a bad anchor match, not drift, which is millimetres), m / rad.
+ANCHOR_MAX_TRANSLATION = 0.02
+ANCHOR_MAX_ROTATION = math.radians(2.0)
 #: how many times the keys are repeated in the throwaway ray_cast that sizes Open3D's range-map
 #: fragment buffer (Reconstruction._reserve_range_fragments): room for 4x the blocks in view.
 RANGE_RESERVE_FACTOR = 4
@@ -318,6 +332,7 @@ class Reconstruction:
         self.last_mesh_ms = 0.0
         self.blocks_full = False
         self.keyframes = KeyframeDB(c.relocalise_keyframes)
+        self.anchors = AnchorSet(c.anchors if c.anchor_blend > 0 else 0)
         self._range_vbg = None  # the grid whose ray_cast range-map buffer was sized, and ...
         self._range_reserve = 0  # ... for how many frustum blocks (_reserve_range_fragments)
 
@@ -445,7 +460,30 @@ class Reconstruction:
             if P is not None:
                 return "recovered", P, info
             return "lost", self.pose.copy(), info
-        return ("recovered" if was_lost else "tracking"), self.pose @ T, info
+        if was_lost:
+            return "recovered", self.pose @ T, info
+        return "tracking", self._anchored(src, depth_low, self.pose @ T, info), info
+
+    def _anchored(self, src, depth_low, pose: np.ndarray, info: dict) -> np.ndarray:
+        """The tracked `pose` moved cfg.anchor_blend of the way to the pose tracked against the
+        nearest depth anchor (core.anchors); unchanged without one, when that tracking fails, or
+        when the two disagree by more than ANCHOR_MAX_TRANSLATION / ANCHOR_MAX_ROTATION."""
+        a = self.anchors.nearest(pose) if len(self.anchors) else None
+        if a is None:
+            return pose
+        T, inf = self._odometry(src, depth_low, np.linalg.inv(a.pose) @ pose, coarse=False,
+                                target=self.anchors.target(a))
+        if T is None:
+            info["anchor_skip"] = f"frame {a.frame}: {inf.get('reason')}"
+            return pose
+        at = a.pose @ T
+        dt, dr = pose_distance(pose, at)
+        if dt > ANCHOR_MAX_TRANSLATION or dr > ANCHOR_MAX_ROTATION:
+            info["anchor_skip"] = f"frame {a.frame}: disagrees by {dt * 1e3:.1f} mm / {math.degrees(dr):.2f} deg"
+            return pose
+        info["anchor"] = a.frame
+        info["anchor_mm"] = dt * 1e3
+        return blend_poses(pose, at, self.cfg.anchor_blend)
 
     def _relocalise(self, src, depth_low, color_low, info: dict) -> np.ndarray | None:
         """Global relocalisation (core.relocalise): track the frame against the model raycast from
@@ -781,6 +819,7 @@ class Reconstruction:
         depth, color = self._prep(frame)
         depth_low, color_low = self._low(depth, color)
         enough = (depth > 0).mean() >= MIN_VALID_DEPTH_FRACTION
+        pose_given = pose
         if pose is not None:
             pose = np.asarray(pose, np.float64)
             if not _is_rigid(pose):
@@ -810,6 +849,8 @@ class Reconstruction:
                 self._prev_pose = self.pose
             self.pose = pose
             self.keyframes.maybe_add(pose, depth_low, color_low, self.frames)
+            if state in ("initial", "tracking") and pose_given is None:
+                self.anchors.maybe_add(pose, depth_low, color_low, self.frames)
             self.lost_frames = 0
         else:
             self.lost_frames += 1 if state == "lost" else 0
@@ -876,7 +917,8 @@ class Reconstruction:
         return int(total)
 
     def save(self, path: str | Path) -> None:
-        """Write the voxel grid (vbg.npz) and the last pose (state.json) into folder `path`."""
+        """Write the voxel grid (vbg.npz), the last pose (state.json), the relocalisation keyframes
+        (keyframes.npz) and the depth anchors (anchors.npz, when there are any) into `path`."""
         p = Path(path)
         p.mkdir(parents=True, exist_ok=True)
         self.vbg.save(str(p / "vbg.npz"))
@@ -891,6 +933,8 @@ class Reconstruction:
         }
         (p / "state.json").write_text(json.dumps(state, indent=1))
         np.savez_compressed(p / "keyframes.npz", **self.keyframes.to_arrays())
+        if len(self.anchors):
+            np.savez_compressed(p / "anchors.npz", **self.anchors.to_arrays())
 
     @staticmethod
     def load(path: str | Path, cfg: ReconstructionConfig) -> Reconstruction:
@@ -916,6 +960,9 @@ class Reconstruction:
         if (p / "keyframes.npz").is_file():  # absent in reconstructions saved before relocalisation
             with np.load(p / "keyframes.npz") as a:
                 rec.keyframes.load_arrays(a)
+        if (p / "anchors.npz").is_file():  # written only with depth anchors on (anchor_blend > 0)
+            with np.load(p / "anchors.npz") as a:
+                rec.anchors.load_arrays(a)
         if rec.pose is not None and rec.integrated > 0:
             dl, nl, cl, vl = rec._raycast_low(rec.pose)
             rec._target = rec._as_target(dl, cl, vl)
