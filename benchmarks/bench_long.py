@@ -10,7 +10,8 @@ ping-pong, so the camera never jumps) through tracking, fusion, the RT sampler, 
 prints and records the process's resident memory (VmRSS), the median ms per stage over the
 window, the voxel blocks, keyframes, world-cache cells and albedo-label cells held, the tracking
 states, the dominant-direction dot product against the sequence's ground truth, and the tracked
-pose's error against the true one at the window's last frame (both relative to the first frame). The table
+pose's error against the true one at the window's last frame (both relative to the first frame)
+and the median frame-to-frame error of the tracked camera's step (jitter, `step mm`). The table
 ends with the growth from the first window to the last: memory and per-frame time should be flat
 once the room has been seen, and the light as good at the end as at the start.
 """
@@ -67,6 +68,14 @@ def drift(tracked: np.ndarray, true: np.ndarray) -> dict:
     return {"drift_mm": float(np.linalg.norm(E[:3, 3]) * 1e3), "drift_deg": float(ang)}
 
 
+def step_error_mm(prev_tracked, tracked, prev_true, true) -> float:
+    """Frame-to-frame error, mm: how far the tracked camera's step from the previous frame is from
+    the true step (the jitter a virtual object shows; drift is what these add up to)."""
+    inv = np.linalg.inv
+    E = inv(inv(prev_true) @ true) @ (inv(prev_tracked) @ np.asarray(tracked, dtype=np.float64))
+    return float(np.linalg.norm(E[:3, 3]) * 1e3)
+
+
 def held(pipe: Pipeline) -> dict:
     """What the pipeline keeps from frame to frame (the counts that could grow)."""
     world = pipe.sampler.world
@@ -84,8 +93,9 @@ def run(sequence: str, albedo: str, size, frames: int, method: str, render: bool
     cfg = load_config(overrides={**(overrides or {}), "method": method})
     pipe = Pipeline(cfg, src.intrinsics, load_scene_spec("single") if render else None,
                     poses="track", render=render)
-    windows, ms, dots, states = [], [], [], []
+    windows, ms, dots, states, steps = [], [], [], [], []
     gt0 = None  # the first frame's true pose: tracked poses are in the first camera's frame
+    prev = None  # (tracked, true) poses of the previous frame
     t0 = time.perf_counter()
     for k, i in enumerate(ping_pong(len(src), frames)):
         f = src[i]
@@ -94,6 +104,10 @@ def run(sequence: str, albedo: str, size, frames: int, method: str, render: bool
             gt0 = np.linalg.inv(np.asarray(f.world_from_camera, dtype=np.float64))
         ms.append(r.ms)
         states.append(r.state)
+        true = gt0 @ np.asarray(f.world_from_camera, dtype=np.float64)
+        if prev is not None:
+            steps.append(step_error_mm(prev[0], r.world_from_camera, prev[1], true))
+        prev = (np.asarray(r.world_from_camera, dtype=np.float64), true)
         if f.light is not None and not r.light.fallback:
             dots.append(float(np.dot(r.light.dominant_direction, sh.dominant_direction(f.light))))
         if not np.isfinite(r.light.sh).all():
@@ -103,12 +117,13 @@ def run(sequence: str, albedo: str, size, frames: int, method: str, render: bool
                  "ms": {s: float(np.median([m.get(s, 0.0) for m in ms])) for s in STAGES},
                  **held(pipe),
                  "lost": states.count("lost"), "dot": float(np.mean(dots)) if dots else float("nan"),
-                 **drift(r.world_from_camera, gt0 @ np.asarray(f.world_from_camera, dtype=np.float64)),
+                 **drift(r.world_from_camera, true),
+                 "step_mm": float(np.median(steps)) if steps else 0.0,
                  "wall_s": time.perf_counter() - t0}
             windows.append(w)
             if progress:
                 print(row_text(w), flush=True)
-            ms, dots, states = [], [], []
+            ms, dots, states, steps = [], [], [], []
     pipe.close()
     first, last = windows[0], windows[-1]
     return {
@@ -126,13 +141,13 @@ def run(sequence: str, albedo: str, size, frames: int, method: str, render: bool
 
 def header() -> str:
     return (f"{'frame':>6}{'RSS MB':>8}" + "".join(f"{s:>10}" for s in STAGES)
-            + f"{'blocks':>8}{'kf':>5}{'world':>8}{'labels':>8}{'lost':>5}{'dot':>7}{'drift mm':>9}{'deg':>6}")
+            + f"{'blocks':>8}{'kf':>5}{'world':>8}{'labels':>8}{'lost':>5}{'dot':>7}{'drift mm':>9}{'deg':>6}{'step mm':>8}")
 
 
 def row_text(w: dict) -> str:
     return (f"{w['frame']:>6}{w['rss_mb']:>8.0f}" + "".join(f"{w['ms'][s]:>10.1f}" for s in STAGES)
             + f"{w['blocks']:>8}{w['keyframes']:>5}{w['world_cells']:>8}{w['label_cells']:>8}"
-            + f"{w['lost']:>5}{w['dot']:>7.3f}{w['drift_mm']:>9.1f}{w['drift_deg']:>6.2f}")
+            + f"{w['lost']:>5}{w['dot']:>7.3f}{w['drift_mm']:>9.1f}{w['drift_deg']:>6.2f}{w['step_mm']:>8.2f}")
 
 
 def plot(res: dict, path: str) -> None:

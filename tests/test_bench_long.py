@@ -37,6 +37,19 @@ def test_short_run_reports_every_window(bl, tmp_path):
         assert w["rss_mb"] > 10 and w["ms"]["total"] > 0 and w["blocks"] > 0
         assert w["lost"] == 0 and np.isfinite(w["dot"])
         assert set(w) >= {"keyframes", "world_cells", "label_cells", "wall_s"}
+        assert 0 <= w["step_mm"] < 5 and w["drift_mm"] < 20
     assert res["growth"]["rss_mb"] == ws[-1]["rss_mb"] - ws[0]["rss_mb"]
     assert json.loads((tmp_path / "l.json").read_text())["frames"] == 24
     assert (tmp_path / "l.png").stat().st_size > 10_000
+
+
+def test_step_error_is_the_step_against_the_true_step(bl):
+    def t(x):
+        P = np.eye(4)
+        P[0, 3] = x
+        return P
+
+    assert bl.step_error_mm(t(0.0), t(0.01), t(0.0), t(0.01)) == pytest.approx(0.0, abs=1e-9)
+    assert bl.step_error_mm(t(0.0), t(0.013), t(0.0), t(0.01)) == pytest.approx(3.0)
+    # an offset both poses share (drift) is not jitter
+    assert bl.step_error_mm(t(0.5), t(0.51), t(0.0), t(0.01)) == pytest.approx(0.0, abs=1e-9)
