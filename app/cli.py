@@ -224,6 +224,9 @@ def track_report(summary: dict, start: int = 0, traj=None, mesh=None) -> dict:
         "memory_mib": summary["memory_bytes"] / 2**20,
         "blocks": summary["blocks"],
     }
+    if "anchored" in summary:
+        out["anchored"] = (f"{summary['anchored']} of {summary['frames']} frames "
+                           f"({summary['anchors']} depth anchors kept)")
     if traj:
         out["trajectory"] = f"{traj} ({summary['frames'] - len(lost)} poses, TUM)"
     if mesh:

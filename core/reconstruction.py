@@ -1005,6 +1005,7 @@ def track_recording(
         except ImportError:  # pragma: no cover
             bar = None
     ts, poses, states, ok, reasons = [], [], [], [], []
+    anchored = 0  # frames whose pose was blended towards a depth anchor
     ms: dict[str, list[float]] = {
         "track": [], "integrate": [], "raycast": [], "mesh": [], "track+integrate+raycast": []
     }
@@ -1046,6 +1047,7 @@ def track_recording(
             states.append(r.state)
             reasons.append(r.info.get("reason") or r.info.get("first_try"))
             ok.append(r.state != "lost")
+            anchored += isinstance(r.info.get("anchor"), int)
             for k in ("track", "integrate", "raycast", "mesh"):
                 ms[k].append(r.ms.get(k, 0.0))
             ms["track+integrate+raycast"].append(r.ms["track"] + r.ms["integrate"] + r.ms["raycast"])
@@ -1070,6 +1072,8 @@ def track_recording(
         "ms_mean": {k: float(np.mean(v)) if v else 0.0 for k, v in ms.items()},
         "memory_bytes": rec.memory_bytes(),
         "blocks": int(rec.vbg.hashmap().size()),
+        "anchored": anchored,
+        "anchors": len(rec.anchors),
         "mesh_ms": mesh_ms,
         "reconstruction": rec,
     }

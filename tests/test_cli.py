@@ -117,6 +117,8 @@ def test_track_report_counts_not_arrays():
     assert r["memory_mib"] == 3.0 and r["blocks"] == 7
     assert r["trajectory"] == "t.txt (3 poses, TUM)" and r["mesh"] == "m.ply (12 ms to extract)"
     assert not {"poses", "timestamps", "reconstruction", "ok", "reasons"} & set(r)
+    assert "anchored" not in r
+    assert track_report({**summary, "anchored": 2, "anchors": 1})["anchored"] == "2 of 4 frames (1 depth anchors kept)"
     assert track_report({**summary, "ok": np.ones(4, bool)})["lost"] == "none"
     assert "trajectory" not in track_report(summary)
 

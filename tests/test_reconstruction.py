@@ -349,6 +349,8 @@ def test_track_recording_writes_tum_and_mesh(tmp_path, room_seq):
     src = open_recording(tmp_path / "rec")
     res = track_recording(src, _cfg(tracking_scale=0.5), tmp_path / "t.txt", tmp_path / "m.ply", progress=False)
     assert res["frames"] == 6 and res["states"].get("lost", 0) == 0
+    # the arc moves less than 15 cm: one anchor, every tracked frame held to it
+    assert res["anchors"] == 1 and res["anchored"] == 5, (res["anchors"], res["anchored"])
     assert set(res["ms"]) >= {"track", "integrate", "raycast", "mesh"}
     t, P = read_tum_trajectory(tmp_path / "t.txt")
     assert len(t) == 6
