@@ -172,6 +172,9 @@ def plot(res: dict, path: str) -> None:
     ax[2].set_ylabel("dot vs ground truth (window mean)")
     ax[3].plot(x, [w["drift_mm"] for w in ws], "o-")
     ax[3].set_ylabel("tracking drift, mm (window's last frame)")
+    b = ax[3].twinx()
+    b.plot(x, [w.get("step_mm", 0.0) for w in ws], "s--", color="grey", ms=3)
+    b.set_ylabel("median step error, mm (grey)")
     for a in ax:
         a.set_xlabel("frame")
         a.grid(alpha=0.3)
