@@ -30,7 +30,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from app import args as argtypes  # noqa: E402
-from core.config import ReconstructionConfig, load_config  # noqa: E402
+from core.config import ReconstructionConfig, load_config, parse_overrides  # noqa: E402
 from core.reconstruction import track_recording  # noqa: E402
 from core.reconstruction_traj import ate, rpe  # noqa: E402
 from core.recordings import open_recording  # noqa: E402
@@ -94,10 +94,12 @@ def main(argv=None) -> int:
     ap.add_argument("--compare-odometry", action="store_true", help="also run cam-move with each odometry method")
     ap.add_argument("--sequences", type=argtypes.names(SEQUENCES, "sequence"), default=None,
                     help="comma-separated synthetic sequence names")
+    ap.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                    help="config override, e.g. --set reconstruction.anchor_blend=0 (repeatable)")
     args = ap.parse_args(argv)
     w, h = args.size
     frames = args.frames or (30 if args.quick else 300)
-    cfg = load_config().reconstruction
+    cfg = load_config(overrides=parse_overrides(args.set)).reconstruction
     rows = []
     names = list(SEQUENCES)
     if args.sequences:

@@ -123,6 +123,10 @@ RELOCALISE_MAX_ROTATION = math.radians(30.0)
 #: this is not blended in (a bad anchor match, not drift, which is millimetres), m / rad.
 ANCHOR_MAX_TRANSLATION = 0.02
 ANCHOR_MAX_ROTATION = math.radians(2.0)
+#: Gauss-Newton steps per pyramid level (finest first) when tracking against an anchor: the
+#: model-tracked pose starts it within millimetres, so no coarse levels are needed (3 steps at
+#: the finest level: 12 ms at 320x240 against 23 ms for (10, 6, 4), the same drift; NOTES).
+ANCHOR_ITERATIONS = (3,)
 #: how many times the keys are repeated in the throwaway ray_cast that sizes Open3D's range-map
 #: fragment buffer (Reconstruction._reserve_range_fragments): room for 4x the blocks in view.
 RANGE_RESERVE_FACTOR = 4
@@ -373,13 +377,17 @@ class Reconstruction:
         return depth_l, np.where(valid_l[..., None], color_l, 0).astype(np.float32)
 
     def _odometry(self, src, src_depth, init: np.ndarray, coarse: bool, method=None,
-                  target=None) -> tuple[np.ndarray | None, dict]:
+                  target=None, iterations=None) -> tuple[np.ndarray | None, dict]:
         """Odometry of `src` (low-res depth `src_depth`) against `target` (default: the stored
-        one); returns (target_from_source or None, info)."""
+        one); returns (target_from_source or None, info). `iterations`: Gauss-Newton steps per
+        pyramid level, finest first (default: the fine or the coarse settings)."""
         method = self.method if method is None else method
         target = self._target if target is None else target
         crit = o3d.t.pipelines.odometry.OdometryConvergenceCriteria
-        if coarse:
+        if iterations is not None:
+            criteria = [crit(int(k)) for k in iterations]
+            params = o3d.t.pipelines.odometry.OdometryLossParams(0.07, 0.05, 0.1)
+        elif coarse:
             criteria = [crit(20), crit(20), crit(10)]
             params = o3d.t.pipelines.odometry.OdometryLossParams(0.15, 0.1, 0.2)
         else:
@@ -472,7 +480,7 @@ class Reconstruction:
         if a is None:
             return pose
         T, inf = self._odometry(src, depth_low, np.linalg.inv(a.pose) @ pose, coarse=False,
-                                target=self.anchors.target(a))
+                                target=self.anchors.target(a), iterations=ANCHOR_ITERATIONS)
         if T is None:
             info["anchor_skip"] = f"frame {a.frame}: {inf.get('reason')}"
             return pose
