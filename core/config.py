@@ -97,6 +97,9 @@ class ReconstructionConfig:
     anchor_blend: float = 0.5
     #: anchors kept at most (one per 15 cm / 15 degrees of camera motion).
     anchors: int = 64
+    #: a raycast that has not returned after this many seconds ends the process with its stack
+    #: on stderr (core.watchdog: Open3D's ray_cast can hang); 0 = wait for ever.
+    raycast_timeout_s: float = 60.0
 
     def validate(self, src: str) -> None:
         _require(self.voxel_size > 0, src, "voxel_size", "must be > 0 metres")
@@ -110,6 +113,7 @@ class ReconstructionConfig:
         _require(self.relocalise_keyframes >= 0, src, "relocalise_keyframes", "must be >= 0")
         _require(0 <= self.anchor_blend <= 1, src, "anchor_blend", "must be in [0, 1]")
         _require(self.anchors >= 0, src, "anchors", "must be >= 0")
+        _require(self.raycast_timeout_s >= 0, src, "raycast_timeout_s", "must be >= 0 seconds")
         _require(
             self.odometry in ("point_to_plane", "hybrid", "intensity"),
             src,

@@ -87,6 +87,7 @@ from core.kernels import (
 )
 from core.relocalise import KeyframeDB
 from core.tsdf import OPEN3D_VOXEL_OFFSET, BlockLookup, TSDFView, trilinear_blocks
+from core.watchdog import guard
 
 # -- named thresholds (each with its reason) ------------------------------------------------------
 #: odometry fitness (fraction of source pixels with a correspondence) below this = failure; a
@@ -674,10 +675,11 @@ class Reconstruction:
     def _ray_cast(self, keys, extr, w: int, h: int, attrs: list[str]):
         """Open3D's ray_cast of the blocks `keys` into a w x h low-resolution view (extr:
         camera_from_world tensor) with this reconstruction's depth range and thresholds."""
-        return self.vbg.ray_cast(
-            keys, self._K_low, extr, w, h, attrs, 1.0, self.cfg.depth_min, self.cfg.depth_max,
-            RAYCAST_WEIGHT_THRESHOLD, self.cfg.trunc_voxels, range_map_factor(w, h),
-        )
+        with guard(self.cfg.raycast_timeout_s):  # Open3D's ray_cast can hang (core.watchdog)
+            return self.vbg.ray_cast(
+                keys, self._K_low, extr, w, h, attrs, 1.0, self.cfg.depth_min, self.cfg.depth_max,
+                RAYCAST_WEIGHT_THRESHOLD, self.cfg.trunc_voxels, range_map_factor(w, h),
+            )
 
     def _reserve_range_fragments(self, keys, extr, w: int, h: int) -> None:
         """Make Open3D's ray_cast build its whole range map on the next call.
