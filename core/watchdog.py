@@ -1,7 +1,7 @@
 """A stuck call ends the process with a traceback instead of hanging for ever.
 
 Open3D's `VoxelBlockGrid.ray_cast` sometimes never returns (README Known limitations, docs/NOTES.md:
-5 of 22 runs of `bench_reconstruction.py --quick` on 2026-12-14, inside the calls that size its
+7 of 27 runs of `bench_reconstruction.py --quick` on 2026-12-14, inside the calls that size its
 range-map buffer). It holds the GIL while it runs (measured: a Python thread ticking every
 millisecond advanced 12 times over 763 ms of ray_cast), so no Python-level watchdog can act, and
 a C++ loop cannot be interrupted. `guard(timeout)` arms Python's faulthandler timer, whose C
