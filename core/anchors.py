@@ -26,6 +26,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from core.relocalise import most_redundant
+
 
 @dataclass
 class Anchor:
@@ -68,9 +70,6 @@ class AnchorSet:
     def __len__(self) -> int:
         return len(self.anchors)
 
-    def nbytes(self) -> int:
-        return sum(a.depth.nbytes + a.color.nbytes for a in self.anchors)
-
     def nearest(self, pose: np.ndarray) -> Anchor | None:
         """The anchor within the add distance of `pose` with the smallest translation + rotation
         (a radian counted as 1 m), or None."""
@@ -92,9 +91,7 @@ class AnchorSet:
         if len(self.anchors) < self.capacity:
             self.anchors.append(a)
             return True
-        P = np.array([k.pose[:3, 3] for k in self.anchors])
-        D = np.linalg.norm(P[:, None] - P[None], axis=-1) + np.eye(len(P)) * 1e9
-        self.anchors[int(np.argmin(D.min(axis=1)))] = a
+        self.anchors[most_redundant(np.array([k.pose[:3, 3] for k in self.anchors]))] = a
         return True
 
     def target(self, a: Anchor) -> tuple[np.ndarray, np.ndarray]:

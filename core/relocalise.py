@@ -57,6 +57,13 @@ def small_image(depth: np.ndarray, color: np.ndarray) -> tuple[np.ndarray, np.nd
     return g.astype(np.float32), dm
 
 
+def most_redundant(positions: np.ndarray) -> int:
+    """Index of the position (N, 3) nearest to another one: the one a full set replaces."""
+    P = np.asarray(positions, np.float64)
+    D = np.linalg.norm(P[:, None] - P[None], axis=-1) + np.eye(len(P)) * 1e9
+    return int(np.argmin(D.min(axis=1)))
+
+
 def dissimilarity(grey_a, depth_a, grey_b, depth_b) -> float:
     """Mean squared grey difference (of unit-variance images: 0 same, ~2 unrelated) plus the mean
     squared depth difference in DEPTH_SCALE units where both are valid (capped at 1 per pixel);
@@ -107,9 +114,7 @@ class KeyframeDB:
             self.keyframes.append(kf)
             return True
         # full: replace the keyframe closest to another (the most redundant one)
-        P = np.array([k.pose[:3, 3] for k in self.keyframes])
-        D = np.linalg.norm(P[:, None] - P[None], axis=-1) + np.eye(len(P)) * 1e9
-        self.keyframes[int(np.argmin(D.min(axis=1)))] = kf
+        self.keyframes[most_redundant(np.array([k.pose[:3, 3] for k in self.keyframes]))] = kf
         return True
 
     def candidates(self, depth, color, k: int = 3, exclude_near: np.ndarray | None = None):
