@@ -945,6 +945,8 @@ class Reconstruction:
         np.savez_compressed(p / "keyframes.npz", **self.keyframes.to_arrays())
         if len(self.anchors):
             np.savez_compressed(p / "anchors.npz", **self.anchors.to_arrays())
+        elif (p / "anchors.npz").is_file():  # an earlier save's anchors are not this model's
+            (p / "anchors.npz").unlink()
 
     @staticmethod
     def load(path: str | Path, cfg: ReconstructionConfig) -> Reconstruction:

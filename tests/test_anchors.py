@@ -127,3 +127,7 @@ def test_anchors_are_saved_and_loaded(still_frame, tmp_path):
     assert len(back.anchors) == 1
     assert np.array_equal(back.anchors.anchors[0].depth, rec.anchors.anchors[0].depth)
     assert back.process(frame).info.get("anchor") == 0
+    # saved again without anchors into the same folder: the old anchors do not come back
+    _, _, off = _repeat(frame, intr, 1, anchor_blend=0.0)
+    off.save(tmp_path / "r")
+    assert not (tmp_path / "r" / "anchors.npz").exists()
