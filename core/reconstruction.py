@@ -131,6 +131,10 @@ ANCHOR_ITERATIONS = (3,)
 #: how many times the keys are repeated in the throwaway ray_cast that sizes Open3D's range-map
 #: fragment buffer (Reconstruction._reserve_range_fragments): room for 4x the blocks in view.
 RANGE_RESERVE_FACTOR = 4
+#: the fragment buffer of a new VoxelBlockGrid (Open3D 0.20), and how much each throwaway
+#: reservation call may ask beyond what was asked before (Reconstruction._reserve_range_fragments).
+RANGE_BUFFER_START = 133
+RANGE_GROWTH = 2
 #: half-pixel shift of the principal point handed to Open3D's integrate (see module docstring).
 INTEGRATE_PIXEL_SHIFT = 0.5
 
@@ -340,6 +344,7 @@ class Reconstruction:
         self.anchors = AnchorSet(c.anchors if c.anchor_blend > 0 else 0)
         self._range_vbg = None  # the grid whose ray_cast range-map buffer was sized, and ...
         self._range_reserve = 0  # ... for how many frustum blocks (_reserve_range_fragments)
+        self._range_asked = RANGE_BUFFER_START  # blocks the largest throwaway call asked for
 
     # -- helpers ----------------------------------------------------------------------------------
     def _prep(self, frame: RGBDFrame) -> tuple[np.ndarray, np.ndarray]:
@@ -699,8 +704,17 @@ class Reconstruction:
         n = int(keys.shape[0])
         if self._range_vbg is self.vbg and n <= self._range_reserve:
             return
-        for k in (1, RANGE_RESERVE_FACTOR):
-            self._ray_cast(o3c.concatenate([keys] * k, 0), extr, w, h, ["depth"])
+        if self._range_vbg is not self.vbg:
+            self._range_asked = RANGE_BUFFER_START  # a new grid starts with Open3D's buffer
+        target = n * RANGE_RESERVE_FACTOR
+        while self._range_asked < target:
+            # at most RANGE_GROWTH x the blocks asked for before: a call that overflows the
+            # buffer by much can hang (README Known limitations), so it grows in small steps
+            m = min(self._range_asked * RANGE_GROWTH, target)
+            reps = -(-m // n)
+            ks = o3c.concatenate([keys] * reps, 0) if reps > 1 else keys
+            self._ray_cast(ks[:m], extr, w, h, ["depth"])
+            self._range_asked = m
         self._range_vbg = self.vbg
         self._range_reserve = n * RANGE_RESERVE_FACTOR // 2
 
