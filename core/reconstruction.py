@@ -696,10 +696,12 @@ class Reconstruction:
         find no surface there. The need grows with the model, so without this nearly every frame
         of a sequence lost part of its raycast, a different part from run to run (which
         fragments are dropped depends on thread timing): measured at 320x240, frame 0 of
-        `static` kept 47,900-51,400 of 72,900 pixels. Two throwaway calls, the keys once and then
-        repeated RANGE_RESERVE_FACTOR times, size the buffer with room to spare; two, so that no
-        call asks for more than RANGE_RESERVE_FACTOR times the buffer it finds (a single call
-        asks a new grid for ~100x its 133, and one such call crashed). Repeated only when the
+        `static` kept 47,900-51,400 of 72,900 pixels. Throwaway calls with the keys repeated
+        size the buffer for RANGE_RESERVE_FACTOR times the frustum's blocks, each asking at most
+        RANGE_GROWTH times what the previous one asked (a new grid: its 133): a call that
+        overflows the buffer by much can hang inside Open3D (README Known limitations; two calls
+        asking 1x and 4x the blocks hung 7 of 27 benchmark runs, the small steps none of 8, and
+        a single call asking a new grid for ~100x its 133 once crashed). Repeated only when the
         frustum's block count outgrows half of what was reserved."""
         n = int(keys.shape[0])
         if self._range_vbg is self.vbg and n <= self._range_reserve:

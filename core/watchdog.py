@@ -1,9 +1,10 @@
 """A stuck call ends the process with a traceback instead of hanging for ever.
 
-Open3D's `VoxelBlockGrid.ray_cast` sometimes never returns (README Known limitations, docs/NOTES.md:
-7 of 27 runs of `bench_reconstruction.py --quick` on 2026-12-14, inside the calls that size its
-range-map buffer). It holds the GIL while it runs (measured: a Python thread ticking every
-millisecond advanced 12 times over 763 ms of ray_cast), so no Python-level watchdog can act, and
+Open3D's `VoxelBlockGrid.ray_cast` sometimes never returned (README Known limitations,
+docs/NOTES.md: 7 of 27 runs of `bench_reconstruction.py --quick` on 2026-12-14, inside the calls
+that size its range-map buffer; none of 8 since that buffer grows in small steps). It holds the
+GIL while it runs (measured: a Python thread ticking every millisecond advanced 12 times over
+763 ms of ray_cast), so no Python-level watchdog can act, and
 a C++ loop cannot be interrupted. `guard(timeout)` arms Python's faulthandler timer, whose C
 thread needs no GIL: when the body has not finished after `timeout` seconds, faulthandler writes
 "Timeout (h:mm:ss)!" and every thread's Python stack (ending in the stuck call) to stderr and
