@@ -700,7 +700,7 @@ class Reconstruction:
         size the buffer for RANGE_RESERVE_FACTOR times the frustum's blocks, each asking at most
         RANGE_GROWTH times what the previous one asked (a new grid: its 133): a call that
         overflows the buffer by much can hang inside Open3D (README Known limitations; two calls
-        asking 1x and 4x the blocks hung 7 of 27 benchmark runs, the small steps none of 8, and
+        asking 1x and 4x the blocks hung 7 of 27 benchmark runs, the small steps none of 16, and
         a single call asking a new grid for ~100x its 133 once crashed). Repeated only when the
         frustum's block count outgrows half of what was reserved."""
         n = int(keys.shape[0])
