@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from core.relocalise import most_redundant
+from core.relocalise import most_redundant, pose_offsets
 
 
 @dataclass
@@ -39,9 +39,8 @@ class Anchor:
 
 def pose_distance(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     """(translation m, rotation rad) between two world_from_camera poses."""
-    t = float(np.linalg.norm(a[:3, 3] - b[:3, 3]))
-    c = (float(np.trace(a[:3, :3].T @ b[:3, :3])) - 1.0) / 2.0
-    return t, math.acos(max(-1.0, min(1.0, c)))
+    t, r = pose_offsets(a[None], b)
+    return float(t[0]), float(r[0])
 
 
 def blend_poses(a: np.ndarray, b: np.ndarray, w: float) -> np.ndarray:
@@ -73,12 +72,12 @@ class AnchorSet:
     def nearest(self, pose: np.ndarray) -> Anchor | None:
         """The anchor within the add distance of `pose` with the smallest translation + rotation
         (a radian counted as 1 m), or None."""
-        best, best_d = None, math.inf
-        for a in self.anchors:
-            t, r = pose_distance(a.pose, pose)
-            if t < self.min_translation and r < self.min_rotation and t + r < best_d:
-                best, best_d = a, t + r
-        return best
+        if not self.anchors:
+            return None
+        t, r = pose_offsets(np.array([a.pose for a in self.anchors]), pose)
+        d = np.where((t < self.min_translation) & (r < self.min_rotation), t + r, np.inf)
+        k = int(np.argmin(d))
+        return self.anchors[k] if np.isfinite(d[k]) else None
 
     def maybe_add(self, pose, depth, color, frame: int) -> bool:
         """Keep (depth, colour linear 0..1) at `pose` when no anchor is near; True when added."""

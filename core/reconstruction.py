@@ -390,15 +390,11 @@ class Reconstruction:
         method = self.method if method is None else method
         target = self._target if target is None else target
         crit = o3d.t.pipelines.odometry.OdometryConvergenceCriteria
-        if iterations is not None:
-            criteria = [crit(int(k)) for k in iterations]
-            params = o3d.t.pipelines.odometry.OdometryLossParams(0.07, 0.05, 0.1)
-        elif coarse:
-            criteria = [crit(20), crit(20), crit(10)]
-            params = o3d.t.pipelines.odometry.OdometryLossParams(0.15, 0.1, 0.2)
+        if coarse:
+            steps, params = (20, 20, 10), o3d.t.pipelines.odometry.OdometryLossParams(0.15, 0.1, 0.2)
         else:
-            criteria = [crit(10), crit(6), crit(4)]
-            params = o3d.t.pipelines.odometry.OdometryLossParams(0.07, 0.05, 0.1)
+            steps, params = (10, 6, 4), o3d.t.pipelines.odometry.OdometryLossParams(0.07, 0.05, 0.1)
+        criteria = [crit(int(k)) for k in (steps if iterations is None else iterations)]
         tgt = self._rgbd(*target)
         info: dict = {}
         try:

@@ -57,6 +57,15 @@ def small_image(depth: np.ndarray, color: np.ndarray) -> tuple[np.ndarray, np.nd
     return g.astype(np.float32), dm
 
 
+def pose_offsets(poses: np.ndarray, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(K, 4, 4) world_from_camera poses against one pose -> (translation m (K,), rotation rad
+    (K,))."""
+    P = np.asarray(poses, np.float64).reshape(-1, 4, 4)
+    t = np.linalg.norm(P[:, :3, 3] - pose[:3, 3], axis=1)
+    cos = (np.einsum("kij,ij->k", P[:, :3, :3], pose[:3, :3]) - 1) / 2  # trace(Ra^T Rb)
+    return t, np.arccos(np.clip(cos, -1.0, 1.0))
+
+
 def most_redundant(positions: np.ndarray) -> int:
     """Index of the position (N, 3) nearest to another one: the one a full set replaces."""
     P = np.asarray(positions, np.float64)
@@ -93,10 +102,7 @@ class KeyframeDB:
 
     def _near(self, pose: np.ndarray) -> np.ndarray:
         """(K,) bool: keyframes within the add distance of `pose` (translation and rotation)."""
-        P = np.array([k.pose for k in self.keyframes]).reshape(-1, 4, 4)
-        t = np.linalg.norm(P[:, :3, 3] - pose[:3, 3], axis=1)
-        cos = (np.einsum("kij,ij->k", P[:, :3, :3], pose[:3, :3]) - 1) / 2  # trace(Ra^T Rb)
-        ang = np.arccos(np.clip(cos, -1.0, 1.0))
+        t, ang = pose_offsets(np.array([k.pose for k in self.keyframes]), pose)
         return (t < self.min_translation) & (ang < self.min_rotation)
 
     def _far_from_all(self, pose: np.ndarray) -> bool:
