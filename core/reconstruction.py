@@ -128,13 +128,14 @@ ANCHOR_MAX_ROTATION = math.radians(2.0)
 #: model-tracked pose starts it within millimetres, so no coarse levels are needed (3 steps at
 #: the finest level: 12 ms at 320x240 against 23 ms for (10, 6, 4), the same drift; NOTES).
 ANCHOR_ITERATIONS = (3,)
-#: how many times the keys are repeated in the throwaway ray_cast that sizes Open3D's range-map
-#: fragment buffer (Reconstruction._reserve_range_fragments): room for 4x the blocks in view.
-RANGE_RESERVE_FACTOR = 4
-#: the fragment buffer of a new VoxelBlockGrid (Open3D 0.20), and how much each throwaway
-#: reservation call may ask beyond what was asked before (Reconstruction._reserve_range_fragments).
-RANGE_BUFFER_START = 133
-RANGE_GROWTH = 2
+#: Open3D 0.20's ray_cast splits each block's projected rectangle on the range map into
+#: fragments of RANGE_FRAGMENT x RANGE_FRAGMENT cells (Reconstruction._reserve_range_fragments).
+RANGE_FRAGMENT = 16
+#: the fragment buffer a new VoxelBlockGrid allocates at its first ray_cast, per whole
+#: RANGE_FRAGMENT x RANGE_FRAGMENT tile of that call's range map (measured on Open3D 0.20:
+#: 16x16 cells -> 133 fragments, 32x32 -> 533, 100x100 -> 5200, 1024x1024 -> 546133; the
+#: 320x240 view at factor 8, 40x30 cells -> 533).
+RANGE_FRAGMENTS_PER_TILE = 400 / 3
 #: half-pixel shift of the principal point handed to Open3D's integrate (see module docstring).
 INTEGRATE_PIXEL_SHIFT = 0.5
 
@@ -160,6 +161,31 @@ def range_map_factor(width: int, height: int) -> int:
         if width % f == 0 and height % f == 0:
             return f
     return 1
+
+
+def range_fragment_bound(blocks: int, width: int, height: int) -> int:
+    """The most range-map fragments Open3D 0.20's ray_cast can need for `blocks` blocks in a
+    width x height view: each block's rectangle, clipped to the range map of
+    (width // f) x (height // f) cells (f = range_map_factor), is split into fragments of
+    RANGE_FRAGMENT x RANGE_FRAGMENT cells, so at most ceil(w/f / 16) x ceil(h/f / 16) of them
+    (6 at 320x240). tests/test_reconstruction.py checks it against Open3D's own count."""
+    f = range_map_factor(width, height)
+    per_block = -(-(width // f) // RANGE_FRAGMENT) * -(-(height // f) // RANGE_FRAGMENT)
+    return int(blocks) * per_block
+
+
+def range_buffer_view(capacity: int) -> int:
+    """Side in pixels of the square view (range-map factor 1) whose ray_cast, as the first one of
+    a new VoxelBlockGrid, makes Open3D 0.20 allocate room for at least `capacity` fragments
+    (RANGE_FRAGMENTS_PER_TILE per whole tile of its range map)."""
+    tiles = max(1, math.ceil(capacity / RANGE_FRAGMENTS_PER_TILE))
+    return RANGE_FRAGMENT * math.ceil(math.sqrt(tiles))
+
+
+def range_buffer_capacity(side: int) -> int:
+    """The fragments Open3D 0.20 allocates at a new grid's first ray_cast of a side x side view
+    at range-map factor 1 (range_buffer_view's inverse)."""
+    return int((side * side // RANGE_FRAGMENT**2) * RANGE_FRAGMENTS_PER_TILE)
 
 
 class ReconstructionError(RuntimeError):
@@ -342,9 +368,8 @@ class Reconstruction:
         self.blocks_full = False
         self.keyframes = KeyframeDB(c.relocalise_keyframes)
         self.anchors = AnchorSet(c.anchors if c.anchor_blend > 0 else 0)
-        self._range_vbg = None  # the grid whose ray_cast range-map buffer was sized, and ...
-        self._range_reserve = 0  # ... for how many frustum blocks (_reserve_range_fragments)
-        self._range_asked = RANGE_BUFFER_START  # blocks the largest throwaway call asked for
+        self._range_vbg = None  # the grid whose ray_cast fragment buffer was sized, and ...
+        self._range_capacity = 0  # ... for how many fragments (_reserve_range_fragments)
 
     # -- helpers ----------------------------------------------------------------------------------
     def _prep(self, frame: RGBDFrame) -> tuple[np.ndarray, np.ndarray]:
@@ -635,7 +660,7 @@ class Reconstruction:
         # the raycast); the reference path and the raw hits take Open3D's
         fast = self.refine and self.refine_steps == 0
         attrs = ["depth", "color", "index", "mask"] if fast else ["depth", "normal", "color", "index", "mask"]
-        self._reserve_range_fragments(keys, extr, w, h)
+        self._reserve_range_fragments(int(keys.shape[0]), w, h)
         out = self._ray_cast(keys, extr, w, h, attrs)
         depth = out["depth"].cpu().numpy()[..., 0].astype(np.float32)
         color = out["color"].cpu().numpy().astype(np.float32)  # fused linear RGB, 0..1
@@ -682,39 +707,55 @@ class Reconstruction:
                 RAYCAST_WEIGHT_THRESHOLD, self.cfg.trunc_voxels, range_map_factor(w, h),
             )
 
-    def _reserve_range_fragments(self, keys, extr, w: int, h: int) -> None:
-        """Make Open3D's ray_cast build its whole range map on the next call.
+    def _reserve_range_fragments(self, blocks: int, w: int, h: int) -> None:
+        """Make Open3D's ray_cast of `blocks` blocks into a w x h view build its whole range map.
 
-        Open3D 0.20's ray_cast projects the blocks into range-map fragments held in a buffer of
-        the VoxelBlockGrid that starts small (133 fragments) and is only resized *after* a call
-        that needed more: that call's range map misses the fragments beyond the buffer ("Could
-        not generate full range map", an Open3D warning this pipeline silences), so its rays
-        find no surface there. The need grows with the model, so without this nearly every frame
-        of a sequence lost part of its raycast, a different part from run to run (which
-        fragments are dropped depends on thread timing): measured at 320x240, frame 0 of
-        `static` kept 47,900-51,400 of 72,900 pixels. Throwaway calls with the keys repeated
-        size the buffer for RANGE_RESERVE_FACTOR times the frustum's blocks, each asking at most
-        RANGE_GROWTH times what the previous one asked (a new grid: its 133): a call that
-        overflows the buffer by much can hang inside Open3D (README Known limitations; two calls
-        asking 1x and 4x the blocks hung 7 of 27 benchmark runs, the small steps none of 16, and
-        a single call asking a new grid for ~100x its 133 once crashed). Repeated only when the
-        frustum's block count outgrows half of what was reserved."""
-        n = int(keys.shape[0])
-        if self._range_vbg is self.vbg and n <= self._range_reserve:
+        Open3D 0.20's ray_cast first projects every block it is given onto the range map and
+        splits each rectangle into fragments (at most range_fragment_bound of them), kept in a
+        buffer of the VoxelBlockGrid. The grid allocates that buffer at its first ray_cast, for
+        RANGE_FRAGMENTS_PER_TILE fragments per 16 x 16 tile of that call's range map (533 for
+        the 320x240 view at factor 8), and afterwards resizes it only *after* a call that
+        needed more (or exactly as many). Such a call's range map misses the fragments beyond
+        the buffer ("Could not generate full range map", an Open3D warning this pipeline
+        silences), so its rays find no surface there: measured at 320x240, frame 0 of `static`
+        kept 47,900-51,400 of 72,900 pixels, a different part from run to run.
+
+        So the first ray_cast of every grid is a throwaway one, of one block in a square view
+        (range_buffer_view) big enough that the buffer it allocates holds the worst case of
+        the grid's whole capacity, `cfg.block_count` blocks in view: 246,533 fragments (6 MB)
+        for 40,000 blocks at 320x240, in one call of a few ms. No call overflows the buffer
+        afterwards. Before (86ea623 and earlier), throwaway calls of the real blocks, repeated,
+        overflowed it on purpose to make Open3D resize it, and 7 of 27 benchmark runs hung
+        inside them (docs/NOTES.md, Open3D's raycast hang).
+
+        Should a view still need more (a grid loaded with more blocks than `block_count`), one
+        call of that many copies of one block in a 16-pixel view, one fragment each, overflows
+        the buffer once to resize it."""
+        need = range_fragment_bound(blocks, w, h)
+        first = self._range_vbg is not self.vbg
+        if not first and need < self._range_capacity:
             return
-        if self._range_vbg is not self.vbg:
-            self._range_asked = RANGE_BUFFER_START  # a new grid starts with Open3D's buffer
-        target = n * RANGE_RESERVE_FACTOR
-        while self._range_asked < target:
-            # at most RANGE_GROWTH x the blocks asked for before: a call that overflows the
-            # buffer by much can hang (README Known limitations), so it grows in small steps
-            m = min(self._range_asked * RANGE_GROWTH, target)
-            reps = -(-m // n)
-            ks = o3c.concatenate([keys] * reps, 0) if reps > 1 else keys
-            self._ray_cast(ks[:m], extr, w, h, ["depth"])
-            self._range_asked = m
+        if first:
+            most = max(self.cfg.block_count, int(self.vbg.hashmap().size()), blocks)
+            side = range_buffer_view(range_fragment_bound(most, w, h) + 1)
+            copies, capacity = 1, range_buffer_capacity(side)
+        else:
+            side, copies = RANGE_FRAGMENT, 2 * need + 1
+            capacity = copies
+        c = (side - 1) / 2.0
+        K = o3c.Tensor(np.array([[side, 0, c], [0, side, c], [0, 0, 1]], np.float64))
+        bs = self.cfg.block_resolution * self.cfg.voxel_size
+        # a block straight ahead, between the depth limits: [0, bs] in x and y projects onto
+        # pixels c..c + side*bs/z, inside the view and more than zero wide: one fragment a copy
+        z = int(math.floor(0.5 * (self.cfg.depth_min + self.cfg.depth_max) / bs))
+        keys = o3c.Tensor(np.tile(np.array([[0, 0, z]], np.int32), (copies, 1))).to(self.device)
+        with guard(self.cfg.raycast_timeout_s):
+            self.vbg.ray_cast(
+                keys, K, o3c.Tensor(np.eye(4)), side, side, ["depth"], 1.0, self.cfg.depth_min,
+                self.cfg.depth_max, RAYCAST_WEIGHT_THRESHOLD, self.cfg.trunc_voxels, 1,
+            )
         self._range_vbg = self.vbg
-        self._range_reserve = n * RANGE_RESERVE_FACTOR // 2
+        self._range_capacity = capacity
 
     def _refine(self, depth, valid, out, world_from_camera) -> tuple[np.ndarray, np.ndarray]:
         """Sub-voxel zero crossing along each pixel ray, the compiled kernel (core.kernels) of

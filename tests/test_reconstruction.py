@@ -148,6 +148,94 @@ def test_first_raycast_of_a_model_is_complete(room_seq, monkeypatch):
     assert first.valid.sum() < 0.9 * second.valid.sum()
 
 
+def _small_first_raycast(rec) -> None:
+    """The first ray_cast of rec's grid, of one block in a 16 x 16 view: Open3D then allocates
+    a fragment buffer of 133 (cr.range_buffer_capacity(16))."""
+    import open3d.core as o3c
+
+    c = rec.cfg
+    K = o3c.Tensor(np.array([[16, 0, 7.5], [0, 16, 7.5], [0, 0, 1]], np.float64))
+    key = o3c.Tensor(np.array([[0, 0, 30]], np.int32))
+    rec.vbg.ray_cast(key, K, o3c.Tensor(np.eye(4)), 16, 16, ["depth"], 1.0, c.depth_min,
+                     c.depth_max, cr.RAYCAST_WEIGHT_THRESHOLD, c.trunc_voxels, 1)
+
+
+def test_range_fragment_buffer_is_sized_before_the_raycast(room_seq, capfd, tmp_path):
+    """Reconstruction._reserve_range_fragments makes a grid's first ray_cast a throwaway one
+    whose view makes Open3D allocate a fragment buffer for range_fragment_bound's worst case
+    of the whole grid, so that no real ray_cast overflows it (an overflowing call loses part of
+    its range map, and the throwaway calls that overflowed it on purpose could hang:
+    docs/NOTES.md). The growth path (a buffer that is too small) is checked as well.
+
+    On the room's views and on close-ups (the camera moved to 0.12-0.37 m from what it looks
+    at): the fragment count Open3D prints when a buffer is too small is within
+    range_fragment_bound; with the reservation the real call prints no overflow and finds the
+    same pixels as a second call."""
+    import re
+
+    import open3d as o3d
+    import open3d.core as o3c
+
+    frames = room_seq[0]
+    rec = Reconstruction(_cfg(), INTR_M)
+    for f in frames[:6]:
+        rec.process(f, pose=f.world_from_camera)
+    il = rec.intr_low
+    path = str(tmp_path / "grid.npz")
+    rec.vbg.save(path)
+    views = []
+    for i, f in enumerate(frames[:6]):
+        P = f.world_from_camera.copy()
+        views.append(P)
+        Q = P.copy()
+        h, w = f.depth.shape
+        d = float(np.median(f.depth[h // 2 - 4:h // 2 + 4, w // 2 - 4:w // 2 + 4]))
+        Q[:3, 3] += P[:3, 2] * (d - 0.12 - 0.05 * i)  # 0.12-0.37 m short of what it looks at
+        views.append(Q)
+    assert cr.range_buffer_capacity(16) == 133
+    assert cr.range_buffer_capacity(cr.range_buffer_view(10**5)) >= 10**5
+    counted = []
+
+    def real(keys, extr):
+        capfd.readouterr()
+        d1 = rec._ray_cast(keys, extr, il.width, il.height, ["depth"])["depth"].numpy()
+        d2 = rec._ray_cast(keys, extr, il.width, il.height, ["depth"])["depth"].numpy()
+        said = capfd.readouterr().out
+        assert "full range map" not in said, said[-300:]
+        assert (d1 > 0).sum() > 0 and np.array_equal(d1 > 0, d2 > 0)
+
+    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Warning)
+    try:
+        for P in views:
+            keys = rec._frustum_keys(P)
+            n = int(keys.shape[0])
+            extr = o3c.Tensor(np.linalg.inv(P), o3c.float64)
+            # a buffer of 133: a call that needs more says how many fragments it needed
+            rec.vbg = o3d.t.geometry.VoxelBlockGrid.load(path)
+            _small_first_raycast(rec)
+            capfd.readouterr()
+            rec._ray_cast(keys, extr, il.width, il.height, ["depth"])
+            need = re.search(r"allocated 133 fragments but needed (\d+)", capfd.readouterr().out)
+            if need:  # (a close-up may need fewer)
+                counted.append((n, int(need.group(1))))
+                assert counted[-1][1] <= cr.range_fragment_bound(n, il.width, il.height)
+            # the reservation on a new grid: its first ray_cast sizes the buffer
+            rec.vbg = o3d.t.geometry.VoxelBlockGrid.load(path)
+            rec._reserve_range_fragments(n, il.width, il.height)
+            assert rec._range_capacity > cr.range_fragment_bound(rec.cfg.block_count, il.width, il.height)
+            real(keys, extr)
+            # the growth path: a grid whose buffer is 133
+            rec.vbg = o3d.t.geometry.VoxelBlockGrid.load(path)
+            _small_first_raycast(rec)
+            rec._range_vbg, rec._range_capacity = rec.vbg, 133
+            rec._reserve_range_fragments(n, il.width, il.height)
+            assert rec._range_capacity > cr.range_fragment_bound(n, il.width, il.height)
+            real(keys, extr)
+    finally:
+        o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
+    assert len(counted) >= 6, counted
+
+
 def test_tracking_room_ate_below_1cm(room_seq):
     frames, _ = room_seq
     rec = Reconstruction(_cfg(tracking_scale=0.5), INTR_M)

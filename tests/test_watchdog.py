@@ -34,7 +34,7 @@ class Stuck:  # the grid, with a ray_cast that does not come back for a minute
 
 
 rec.vbg = Stuck(rec.vbg)
-rec._range_vbg = rec.vbg
+rec._range_vbg, rec._range_capacity = rec.vbg, 10**9  # no resizing call: the real one sticks
 print("processing", flush=True)
 rec.process(frames[1])
 print("returned", flush=True)
