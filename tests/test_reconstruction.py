@@ -148,15 +148,16 @@ def test_first_raycast_of_a_model_is_complete(room_seq, monkeypatch):
     assert first.valid.sum() < 0.9 * second.valid.sum()
 
 
-def _small_first_raycast(rec) -> None:
-    """The first ray_cast of rec's grid, of one block in a 16 x 16 view: Open3D then allocates
-    a fragment buffer of 133 (cr.range_buffer_capacity(16))."""
+def _one_block_raycast(rec, side: int = 16, copies: int = 1) -> None:
+    """A ray_cast of `copies` copies of one block (one fragment each at side 16) in a side x side
+    view at range-map factor 1. As the first call of rec's grid, at side 16, it makes Open3D
+    allocate a fragment buffer of 133 (cr.range_buffer_capacity(16))."""
     import open3d.core as o3c
 
     c = rec.cfg
-    K = o3c.Tensor(np.array([[16, 0, 7.5], [0, 16, 7.5], [0, 0, 1]], np.float64))
-    key = o3c.Tensor(np.array([[0, 0, 30]], np.int32))
-    rec.vbg.ray_cast(key, K, o3c.Tensor(np.eye(4)), 16, 16, ["depth"], 1.0, c.depth_min,
+    K = o3c.Tensor(np.array([[side, 0, (side - 1) / 2], [0, side, (side - 1) / 2], [0, 0, 1]]))
+    keys = o3c.Tensor(np.tile(np.array([[0, 0, 30]], np.int32), (copies, 1)))
+    rec.vbg.ray_cast(keys, K, o3c.Tensor(np.eye(4)), side, side, ["depth"], 1.0, c.depth_min,
                      c.depth_max, cr.RAYCAST_WEIGHT_THRESHOLD, c.trunc_voxels, 1)
 
 
@@ -170,7 +171,9 @@ def test_range_fragment_buffer_is_sized_before_the_raycast(room_seq, capfd, tmp_
     On the room's views and on close-ups (the camera moved to 0.12-0.37 m from what it looks
     at): the fragment count Open3D prints when a buffer is too small is within
     range_fragment_bound; with the reservation the real call prints no overflow and finds the
-    same pixels as a second call."""
+    same pixels as a second call; and the buffer the first call allocates is exactly
+    range_buffer_capacity (48,133 here: capacity - 1 one-fragment blocks fit, capacity + 5 do
+    not, and Open3D says it had `capacity`)."""
     import re
 
     import open3d as o3d
@@ -212,7 +215,7 @@ def test_range_fragment_buffer_is_sized_before_the_raycast(room_seq, capfd, tmp_
             extr = o3c.Tensor(np.linalg.inv(P), o3c.float64)
             # a buffer of 133: a call that needs more says how many fragments it needed
             rec.vbg = o3d.t.geometry.VoxelBlockGrid.load(path)
-            _small_first_raycast(rec)
+            _one_block_raycast(rec)
             capfd.readouterr()
             rec._ray_cast(keys, extr, il.width, il.height, ["depth"])
             need = re.search(r"allocated 133 fragments but needed (\d+)", capfd.readouterr().out)
@@ -222,11 +225,18 @@ def test_range_fragment_buffer_is_sized_before_the_raycast(room_seq, capfd, tmp_
             # the reservation on a new grid: its first ray_cast sizes the buffer
             rec.vbg = o3d.t.geometry.VoxelBlockGrid.load(path)
             rec._reserve_range_fragments(n, il.width, il.height)
-            assert rec._range_capacity > cr.range_fragment_bound(rec.cfg.block_count, il.width, il.height)
+            cap = rec._range_capacity
+            assert cap > cr.range_fragment_bound(rec.cfg.block_count, il.width, il.height)
             real(keys, extr)
+            if P is views[0]:  # the buffer is as large as range_buffer_capacity says
+                capfd.readouterr()
+                _one_block_raycast(rec, copies=cap - 1)
+                assert "full range map" not in capfd.readouterr().out
+                _one_block_raycast(rec, copies=cap + 5)
+                assert f"allocated {cap} fragments but needed {cap + 5}" in capfd.readouterr().out
             # the growth path: a grid whose buffer is 133
             rec.vbg = o3d.t.geometry.VoxelBlockGrid.load(path)
-            _small_first_raycast(rec)
+            _one_block_raycast(rec)
             rec._range_vbg, rec._range_capacity = rec.vbg, 133
             rec._reserve_range_fragments(n, il.width, il.height)
             assert rec._range_capacity > cr.range_fragment_bound(n, il.width, il.height)
