@@ -725,8 +725,9 @@ class Reconstruction:
         the grid's whole capacity, `cfg.block_count` blocks in view: 246,533 fragments (6 MB)
         for 40,000 blocks at 320x240, in one call of a few ms. No call overflows the buffer
         afterwards. Before (86ea623 and earlier), throwaway calls of the real blocks, repeated,
-        overflowed it on purpose to make Open3D resize it, and 7 of 27 benchmark runs hung
-        inside them (docs/NOTES.md, Open3D's raycast hang).
+        overflowed it on purpose to make Open3D resize it, and benchmark runs hung inside them
+        (7 of 27, and 5 of 16 on a later day, against none of 56 since; docs/NOTES.md, Open3D's
+        raycast hang).
 
         Should a view still need more (a grid loaded with more blocks than `block_count`), one
         call of that many copies of one block in a 16-pixel view, one fragment each, overflows
@@ -746,7 +747,8 @@ class Reconstruction:
         K = o3c.Tensor(np.array([[side, 0, c], [0, side, c], [0, 0, 1]], np.float64))
         bs = self.cfg.block_resolution * self.cfg.voxel_size
         # a block straight ahead, between the depth limits: [0, bs] in x and y projects onto
-        # pixels c..c + side*bs/z, inside the view and more than zero wide: one fragment a copy
+        # pixels c..c + side*bs/z, inside the view and more than zero wide (at side 16 less than
+        # 16 pixels: one fragment a copy; the first call's one copy needs a few fragments)
         z = int(math.floor(0.5 * (self.cfg.depth_min + self.cfg.depth_max) / bs))
         keys = o3c.Tensor(np.tile(np.array([[0, 0, z]], np.int32), (copies, 1))).to(self.device)
         with guard(self.cfg.raycast_timeout_s):
