@@ -698,14 +698,29 @@ class Reconstruction:
         color[~valid] = 0
         return depth, n.astype(np.float32, copy=False), color, valid
 
-    def _ray_cast(self, keys, extr, w: int, h: int, attrs: list[str]):
-        """Open3D's ray_cast of the blocks `keys` into a w x h low-resolution view (extr:
-        camera_from_world tensor) with this reconstruction's depth range and thresholds."""
+    def _ray_cast(self, keys, extr, w: int, h: int, attrs: list[str], K=None, factor=None):
+        """Open3D's ray_cast of the blocks `keys` into a w x h view (extr: camera_from_world
+        tensor; K: intrinsics tensor, default the low-resolution view's; factor: range-map down
+        factor, default range_map_factor) with this reconstruction's depth range and thresholds."""
+        K = self._K_low if K is None else K
+        factor = range_map_factor(w, h) if factor is None else factor
         with guard(self.cfg.raycast_timeout_s):  # Open3D's ray_cast can hang (core.watchdog)
             return self.vbg.ray_cast(
-                keys, self._K_low, extr, w, h, attrs, 1.0, self.cfg.depth_min, self.cfg.depth_max,
-                RAYCAST_WEIGHT_THRESHOLD, self.cfg.trunc_voxels, range_map_factor(w, h),
+                keys, K, extr, w, h, attrs, 1.0, self.cfg.depth_min, self.cfg.depth_max,
+                RAYCAST_WEIGHT_THRESHOLD, self.cfg.trunc_voxels, factor,
             )
+
+    def _one_block_ray_cast(self, side: int, copies: int = 1) -> None:
+        """A throwaway ray_cast of `copies` copies of one block straight ahead, between the depth
+        limits, in a side x side view at range-map factor 1 (_reserve_range_fragments): the
+        block's [0, bs] in x and y projects onto pixels c..c + side*bs/z, inside the view and
+        more than zero wide; at side 16, less than 16 pixels, so one fragment a copy."""
+        c = (side - 1) / 2.0
+        K = o3c.Tensor(np.array([[side, 0, c], [0, side, c], [0, 0, 1]], np.float64))
+        bs = self.cfg.block_resolution * self.cfg.voxel_size
+        z = int(math.floor(0.5 * (self.cfg.depth_min + self.cfg.depth_max) / bs))
+        keys = o3c.Tensor(np.tile(np.array([[0, 0, z]], np.int32), (copies, 1))).to(self.device)
+        self._ray_cast(keys, o3c.Tensor(np.eye(4)), side, side, ["depth"], K=K, factor=1)
 
     def _reserve_range_fragments(self, blocks: int, w: int, h: int) -> None:
         """Make Open3D's ray_cast of `blocks` blocks into a w x h view build its whole range map.
@@ -736,26 +751,14 @@ class Reconstruction:
         first = self._range_vbg is not self.vbg
         if not first and need < self._range_capacity:
             return
-        if first:
+        if first:  # one copy in a big view: the allocation it makes (a few fragments used)
             most = max(self.cfg.block_count, int(self.vbg.hashmap().size()), blocks)
             side = range_buffer_view(range_fragment_bound(most, w, h) + 1)
-            copies, capacity = 1, range_buffer_capacity(side)
-        else:
-            side, copies = RANGE_FRAGMENT, 2 * need + 1
-            capacity = copies
-        c = (side - 1) / 2.0
-        K = o3c.Tensor(np.array([[side, 0, c], [0, side, c], [0, 0, 1]], np.float64))
-        bs = self.cfg.block_resolution * self.cfg.voxel_size
-        # a block straight ahead, between the depth limits: [0, bs] in x and y projects onto
-        # pixels c..c + side*bs/z, inside the view and more than zero wide (at side 16 less than
-        # 16 pixels: one fragment a copy; the first call's one copy needs a few fragments)
-        z = int(math.floor(0.5 * (self.cfg.depth_min + self.cfg.depth_max) / bs))
-        keys = o3c.Tensor(np.tile(np.array([[0, 0, z]], np.int32), (copies, 1))).to(self.device)
-        with guard(self.cfg.raycast_timeout_s):
-            self.vbg.ray_cast(
-                keys, K, o3c.Tensor(np.eye(4)), side, side, ["depth"], 1.0, self.cfg.depth_min,
-                self.cfg.depth_max, RAYCAST_WEIGHT_THRESHOLD, self.cfg.trunc_voxels, 1,
-            )
+            capacity = range_buffer_capacity(side)
+            self._one_block_ray_cast(side)
+        else:  # one fragment a copy: Open3D resizes the buffer to the copies
+            capacity = 2 * need + 1
+            self._one_block_ray_cast(RANGE_FRAGMENT, capacity)
         self._range_vbg = self.vbg
         self._range_capacity = capacity
 

@@ -2,7 +2,8 @@
 
 Open3D's `VoxelBlockGrid.ray_cast` sometimes never returned (README Known limitations,
 docs/NOTES.md: 7 of 27 runs of `bench_reconstruction.py --quick` on 2026-12-14, inside the calls
-that size its range-map buffer; none of 16 since that buffer grows in small steps). It holds the
+that overflowed its range-map fragment buffer to make it grow; none of 56 since the buffer is
+sized at a grid's first ray_cast, Reconstruction._reserve_range_fragments). It holds the
 GIL while it runs (measured: a Python thread ticking every millisecond advanced 12 times over
 763 ms of ray_cast), so no Python-level watchdog can act, and
 a C++ loop cannot be interrupted. `guard(timeout)` arms Python's faulthandler timer, whose C

@@ -148,19 +148,6 @@ def test_first_raycast_of_a_model_is_complete(room_seq, monkeypatch):
     assert first.valid.sum() < 0.9 * second.valid.sum()
 
 
-def _one_block_raycast(rec, side: int = 16, copies: int = 1) -> None:
-    """A ray_cast of `copies` copies of one block (one fragment each at side 16) in a side x side
-    view at range-map factor 1. As the first call of rec's grid, at side 16, it makes Open3D
-    allocate a fragment buffer of 133 (cr.range_buffer_capacity(16))."""
-    import open3d.core as o3c
-
-    c = rec.cfg
-    K = o3c.Tensor(np.array([[side, 0, (side - 1) / 2], [0, side, (side - 1) / 2], [0, 0, 1]]))
-    keys = o3c.Tensor(np.tile(np.array([[0, 0, 30]], np.int32), (copies, 1)))
-    rec.vbg.ray_cast(keys, K, o3c.Tensor(np.eye(4)), side, side, ["depth"], 1.0, c.depth_min,
-                     c.depth_max, cr.RAYCAST_WEIGHT_THRESHOLD, c.trunc_voxels, 1)
-
-
 def test_range_fragment_buffer_is_sized_before_the_raycast(room_seq, capfd, tmp_path):
     """Reconstruction._reserve_range_fragments makes a grid's first ray_cast a throwaway one
     whose view makes Open3D allocate a fragment buffer for range_fragment_bound's worst case
@@ -215,7 +202,7 @@ def test_range_fragment_buffer_is_sized_before_the_raycast(room_seq, capfd, tmp_
             extr = o3c.Tensor(np.linalg.inv(P), o3c.float64)
             # a buffer of 133: a call that needs more says how many fragments it needed
             rec.vbg = o3d.t.geometry.VoxelBlockGrid.load(path)
-            _one_block_raycast(rec)
+            rec._one_block_ray_cast(16)  # its first call: a buffer of 133
             capfd.readouterr()
             rec._ray_cast(keys, extr, il.width, il.height, ["depth"])
             need = re.search(r"allocated 133 fragments but needed (\d+)", capfd.readouterr().out)
@@ -230,13 +217,13 @@ def test_range_fragment_buffer_is_sized_before_the_raycast(room_seq, capfd, tmp_
             real(keys, extr)
             if P is views[0]:  # the buffer is as large as range_buffer_capacity says
                 capfd.readouterr()
-                _one_block_raycast(rec, copies=cap - 1)
+                rec._one_block_ray_cast(16, cap - 1)
                 assert "full range map" not in capfd.readouterr().out
-                _one_block_raycast(rec, copies=cap + 5)
+                rec._one_block_ray_cast(16, cap + 5)
                 assert f"allocated {cap} fragments but needed {cap + 5}" in capfd.readouterr().out
             # the growth path: a grid whose buffer is 133
             rec.vbg = o3d.t.geometry.VoxelBlockGrid.load(path)
-            _one_block_raycast(rec)
+            rec._one_block_ray_cast(16)  # its first call: a buffer of 133
             rec._range_vbg, rec._range_capacity = rec.vbg, 133
             rec._reserve_range_fragments(n, il.width, il.height)
             assert rec._range_capacity > cr.range_fragment_bound(n, il.width, il.height)
