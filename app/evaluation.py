@@ -402,6 +402,14 @@ def run_summary(run: dict) -> dict:
     if has_truth:
         errs = M.envmap_errors(run["sh"], true)
         s["envmap_error"] = float(np.nanmedian(errs)) if np.isfinite(errs).any() else float("nan")
+        # what the radiance-map error is when the estimate's bands are exact (with 3 bands most
+        # of it: band 3 is seen only through occlusion), and the error of the shading the light
+        # gives a diffuse object
+        s["envmap_error_floor"] = float(np.median(
+            [M.envmap_error_floor(t, M.bands_used(e)) for e, t in zip(run["sh"], true, strict=True)]))
+        for key, upward in (("irradiance_error", False), ("irradiance_error_upward", True)):
+            ierr = M.irradiance_errors(run["sh"], true, upward=upward)
+            s[key] = float(np.nanmedian(ierr)) if np.isfinite(ierr).any() else float("nan")
         dots = np.einsum("fi,fi->f", run["dom"], M.dominant_directions(true))
         s["dot_mean"], s["dot_std"] = float(dots.mean()), float(dots.std())
         # against a light probe above the table: the light the room's walls let through to where
@@ -482,6 +490,9 @@ def summarise(runs: list[dict], spec: EvalSpec) -> dict:
             "flip_mean",
             "flip_frac",
             "envmap_error",
+            "envmap_error_floor",
+            "irradiance_error",
+            "irradiance_error_upward",
             "fallback_frac",
         ):
             pm[k] = _nanmean([s.get(k) for s in ss])
@@ -784,17 +795,28 @@ def tables_markdown(results: dict) -> str:
         "",
         "**Image quality against RM** (MSAD: median over frames of the sum of absolute 8-bit "
         "differences; quality 100 % x (1 - mean abs diff / 255), region = affected by virtual "
-        f"content; FLIP: mean error and fraction of region pixels above {M.FLIP_THRESHOLD})",
+        f"content; FLIP: mean error and fraction of region pixels above {M.FLIP_THRESHOLD}) and "
+        "the light's maps against ground truth (DESIGN.md's env-map error, median over frames, "
+        "with in brackets what it is when the estimate's bands are exact, the truth's own first "
+        "three bands for a 3-band estimate: most of a compact light's radiance map is in band 3, "
+        "which diffuse surfaces show only through occlusion; irradiance error: the same metric on the shading the light gives a diffuse "
+        "object, core.metrics.irradiance_error, which has no such floor; over all normals, and "
+        "over the normals facing up only: no surface in view faces down, so light from below "
+        "is unobservable)",
         "",
-        "| method | MSAD | quality region % | quality image % | FLIP mean | FLIP > 0.1 | env-map error |",
-        "|---|---:|---:|---:|---:|---:|---:|",
+        "| method | MSAD | quality region % | quality image % | FLIP mean | FLIP > 0.1 | env-map error "
+        "(least) | irradiance error | facing up |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for m in order:
         p = pm[m]
         lines.append(
             f"| {m} | {_f(p['msad'], '{:.0f}')} | {_f(p['q_region'], '{:.2f}')} | "
             f"{_f(p['q_whole'], '{:.3f}')} | {_f(p['flip_mean'], '{:.4f}')} | "
-            f"{_f(p['flip_frac'], '{:.4f}')} | {_f(p['envmap_error'], '{:.3f}')} |"
+            f"{_f(p['flip_frac'], '{:.4f}')} | {_f(p['envmap_error'], '{:.3f}')} "
+            f"({_f(p.get('envmap_error_floor'), '{:.3f}')}) | "
+            f"{_f(p.get('irradiance_error'), '{:.3f}')} | "
+            f"{_f(p.get('irradiance_error_upward'), '{:.3f}')} |"
         )
     lines += [
         "",
@@ -853,15 +875,17 @@ def tables_markdown(results: dict) -> str:
 def per_sequence_markdown(results: dict) -> str:
     lines = [
         "| sequence | albedo | method | frame ms | MSAD | quality region % | env-map error | "
-        "dot mean | dot (probe) |",
-        "|---|---|---|---:|---:|---:|---:|---:|---:|",
+        "least | irradiance error | facing up | dot mean | dot (probe) |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for s in results["runs"]:
         dp = s.get("dot_probe_mean")
         lines.append(
             f"| {s['sequence']} | {s['albedo']} | {s['method']} | {_f(s['ms_total'])} | "
             f"{_f(s['msad'], '{:.0f}')} | {_f(s['q_region'], '{:.2f}')} | "
-            f"{_f(s.get('envmap_error'), '{:.3f}')} | {_f(s.get('dot_mean'), '{:.3f}')} | "
+            f"{_f(s.get('envmap_error'), '{:.3f}')} | {_f(s.get('envmap_error_floor'), '{:.3f}')} | "
+            f"{_f(s.get('irradiance_error'), '{:.3f}')} | "
+            f"{_f(s.get('irradiance_error_upward'), '{:.3f}')} | {_f(s.get('dot_mean'), '{:.3f}')} | "
             f"{'n/a' if isinstance(dp, str) else _f(dp, '{:.3f}')} |"
         )
     return "\n".join(lines) + "\n"
@@ -967,16 +991,18 @@ def plot_envmap_vs_image(results: dict, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(6, 4.2))
     order = _method_order(results)
     for m in order:
-        rs = [s for s in results["runs"] if s["method"] == m and "envmap_error" in s]
+        rs = [s for s in results["runs"] if s["method"] == m and "irradiance_error" in s]
         ax.scatter(
             [100 - s["q_region"] for s in rs],
-            [s["envmap_error"] for s in rs],
+            [s["irradiance_error"] for s in rs],
             s=18,
             label=m,
             alpha=0.8,
         )
     ax.set_xlabel("image error vs RM, affected region (100 - quality, %)")
-    ax.set_ylabel("env-map error vs ground truth (median over frames)")
+    # the irradiance error, not DESIGN.md's radiance-map one: with 3-band estimates that is
+    # mostly band 3 of the truth, which no estimate carries (core.metrics.envmap_error_floor)
+    ax.set_ylabel("irradiance-map error vs ground truth (median over frames)")
     ax.set_title("Light error against image error (one point per run)")
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -1038,7 +1064,10 @@ def plot_examples(runs: list[dict], path: Path) -> None:
 
 
 def plot_envmaps(runs: list[dict], path: Path) -> None:
-    """Estimated and true environment maps at the middle frame of a sequence with light truth."""
+    """Estimated and true light at the middle frame of a sequence with light truth, one row per
+    light: its radiance map (DESIGN.md's environment map) and its irradiance map (the shading it
+    gives a diffuse object, `core.metrics.irradiance_sh`), each with its error against the truth.
+    A row for the truth's own first three bands shows what a 3-band estimate can match at best."""
     from core.envmap import equirect, tonemap
 
     plt = _plt()
@@ -1049,17 +1078,22 @@ def plot_envmaps(runs: list[dict], path: Path) -> None:
     true = rs[0]["true_sh"][i]
     if not np.isfinite(true).all():
         return
-    panels = [("ground truth", true)] + [(r["method"], r["sh"][i]) for r in rs]
-    cols = 2
-    rows = math.ceil(len(panels) / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(7, 1.9 * rows), squeeze=False)
-    for ax in axes.ravel():
-        ax.axis("off")
-    for ax, (name, shc) in zip(axes.ravel(), panels, strict=False):
-        ax.imshow(tonemap(equirect(shc, 128, 64)))
-        err = "" if name == "ground truth" else f", error {M.envmap_error(shc, true):.3f}"
-        ax.set_title(f"{name}{err}", fontsize=8)
-    fig.suptitle(f"Environment maps, {seq} ({alb}) frame {i} (up = world -y)", fontsize=9)
+    panels = [("ground truth", true), ("ground truth, bands 0-2", M.band_limited(true, 3))]
+    panels += [(r["method"], r["sh"][i]) for r in rs]
+    fig, axes = plt.subplots(len(panels), 2, figsize=(7, 1.75 * len(panels)), squeeze=False)
+    for (ax_r, ax_e), (name, shc) in zip(axes, panels, strict=True):
+        ax_r.imshow(tonemap(equirect(shc, 128, 64)))
+        ax_e.imshow(tonemap(equirect(M.irradiance_sh(shc), 128, 64)))
+        er = ei = ""
+        if name != "ground truth":
+            er = f", error {M.envmap_error(shc, true):.3f}"
+            ei = f", error {M.irradiance_error(shc, true):.3f}"
+        ax_r.set_title(f"{name}: radiance{er}", fontsize=8)
+        ax_e.set_title(f"{name}: irradiance{ei}", fontsize=8)
+        ax_r.axis("off")
+        ax_e.axis("off")
+    fig.suptitle(f"Light, {seq} ({alb}) frame {i} (up = world -y; each map scaled to its mean)",
+                 fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -1099,7 +1133,7 @@ def write_report(
         "",
         "![quality vs FPS](quality_vs_fps.png)",
         "",
-        "![env-map error vs image error](envmap_vs_image.png)",
+        "![irradiance-map error vs image error](envmap_vs_image.png)",
         "",
         "![per-frame timelines](timelines.png)",
         "",

@@ -8,7 +8,13 @@ Table 1 and Figure 8 measures).
         [--per-frame K] [--flicker] [--json out.json]
 
 Prints a table (dominant-direction dot product mean and std against ground truth, env-map error
-median, frames where tracking was lost, ms per frame of rt + light, the dot product mean against
+median (DESIGN.md section 2's radiance maps), what an estimate with the frame's band count scores
+when its bands are exact (`env min`, core.metrics.envmap_error_floor: the truth's own first three
+bands at 3 bands, 0 at 4; the synthetic area light keeps most of its map in band 3, which diffuse
+surfaces show only through occlusion), the irradiance-map
+error (`irr err`, core.metrics.irradiance_error: the same metric on the shading the two lights
+give a diffuse object; no such floor; `irr up` over the normals facing up only: no surface in
+view faces down, so light from below is unobservable), frames where tracking was lost, ms per frame of rt + light, the dot product mean against
 a light probe above the table (core.synth.probe_light_sh: the light with the room's walls in the
 way); on light-switch, frames to follow each switch, core.metrics.frames_to_follow with the
 intensity on the floor's normal, against the distant truth and against the probe) and the JSON.
@@ -58,7 +64,7 @@ def run_one(seq: str, albedo: str, method: str, frames: int, size, poses: str, s
     src = open_recording(path)
     cfg = load_config(overrides={**(overrides or {}), "method": method})
     pipe = Pipeline(cfg, src.intrinsics, None, poses=poses, render=False)
-    dots, errs, ms, lost, bands = [], [], [], 0, []
+    dots, errs, irr, irr_up, floors, ms, lost, bands = [], [], [], [], [], [], 0, []
     est_all, true_all, used = [], [], []
     for f in src.frames():
         r = pipe.step(f)
@@ -71,6 +77,9 @@ def run_one(seq: str, albedo: str, method: str, frames: int, size, poses: str, s
         d_true = sh.dominant_direction(f.light)
         dots.append(float(np.dot(r.light.dominant_direction, d_true)))
         errs.append(env_error(equirect(r.light.sh, 64, 32), equirect(f.light, 64, 32)))
+        irr.append(M.irradiance_error(r.light.sh, f.light))
+        irr_up.append(M.irradiance_error(r.light.sh, f.light, upward=True))
+        floors.append(M.envmap_error_floor(f.light, r.light.bands))
         ms.append(r.ms["rt"] + r.ms["light"])
         bands.append(r.light.bands)
     true_all, est_all = np.array(true_all), np.array(est_all)
@@ -97,6 +106,9 @@ def run_one(seq: str, albedo: str, method: str, frames: int, size, poses: str, s
         "dot_mean": float(np.mean(dots)) if dots else float("nan"),
         "dot_std": float(np.std(dots)) if dots else float("nan"),
         "env_err_median": float(np.median(errs)) if errs else float("nan"),
+        "env_err_floor_median": float(np.median(floors)) if floors else float("nan"),
+        "irr_err_median": float(np.median(irr)) if irr else float("nan"),
+        "irr_err_upward_median": float(np.median(irr_up)) if irr_up else float("nan"),
         "frames_used": len(dots), "lost": lost, "dots": dots, "dot_frames": used,
         "bands_median": float(np.median(bands)) if bands else 0,
         "rt_light_ms": float(np.median(ms)) if ms else float("nan"),
@@ -154,14 +166,15 @@ def main(argv=None):
     rows = []
     t0 = time.time()
     print(f"{'sequence':<13}{'albedo':<9}{'method':<10}{'dot mean':>9}{'std':>7}{'env err':>9}"
-          f"{'lost':>6}{'bands':>6}{'rt+light ms':>12}{'probe dot':>10}  follow (distant; probe)")
+          f"{'env min':>8}{'irr err':>8}{'irr up':>7}{'lost':>6}{'bands':>6}{'rt+light ms':>12}{'probe dot':>10}  follow (distant; probe)")
     for seq in a.sequences:
         for alb in a.albedo:
             for m in methods:
                 r = run_one(seq, alb, m, a.frames, size, a.poses, overrides=overrides)
                 rows.append(r)
                 print(f"{seq:<13}{alb:<9}{m:<10}{r['dot_mean']:>9.3f}{r['dot_std']:>7.3f}"
-                      f"{r['env_err_median']:>9.3f}{r['lost']:>6}{r['bands_median']:>6.0f}"
+                      f"{r['env_err_median']:>9.3f}{r['env_err_floor_median']:>8.3f}"
+                      f"{r['irr_err_median']:>8.3f}{r['irr_err_upward_median']:>7.3f}{r['lost']:>6}{r['bands_median']:>6.0f}"
                       f"{r['rt_light_ms']:>12.1f}{r['dot_probe_mean']:>10.3f}  "
                       f"{_follow(r['follow'], r['follow_probe'])}", flush=True)
                 if a.per_frame and r["dots"]:

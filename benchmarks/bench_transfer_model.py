@@ -16,6 +16,13 @@ a cluster, and colour for uniform, one albedo):
                 local-visibility model with perfect geometry
     pipeline    the whole pipeline (reconstruction, RT sampler of --method, estimator) on the
                 recorded sequence with the recording's poses
+    pipeline samples, own T   the pipeline's own estimator inputs (samples, colours, transfer,
+                normals) replayed into a fresh estimator: the same light as `pipeline`
+      normals own, unoccluded   ... with the closed-form transfer of the pipeline's normals
+      normals true, unoccluded  ... with the closed-form transfer of the true normal at each
+                sample's pixel
+      true 0.10 m transfer      ... with the true normal and 0.10 m rays against the exact room
+                at each sample's pixel (what the pipeline's samples give with perfect geometry)
     pipeline, long rays   the same with the preset's max_ray_length set to --long (the walls the
                 reconstruction holds then block rays)
 
@@ -30,7 +37,9 @@ room's walls and objects blocking it as seen from that point (the distant-light 
 answer for objects placed there). Per light phase (split at the sequence's light switches): dominant-direction dot product against
 ground truth, the ratio of estimated to true irradiance on an upward surface (relative to the first
 phase's ratio, which fixes the unobservable global scale: 1 = the change of brightness was followed)
-and, for light-switch, core.metrics.frames_to_follow per switch (intensity on the floor's normal).
+the irradiance-map error (core.metrics.irradiance_error, median over the phase's frames; `up`: over
+the normals facing up only) and, for light-switch, core.metrics.frames_to_follow per switch
+(intensity on the floor's normal).
 The synthetic renderer has no interreflection: its walls block the sky and reflect nothing onto
 the room, a far-field occlusion that no 0.10 m ray sees.
 """
@@ -115,22 +124,90 @@ def _phases(true: np.ndarray) -> list[tuple[int, int]]:
 
 
 def _summary(est, true, up, skip=5):
-    """Per phase: (start, end, dot mean, upward-irradiance ratio relative to phase 0)."""
+    """Per phase: (start, end, dot mean, upward-irradiance ratio relative to phase 0, median
+    irradiance-map error over all normals and over those facing up)."""
     est, true = np.asarray(est), np.asarray(true)
     dots = (M.dominant_directions(est) * M.dominant_directions(true)).sum(1)
+    irr = M.irradiance_errors(est, true)
+    irr_up = M.irradiance_errors(est, true, upward=True)
     e_up, t_up = M.sh_irradiance(est, up), M.sh_irradiance(true, up)
     ratio = e_up / np.where(np.abs(t_up) > 0, t_up, np.nan)
     out = []
     for i, (a, b) in enumerate(_phases(true)):
         a2 = a + skip if i == 0 else a + min(skip, (b - a) // 2)
         out.append({"start": a, "end": b, "dot": float(dots[a2:b].mean()),
-                    "up_ratio": float(np.median(ratio[a2:b]))})
+                    "up_ratio": float(np.median(ratio[a2:b])),
+                    "irr_err": float(np.nanmedian(irr[a2:b])),
+                    "irr_err_upward": float(np.nanmedian(irr_up[a2:b]))})
     r0 = out[0]["up_ratio"]
     for o in out:
         o["up_ratio_rel"] = o["up_ratio"] / r0 if r0 else float("nan")
     sw = M.light_switches(true)
     follow = M.frames_to_follow(est, true, sw, up=up) if len(sw) else []
     return out, follow
+
+
+def record_estimator_inputs(estimator, into: list) -> None:
+    """Make `estimator` (a LightEstimator instance) append the inputs of every update call to
+    `into` as (frame_index, colour, T, points, normals, camera_centre, keyword arguments)."""
+    update = estimator.update
+
+    def recording_update(frame_index, colour, T, points, normals, camera_centre, **kw):
+        into.append((frame_index, np.array(colour), np.array(T), np.array(points),
+                     np.array(normals), np.array(camera_centre), dict(kw)))
+        return update(frame_index, colour, T, points, normals, camera_centre, **kw)
+
+    estimator.update = recording_update
+
+
+def replay_with_truth(calls, st, prim, intr, pose, dirs, light_cfg) -> dict:
+    """The pipeline's own samples and colours (`calls`, from record_estimator_inputs) replayed
+    into fresh estimators with parts of the pipeline's geometry swapped for the truth at each
+    sample's pixel (a still camera at `pose`; samples whose pixel shows no surface keep their
+    own): which share of the pipeline's error is its normals and its 0.10 m rays into the
+    reconstruction, and which its samples. Returns {row name: [(16, 3) light per frame]}."""
+    h, w = intr.height, intr.width
+    K = np.array([[intr.fx, 0, intr.cx], [0, intr.fy, intr.cy], [0, 0, 1.0]])
+    inv = np.linalg.inv(pose)
+    pix_of = []
+    for c in calls:
+        cam = c[3] @ inv[:3, :3].T + inv[:3, 3]
+        uv = cam @ K.T
+        z = np.where(uv[:, 2] > 1e-9, uv[:, 2], 1.0)
+        u, v = np.round(uv[:, 0] / z).astype(np.int64), np.round(uv[:, 1] / z).astype(np.int64)
+        pix = np.where((uv[:, 2] > 1e-9) & (u >= 0) & (u < w) & (v >= 0) & (v < h), v * w + u, -1)
+        hit = pix >= 0
+        pix[hit] = np.where(prim.layer[pix[hit]] == 0, pix[hit], -1)
+        pix_of.append(pix)
+    uniq = np.unique(np.concatenate(pix_of))
+    uniq = uniq[uniq >= 0]
+    rays = SR.camera_rays(intr, pose)[uniq]
+    P_true = (rays[:, :3] + prim.depth[uniq, None] * rays[:, 3:]).astype(np.float32)
+    tri = st.mesh.triangles[prim.prim[uniq]]
+    N_true = at_samples(st.mesh.normals, tri, prim.bary[uniq])
+    N_true = (N_true / np.linalg.norm(N_true, axis=1, keepdims=True)).astype(np.float32)
+    T10_true = _limited_transfer(st.scene, P_true, N_true, dirs, 0.10)
+    variants = {
+        "pipeline samples, own T": lambda T, N, Nt, T10: (T, N),
+        "  normals own, unoccluded": lambda T, N, Nt, T10: (sh.unoccluded_transfer(N), N),
+        "  normals true, unoccluded": lambda T, N, Nt, T10: (sh.unoccluded_transfer(Nt), Nt),
+        "  true 0.10 m transfer": lambda T, N, Nt, T10: (T10, Nt),
+    }
+    out = {}
+    for name, swap in variants.items():
+        est = LightEstimator(light_cfg)
+        shs = []
+        for c, pix in zip(calls, pix_of, strict=True):
+            f, colour, T, P, N, cc, kw = c
+            ok = pix >= 0
+            j = np.searchsorted(uniq, pix[ok])
+            Nt, T10 = N.copy(), T.copy()
+            Nt[ok], T10[ok] = N_true[j], T10_true[j]
+            T2, N2 = swap(T, N, Nt, T10)
+            shs.append(est.update(f, colour, np.asarray(T2, np.float32), P,
+                                  np.asarray(N2, np.float32), cc, **kw).sh)
+        out[name] = shs
+    return out
 
 
 def run(sequence, albedo, frames, size, method, long_len, probe=S.PROBE_ROOM,
@@ -185,7 +262,10 @@ def run(sequence, albedo, frames, size, method, long_len, probe=S.PROBE_ROOM,
     # the whole pipeline on the recorded sequence
     src = open_recording(S.ensure_sequence(sequence, albedo, frames, size, 0, progress=False))
     pipe = Pipeline(cfg, src.intrinsics, None, poses="recording", render=False)
+    calls = []
+    record_estimator_inputs(pipe.estimator, calls)
     out[f"pipeline {method}"] = [pipe.step(fr).light.sh for fr in src.frames()]
+    out.update(replay_with_truth(calls, st, p, r.intr, pose, dirs, cfg.light))
     long_m = dataclasses.replace(get_method(method), name=f"{method}-long", max_ray_length=long_len)
     register_method(long_m)
     cfg_long = load_config(overrides={**(overrides or {}), "method": long_m.name})
@@ -312,10 +392,11 @@ def main(argv=None):
           f"segmentation {res['segmentation_used']} (estimator-alone rows; the pipeline clusters "
           "by itself)")
     ph = res["rows"][0]["phases"]
-    head = "".join(f"  [{p['start']},{p['end']}) dot  up-irr" for p in ph)
+    head = "".join(f"  [{p['start']},{p['end']}) dot  up-irr irr-err  up" for p in ph)
     print(f"{'truth':<9}{'transfer':<22}{head}  follow")
     for row in res["rows"]:
-        cells = "".join(f"{p['dot']:>16.3f}{p['up_ratio_rel']:>8.2f}" for p in row["phases"])
+        cells = "".join(f"{p['dot']:>16.3f}{p['up_ratio_rel']:>8.2f}{p['irr_err']:>8.3f}"
+                        f"{p['irr_err_upward']:>6.3f}" for p in row["phases"])
         print(f"{row['truth']:<9}{row['transfer']:<24}{cells}  {row['frames_to_follow']}")
     if a.json:
         Path(a.json).write_text(json.dumps(res, indent=1))

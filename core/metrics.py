@@ -224,6 +224,80 @@ def envmap_errors(est_seq: np.ndarray, true_seq: np.ndarray, **kw) -> np.ndarray
     return np.array([envmap_error(e, t, **kw) for e, t in zip(est_seq, true_seq, strict=True)])
 
 
+#: bands a light estimated from diffuse surfaces carries: band 3's Â is 0 (DESIGN.md section 2),
+#: so it is seen only through occlusion and the estimator uses 3 bands unless told otherwise.
+DIFFUSE_BANDS = 3
+
+
+def band_limited(sh: np.ndarray, bands: int) -> np.ndarray:
+    """(..., 16, C) SH light -> a copy with the coefficients of bands >= `bands` set to 0."""
+    out = np.array(sh, dtype=np.float64)
+    if not 0 <= bands <= shm.N_BANDS:
+        raise ValueError(f"bands must be 0..{shm.N_BANDS}, got {bands}")
+    out[..., shm.n_coeffs(bands):, :] = 0.0
+    return out
+
+
+def bands_used(sh: np.ndarray) -> int:
+    """(16, C) SH light -> how many bands it uses: 1 + the highest band with a non-zero
+    coefficient (0 for no light). The estimator's output has exact zeros above its band count."""
+    s = np.asarray(sh, dtype=np.float64)
+    check_shape("sh", s, (16, None))
+    nz = np.nonzero(np.any(s != 0, axis=1))[0]
+    return int(shm.BAND_OF[nz[-1]]) + 1 if len(nz) else 0
+
+
+def envmap_error_floor(true_sh: np.ndarray, bands: int = DIFFUSE_BANDS, **kw) -> float:
+    """`envmap_error` of the truth's own first `bands` bands against the whole truth: what an
+    estimate with `bands` bands scores when those bands are exact (0 at 4 bands). For a compact
+    light most of its map lies in band 3 (the synthetic area light: luminance band norms 1.16 /
+    1.77 / 1.96 / 2.15 for l = 0..3, 1.46 at 3 bands), which diffuse surfaces show only through
+    occlusion: the metric then measures that band, not the estimate."""
+    return envmap_error(band_limited(true_sh, bands), true_sh, **kw)
+
+
+def irradiance_sh(sh: np.ndarray) -> np.ndarray:
+    """(..., 16, C) radiance SH -> the SH of E(n) / π, the irradiance a surface of normal n
+    receives over π (the radiance of a white unoccluded Lambertian surface): each band times
+    Â_l / π (`core.sh.irradiance_weights`; band 3 drops out)."""
+    s = np.asarray(sh, dtype=np.float64)
+    return s * shm.irradiance_weights()[:, None]
+
+
+def irradiance_error(
+    est_sh: np.ndarray,
+    true_sh: np.ndarray,
+    width: int = ENVMAP_SIZE[0],
+    height: int = ENVMAP_SIZE[1],
+    up: np.ndarray | None = None,
+    upward: bool = False,
+) -> float:
+    """DESIGN.md section 2's map error (unit mean, mean absolute difference) on irradiance maps
+    (`irradiance_sh`, indexed by the surface normal) instead of radiance maps: how differently
+    the two lights shade an unoccluded diffuse object, which is what a virtual object's shading
+    takes from the light. Unlike `envmap_error` it has no floor from band 3 (0 for an estimate
+    equal to the truth's first three bands) and separates estimates whose radiance maps are
+    all dominated by the band they cannot carry. It still counts normals that no surface in view
+    has (in a room seen from above, those facing down: light from below is unobservable and the
+    estimator holds it dark); `upward=True` compares only the map's upper half, the normals
+    facing `up` (each half scaled to its own mean)."""
+    from core.envmap import env_error
+
+    a = envmap(irradiance_sh(est_sh), width, height, up)
+    b = envmap(irradiance_sh(true_sh), width, height, up)
+    if upward:
+        a, b = a[: height // 2], b[: height // 2]
+    return env_error(a, b)
+
+
+def irradiance_errors(est_seq: np.ndarray, true_seq: np.ndarray, **kw) -> np.ndarray:
+    """(F, 16, 3) estimated and true lights -> (F,) `irradiance_error`s."""
+    est_seq, true_seq = np.asarray(est_seq), np.asarray(true_seq)
+    check_shape("est_seq", est_seq, (None, 16, 3))
+    _same(est_seq, true_seq, "SH sequences")
+    return np.array([irradiance_error(e, t, **kw) for e, t in zip(est_seq, true_seq, strict=True)])
+
+
 # --------------------------------------------------------------------------------------------
 # temporal stability
 

@@ -40,6 +40,12 @@ def test_run_one_records_each_scored_frames_dot(ba):
     assert len(r["dots"]) == r["frames_used"] > 0
     assert abs(sum(r["dots"]) / len(r["dots"]) - r["dot_mean"]) < 1e-12
     assert 0 <= r["flicker"] < 1 and r["flicker_settled"] != r["flicker_settled"]  # 8 < 40 frames
+    # the synthetic area light with an estimate of 3 bands or fewer (2 at this size): the
+    # radiance-map error is mostly the truth's bands the estimate lacks (its own first three
+    # bands score about 1.46); the irradiance error has no such floor
+    assert r["bands_median"] <= 3
+    assert 1.3 < r["env_err_floor_median"] <= r["env_err_median"] + 0.3
+    assert 0 <= r["irr_err_median"] < r["env_err_median"]
 
 
 def test_plot_accuracy_labels_rows_and_writes_a_png(tmp_path):

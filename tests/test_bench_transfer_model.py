@@ -52,3 +52,18 @@ def test_part_hints_are_separate_clusters(btm):
     assert np.all(h > 0)
     with pytest.raises(ValueError):
         btm._part_hints(1000)
+
+
+def test_replayed_pipeline_samples_reproduce_the_pipeline_and_swaps_change_it(btm):
+    """The pipeline's own estimator inputs, replayed into a fresh estimator unchanged, give the
+    pipeline's light to the bit; swapping in the true normals and transfer at each sample's
+    pixel gives another, finite light."""
+    res = btm.run("static", "uniform", 8, (80, 60), "REG8", 1.0)
+    rows = {r["transfer"]: r for r in res["rows"] if r["truth"] == "distant"}
+    own, pipe = rows["pipeline samples, own T"], rows["pipeline REG8"]
+    assert own["phases"] == pipe["phases"]
+    swapped = rows["  true 0.10 m transfer"]["phases"][0]
+    assert np.isfinite([swapped["dot"], swapped["irr_err"], swapped["irr_err_upward"]]).all()
+    assert swapped["irr_err"] != own["phases"][0]["irr_err"]
+    for name in ("  normals own, unoccluded", "  normals true, unoccluded"):
+        assert np.isfinite(rows[name]["phases"][0]["irr_err"])

@@ -258,6 +258,9 @@ def _check_report(out, res, methods, strict=True):
         assert pm[m]["rays"] > 0
         assert -1 <= pm[m]["dot_static_mean"] <= 1
         assert np.isfinite(pm[m]["envmap_error"]) and pm[m]["envmap_error"] >= 0
+        # the irradiance error ignores band 3, which the radiance-map error's floor is made of
+        assert 0 <= pm[m]["irradiance_error"] < pm[m]["envmap_error"]
+        assert 0 <= pm[m]["envmap_error_floor"] <= pm[m]["envmap_error"] + 0.5
         assert 0 <= pm[m]["flip_frac"] <= 1 and 0 <= pm[m]["flip_mean"] <= 1
         if m.startswith("ART"):
             assert pm[m]["rays"] < pm["RM"]["rays"], m

@@ -179,6 +179,61 @@ def test_envmap_error_properties(rng):
     assert errs.shape == (2,) and errs[0] == 0 and errs[1] > 0
 
 
+def test_irradiance_map_matches_brute_force_cosine_integral(rng):
+    """Fast path (each band times Â_l / π) against the integral it stands for: E(n) / π =
+    (1 / π) ∫ L(ω) max(0, n·ω) dω over 20,000 Fibonacci directions, at every map pixel's normal.
+    Â_3 = 0 exactly, so band 3 must vanish from the irradiance and not from the radiance."""
+    from core.envmap import equirect_directions
+
+    L = _random_light(rng)[0]
+    normals = equirect_directions(16, 8).astype(np.float64).reshape(-1, 3)
+    w = fibonacci_sphere(20000).astype(np.float64)
+    radiance = shm.evaluate(L, w)  # (K, 3)
+    ref = np.maximum(normals @ w.T, 0.0) @ radiance * (4.0 / len(w))  # (4π/K) / π
+    fast = M.envmap(M.irradiance_sh(L), 16, 8).reshape(-1, 3)
+    np.testing.assert_allclose(fast, ref, atol=2e-3 * np.abs(ref).max())
+    only3 = M.irradiance_sh(L - M.band_limited(L, 3))
+    assert np.abs(only3).max() == 0.0
+    assert np.abs(M.envmap(L - M.band_limited(L, 3), 16, 8)).max() > 0.1
+
+
+def test_irradiance_error_ignores_band_3_and_envmap_error_floor():
+    """The synthetic area light carries most of its radiance map in band 3, which diffuse
+    surfaces cannot show (Â_3 = 0): its own first three bands score 1.46 on DESIGN.md's map
+    error (what a perfect 3-band estimate scores) and exactly 0 on the irradiance
+    error; the irradiance error still tells a good estimate from a turned one."""
+    from core.synth import light_sh
+
+    L = light_sh("static", 0, 30)
+    L3 = M.band_limited(L, 3)
+    floor = M.envmap_error_floor(L)
+    assert floor == pytest.approx(M.envmap_error(L3, L))
+    assert 1.3 < floor < 1.6
+    assert M.envmap_error_floor(L, bands=4) == 0.0
+    assert M.envmap_error_floor(L3, bands=3) == 0.0
+    assert M.irradiance_error(L3, L) == pytest.approx(0.0, abs=1e-6)
+    assert M.irradiance_error(2.5 * L3, L) == pytest.approx(0.0, abs=1e-6)  # scale-free
+    R = np.array([[0.0, 0, 1], [0, 1, 0], [-1, 0, 0]])  # 90 degrees about world y
+    turned = shm.rotate(L3, R)
+    e_turned, e_dc = M.irradiance_error(turned, L), M.irradiance_error(M.band_limited(L, 1), L)
+    assert e_turned > 0.2 and e_dc > 0.2
+    assert M.irradiance_error(turned, L) == pytest.approx(M.irradiance_error(L, turned))
+    errs = M.irradiance_errors(np.array([L3, turned]), np.array([L, L]))
+    assert errs.shape == (2,) and errs[0] < 1e-6 and errs[1] == pytest.approx(e_turned)
+    with pytest.raises(ValueError, match="bands"):
+        M.band_limited(L, 5)
+    # upward: the upper half of the irradiance maps only, each half at unit mean
+    from core.envmap import env_error
+
+    a = M.envmap(M.irradiance_sh(turned))[:16]
+    b = M.envmap(M.irradiance_sh(L))[:16]
+    assert M.irradiance_error(turned, L, upward=True) == pytest.approx(env_error(a, b))
+    assert M.irradiance_error(3 * L3, L, upward=True) == pytest.approx(0.0, abs=1e-6)
+    assert M.irradiance_error(turned, L, upward=True) != pytest.approx(e_turned, rel=0.01)
+    assert [M.bands_used(M.band_limited(L, b)) for b in range(5)] == [0, 1, 2, 3, 4]
+    assert M.bands_used(np.zeros((16, 3))) == 0
+
+
 def test_envmap_error_matches_quadrature_reference(rng):
     """Fast path (equirect pixels) against an obviously correct reference: unit-mean maps compared
     on Fibonacci directions with sin-theta-free equal weights differ only by the equirect's area
