@@ -5,7 +5,7 @@ Table 1 and Figure 8 measures).
     .venv/bin/python benchmarks/bench_accuracy.py [--frames 60] [--size 320x240]
         [--methods RM,ART4] [--sequences static,cam-move,...] [--albedo uniform,varied]
         [--poses track|recording] [--set light.key=value ...] [--ray-length L]
-        [--per-frame K] [--flicker] [--json out.json]
+        [--per-frame K] [--flicker] [--true-normals] [--json out.json]
 
 Prints a table (dominant-direction dot product mean and std against ground truth, env-map error
 median (DESIGN.md section 2's radiance maps), what an estimate with the frame's band count scores
@@ -26,7 +26,10 @@ frames left out; `dots_probe` against the probe) and, on light-switch, at every 
 error of the irradiance on the floor's normal that the follow test bounds by 0.2 (`floor_error`,
 `floor_error_probe`: core.metrics.follow_terms' err_i; `switches`: the switch frames). --flicker prints under each row the output light's mean relative SH change per
 frame (core.metrics.sh_relative_change) over all frames and from frame 40 on, once the
-reconstruction has settled (the JSON's `flicker`, `flicker_settled`).
+reconstruction has settled (the JSON's `flicker`, `flicker_settled`). --true-normals replaces
+the raycast's normals by the synthetic room's true ones before the radiance transfer (the static
+room only, so not on `dynamic`): the light with perfect normals and everything else the
+pipeline's own.
 """
 
 from __future__ import annotations
@@ -58,12 +61,48 @@ from core.recordings import open_recording  # noqa: E402
 from core.synth import ALBEDOS, SEQUENCES, ensure_sequence, floor_plane, probe_light_sh  # noqa: E402
 
 
+def true_normal_map(intr, world_from_camera: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The synthetic room's true unit normals (H, W, 3) float32, world frame, seen from
+    `world_from_camera` (the renderer's primary hits, vertex normals interpolated), and where a
+    pixel shows the room (H, W) bool. The static room only (not `dynamic`'s moving object)."""
+    from core import synth, synth_render
+
+    st = synth._static_state()
+    p = synth_render.primary([st.scene], intr, world_from_camera)
+    hit = p.layer >= 0
+    tri = st.mesh.triangles[p.prim[np.where(hit, np.arange(len(hit)), 0)]]
+    n = sum(st.mesh.normals[tri[:, j]] * p.bary[:, j:j + 1] for j in range(3))
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    h, w = intr.height, intr.width
+    return n.reshape(h, w, 3).astype(np.float32), hit.reshape(h, w)
+
+
+def use_true_normals(pipe: Pipeline) -> None:
+    """Make `pipe` replace its raycast normals by the room's true ones (`true_normal_map` at each
+    frame's recorded pose) before the radiance transfer: the light estimate with perfect normals
+    and everything else the pipeline's own (reconstruction, visibility, samples, colours)."""
+    process = pipe.recon.process
+
+    def with_true_normals(frame, pose=None):
+        tr = process(frame, pose=pose)
+        n, hit = true_normal_map(pipe.intrinsics, frame.world_from_camera)
+        v = tr.maps.valid & hit
+        tr.maps.normals[v] = n[v]
+        return tr
+
+    pipe.recon.process = with_true_normals
+
+
 def run_one(seq: str, albedo: str, method: str, frames: int, size, poses: str, skip: int = 5,
-            overrides: dict | None = None) -> dict:
+            overrides: dict | None = None, true_normals: bool = False) -> dict:
+    if true_normals and seq == "dynamic":
+        raise SystemExit("bench_accuracy: --true-normals knows the static room only, not dynamic's")
     path = ensure_sequence(seq, albedo, frames, size, 0, progress=False)
     src = open_recording(path)
     cfg = load_config(overrides={**(overrides or {}), "method": method})
     pipe = Pipeline(cfg, src.intrinsics, None, poses=poses, render=False)
+    if true_normals:
+        use_true_normals(pipe)
     dots, errs, irr, irr_up, floors, ms, lost, bands = [], [], [], [], [], [], 0, []
     est_all, true_all, used = [], [], []
     for f in src.frames():
@@ -158,6 +197,9 @@ def main(argv=None):
     ap.add_argument("--flicker", action="store_true",
                     help="print under each row the light's flicker: mean relative SH change per "
                          f"frame, over all frames and from frame {M.FLICKER_SETTLED} on")
+    ap.add_argument("--true-normals", action="store_true",
+                    help="replace the raycast's normals by the synthetic room's true ones (not "
+                         "on dynamic): what perfect normals would change")
     ap.add_argument("--json", metavar="FILE")
     a = ap.parse_args(argv)
     methods = [with_ray_length(m, a.ray_length) for m in a.methods]
@@ -170,7 +212,8 @@ def main(argv=None):
     for seq in a.sequences:
         for alb in a.albedo:
             for m in methods:
-                r = run_one(seq, alb, m, a.frames, size, a.poses, overrides=overrides)
+                r = run_one(seq, alb, m, a.frames, size, a.poses, overrides=overrides,
+                            true_normals=a.true_normals)
                 rows.append(r)
                 print(f"{seq:<13}{alb:<9}{m:<10}{r['dot_mean']:>9.3f}{r['dot_std']:>7.3f}"
                       f"{r['env_err_median']:>9.3f}{r['env_err_floor_median']:>8.3f}"
@@ -183,6 +226,7 @@ def main(argv=None):
                     print(f"    flicker {r['flicker']:.5f}, from frame {M.FLICKER_SETTLED} on "
                           f"{r['flicker_settled']:.5f}", flush=True)
     out = {"frames": a.frames, "size": list(size), "poses": a.poses, "set": a.set,
+           "true_normals": a.true_normals,
            "ray_length": a.ray_length, "deterministic": determinism.requested(), "rows": rows,
            "wall_s": time.time() - t0}
     if a.json:
