@@ -799,8 +799,9 @@ def tables_markdown(results: dict) -> str:
         "the light's maps against ground truth (DESIGN.md's env-map error, median over frames, "
         "with in brackets what it is when the estimate's bands are exact, the truth's own first "
         "three bands for a 3-band estimate: most of a compact light's radiance map is in band 3, "
-        "which diffuse surfaces show only through occlusion; irradiance error: the same metric on the shading the light gives a diffuse "
-        "object, core.metrics.irradiance_error, which has no such floor; over all normals, and "
+        "which diffuse surfaces show only through occlusion; irradiance error: the same metric "
+        "on the shading the light gives a diffuse object, core.metrics.irradiance_error, which "
+        "has no such floor; over all normals, and "
         "over the normals facing up only: no surface in view faces down, so light from below "
         "is unobservable)",
         "",

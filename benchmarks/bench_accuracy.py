@@ -11,10 +11,11 @@ Prints a table (dominant-direction dot product mean and std against ground truth
 median (DESIGN.md section 2's radiance maps), what an estimate with the frame's band count scores
 when its bands are exact (`env min`, core.metrics.envmap_error_floor: the truth's own first three
 bands at 3 bands, 0 at 4; the synthetic area light keeps most of its map in band 3, which diffuse
-surfaces show only through occlusion), the irradiance-map
-error (`irr err`, core.metrics.irradiance_error: the same metric on the shading the two lights
-give a diffuse object; no such floor; `irr up` over the normals facing up only: no surface in
-view faces down, so light from below is unobservable), frames where tracking was lost, ms per frame of rt + light, the dot product mean against
+surfaces show only through occlusion), the irradiance-map error (`irr err`,
+core.metrics.irradiance_error: the same metric on the shading the two lights give a diffuse
+object; no such floor; `irr up` over the normals facing up only: no surface in view faces down,
+so light from below is unobservable), frames where tracking was lost, ms per frame of rt +
+light, the dot product mean against
 a light probe above the table (core.synth.probe_light_sh: the light with the room's walls in the
 way); on light-switch, frames to follow each switch, core.metrics.frames_to_follow with the
 intensity on the floor's normal, against the distant truth and against the probe) and the JSON.
@@ -61,31 +62,18 @@ from core.recordings import open_recording  # noqa: E402
 from core.synth import ALBEDOS, SEQUENCES, ensure_sequence, floor_plane, probe_light_sh  # noqa: E402
 
 
-def true_normal_map(intr, world_from_camera: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The synthetic room's true unit normals (H, W, 3) float32, world frame, seen from
-    `world_from_camera` (the renderer's primary hits, vertex normals interpolated), and where a
-    pixel shows the room (H, W) bool. The static room only (not `dynamic`'s moving object)."""
-    from core import synth, synth_render
-
-    st = synth._static_state()
-    p = synth_render.primary([st.scene], intr, world_from_camera)
-    hit = p.layer >= 0
-    tri = st.mesh.triangles[p.prim[np.where(hit, np.arange(len(hit)), 0)]]
-    n = sum(st.mesh.normals[tri[:, j]] * p.bary[:, j:j + 1] for j in range(3))
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    h, w = intr.height, intr.width
-    return n.reshape(h, w, 3).astype(np.float32), hit.reshape(h, w)
-
-
 def use_true_normals(pipe: Pipeline) -> None:
-    """Make `pipe` replace its raycast normals by the room's true ones (`true_normal_map` at each
-    frame's recorded pose) before the radiance transfer: the light estimate with perfect normals
-    and everything else the pipeline's own (reconstruction, visibility, samples, colours)."""
+    """Make `pipe` replace its raycast normals by the room's true ones (core.synth.surface_truth
+    at each frame's recorded pose) before the radiance transfer: the light estimate with perfect
+    normals and everything else the pipeline's own (reconstruction, visibility, samples,
+    colours)."""
+    from core.synth import surface_truth
+
     process = pipe.recon.process
 
     def with_true_normals(frame, pose=None):
         tr = process(frame, pose=pose)
-        n, hit = true_normal_map(pipe.intrinsics, frame.world_from_camera)
+        _, n, hit = surface_truth(pipe.intrinsics, frame.world_from_camera)
         v = tr.maps.valid & hit
         tr.maps.normals[v] = n[v]
         return tr
@@ -208,7 +196,8 @@ def main(argv=None):
     rows = []
     t0 = time.time()
     print(f"{'sequence':<13}{'albedo':<9}{'method':<10}{'dot mean':>9}{'std':>7}{'env err':>9}"
-          f"{'env min':>8}{'irr err':>8}{'irr up':>7}{'lost':>6}{'bands':>6}{'rt+light ms':>12}{'probe dot':>10}  follow (distant; probe)")
+          f"{'env min':>8}{'irr err':>8}{'irr up':>7}{'lost':>6}{'bands':>6}{'rt+light ms':>12}"
+          f"{'probe dot':>10}  follow (distant; probe)")
     for seq in a.sequences:
         for alb in a.albedo:
             for m in methods:
@@ -217,7 +206,8 @@ def main(argv=None):
                 rows.append(r)
                 print(f"{seq:<13}{alb:<9}{m:<10}{r['dot_mean']:>9.3f}{r['dot_std']:>7.3f}"
                       f"{r['env_err_median']:>9.3f}{r['env_err_floor_median']:>8.3f}"
-                      f"{r['irr_err_median']:>8.3f}{r['irr_err_upward_median']:>7.3f}{r['lost']:>6}{r['bands_median']:>6.0f}"
+                      f"{r['irr_err_median']:>8.3f}{r['irr_err_upward_median']:>7.3f}"
+                      f"{r['lost']:>6}{r['bands_median']:>6.0f}"
                       f"{r['rt_light_ms']:>12.1f}{r['dot_probe_mean']:>10.3f}  "
                       f"{_follow(r['follow'], r['follow_probe'])}", flush=True)
                 if a.per_frame and r["dots"]:

@@ -160,7 +160,7 @@ def record_estimator_inputs(estimator, into: list) -> None:
     estimator.update = recording_update
 
 
-def replay_with_truth(calls, st, prim, intr, pose, dirs, light_cfg) -> dict:
+def replay_with_truth(calls, st, intr, pose, dirs, light_cfg) -> dict:
     """The pipeline's own samples and colours (`calls`, from record_estimator_inputs) replayed
     into fresh estimators with parts of the pipeline's geometry swapped for the truth at each
     sample's pixel (a still camera at `pose`; samples whose pixel shows no surface keep their
@@ -169,6 +169,7 @@ def replay_with_truth(calls, st, prim, intr, pose, dirs, light_cfg) -> dict:
     h, w = intr.height, intr.width
     K = np.array([[intr.fx, 0, intr.cx], [0, intr.fy, intr.cy], [0, 0, 1.0]])
     inv = np.linalg.inv(pose)
+    P_map, N_map, hit_map = S.surface_truth(intr, pose)
     pix_of = []
     for c in calls:
         cam = c[3] @ inv[:3, :3].T + inv[:3, 3]
@@ -177,15 +178,12 @@ def replay_with_truth(calls, st, prim, intr, pose, dirs, light_cfg) -> dict:
         u, v = np.round(uv[:, 0] / z).astype(np.int64), np.round(uv[:, 1] / z).astype(np.int64)
         pix = np.where((uv[:, 2] > 1e-9) & (u >= 0) & (u < w) & (v >= 0) & (v < h), v * w + u, -1)
         hit = pix >= 0
-        pix[hit] = np.where(prim.layer[pix[hit]] == 0, pix[hit], -1)
+        pix[hit] = np.where(hit_map.ravel()[pix[hit]], pix[hit], -1)
         pix_of.append(pix)
     uniq = np.unique(np.concatenate(pix_of))
     uniq = uniq[uniq >= 0]
-    rays = SR.camera_rays(intr, pose)[uniq]
-    P_true = (rays[:, :3] + prim.depth[uniq, None] * rays[:, 3:]).astype(np.float32)
-    tri = st.mesh.triangles[prim.prim[uniq]]
-    N_true = at_samples(st.mesh.normals, tri, prim.bary[uniq])
-    N_true = (N_true / np.linalg.norm(N_true, axis=1, keepdims=True)).astype(np.float32)
+    P_true = P_map.reshape(-1, 3)[uniq]
+    N_true = N_map.reshape(-1, 3)[uniq]
     T10_true = _limited_transfer(st.scene, P_true, N_true, dirs, 0.10)
     variants = {
         "pipeline samples, own T": lambda T, N, Nt, T10: (T, N),
@@ -265,7 +263,7 @@ def run(sequence, albedo, frames, size, method, long_len, probe=S.PROBE_ROOM,
     calls = []
     record_estimator_inputs(pipe.estimator, calls)
     out[f"pipeline {method}"] = [pipe.step(fr).light.sh for fr in src.frames()]
-    out.update(replay_with_truth(calls, st, p, r.intr, pose, dirs, cfg.light))
+    out.update(replay_with_truth(calls, st, r.intr, pose, dirs, cfg.light))
     long_m = dataclasses.replace(get_method(method), name=f"{method}-long", max_ray_length=long_len)
     register_method(long_m)
     cfg_long = load_config(overrides={**(overrides or {}), "method": long_m.name})

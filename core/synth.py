@@ -268,6 +268,26 @@ def _static_state() -> _Static:
     )
 
 
+def surface_truth(intr: Intrinsics, world_from_camera: np.ndarray):
+    """The static room's true surface seen from `world_from_camera` (the renderer's primary hits;
+    not `dynamic`'s moving object): (points (H, W, 3) float32 world, unit normals (H, W, 3)
+    float32 world, vertex normals interpolated as the renderer shades, hit (H, W) bool). Pixels
+    without a hit have points and normals 0."""
+    st = _static_state()
+    p = SR.primary([st.scene], intr, world_from_camera)
+    hit = p.layer == 0
+    idx = np.flatnonzero(hit)
+    rays = SR.camera_rays(intr, world_from_camera)[idx]
+    pts = np.zeros((len(hit), 3), np.float32)
+    nrm = np.zeros((len(hit), 3), np.float32)
+    pts[idx] = rays[:, :3] + p.depth[idx, None] * rays[:, 3:]
+    tri = st.mesh.triangles[p.prim[idx]]
+    n = sum(st.mesh.normals[tri[:, j]] * p.bary[idx, j:j + 1] for j in range(3))
+    nrm[idx] = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    h, w = intr.height, intr.width
+    return pts.reshape(h, w, 3), nrm.reshape(h, w, 3), hit.reshape(h, w)
+
+
 class _Renderer:
     """Per-sequence frame renderer: reuses primary visibility while camera and geometry stay, and
     the moving object's transfer while it rests."""

@@ -95,29 +95,19 @@ def test_run_one_on_light_switch_records_the_follow_terms(ba, tmp_path):
         pa.main([str(f), "--out", str(out), "--follow"])
 
 
-def test_true_normal_map_matches_the_room_and_replaces_the_raycast_normals(ba):
-    """The true normal map is unit length wherever the room is seen, points towards the camera,
-    and the floor's pixels carry the floor plane's normal; with --true-normals the pipeline's
-    raycast normals at those pixels are the true ones."""
+def test_true_normals_replace_the_raycast_normals(ba):
+    """With --true-normals the pipeline's raycast normals are the room's true ones wherever both
+    see the room; `dynamic` (whose moving box the truth does not know) is refused."""
     import numpy as np
 
+    from app.pipeline import Pipeline
+    from core.config import load_config
     from core.recordings import open_recording
-    from core.synth import ensure_sequence, floor_plane
+    from core.synth import ensure_sequence, surface_truth
 
     src = open_recording(ensure_sequence("static", "uniform", 2, (80, 60), 0, progress=False))
     f = next(iter(src.frames()))
-    n, hit = ba.true_normal_map(src.intrinsics, f.world_from_camera)
-    assert hit.mean() > 0.95
-    np.testing.assert_allclose(np.linalg.norm(n[hit], axis=1), 1.0, atol=1e-5)
-    from core.synth_render import camera_rays
-
-    rays = camera_rays(src.intrinsics, f.world_from_camera)[:, 3:].reshape(n.shape)
-    assert ((n * rays).sum(-1)[hit] < 0).mean() > 0.99  # facing the camera
-    n_floor = floor_plane()[0]
-    assert ((n[hit] @ n_floor) > 0.9999).mean() > 0.2  # the floor's pixels
-    from app.pipeline import Pipeline
-    from core.config import load_config
-
+    _, n, hit = surface_truth(src.intrinsics, f.world_from_camera)
     pipe = Pipeline(load_config(overrides={"method": "REG8"}), src.intrinsics, None,
                     poses="recording", render=False)
     ba.use_true_normals(pipe)

@@ -288,3 +288,28 @@ def test_probe_light_free_under_a_roof_and_in_the_room():
         dist @ sh.LUMINANCE @ sh.unoccluded_transfer(up[None])[0])
     on, off = ratio[[0, 39]], ratio[[15, 20]]
     assert np.all((on > 0.95) & (on < 0.99)) and np.all((off > 0.83) & (off < 0.88))
+
+
+def test_surface_truth_is_the_room_seen_from_the_pose():
+    """surface_truth: unit normals facing the camera wherever the room is seen, the upward
+    faces (most of them the floor) on flat levels above the floor plane, and points whose
+    camera depth is the renderer's (the noiseless depth the recorded one is made from)."""
+    intr = S.intrinsics_for((80, 60))
+    pose = S.camera_pose("static", 0)
+    pts, n, hit = S.surface_truth(intr, pose)
+    assert hit.mean() > 0.95 and pts.shape == n.shape == (60, 80, 3)
+    np.testing.assert_allclose(np.linalg.norm(n[hit], axis=1), 1.0, atol=1e-5)
+    assert not n[~hit].any() and not pts[~hit].any()
+    view = pts - pose[:3, 3]
+    assert ((n * view).sum(-1)[hit] < 0).mean() > 0.99
+    n_floor, d_floor = S.floor_plane()
+    floor = hit & (n @ n_floor > 0.9999)
+    assert floor.mean() > 0.2
+    height = pts[floor] @ n_floor + d_floor  # the floor (0) and the upward faces above it
+    assert np.isclose(height, 0.0, atol=1e-4).mean() > 0.5
+    assert len(np.unique(np.round(height, 3))) <= 6  # a few flat levels, nothing in between
+    p = SR.primary([S._static_state().scene], intr, pose)
+    z_cam = (pts.reshape(-1, 3) - pose[:3, 3]) @ pose[:3, 2]  # camera z = depth
+    ok = hit.ravel()
+    np.testing.assert_allclose(z_cam[ok], p.depth[ok] * (SR.camera_rays(intr, pose)[ok, 3:] @ pose[:3, 2]),
+                               rtol=1e-5, atol=1e-5)
