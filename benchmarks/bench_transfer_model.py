@@ -391,11 +391,11 @@ def main(argv=None):
           "by itself)")
     ph = res["rows"][0]["phases"]
     head = "".join(f"  [{p['start']},{p['end']}) dot  up-irr irr-err  up" for p in ph)
-    print(f"{'truth':<9}{'transfer':<22}{head}  follow")
+    print(f"{'truth':<9}{'transfer':<26}{head}  follow")
     for row in res["rows"]:
         cells = "".join(f"{p['dot']:>16.3f}{p['up_ratio_rel']:>8.2f}{p['irr_err']:>8.3f}"
                         f"{p['irr_err_upward']:>6.3f}" for p in row["phases"])
-        print(f"{row['truth']:<9}{row['transfer']:<24}{cells}  {row['frames_to_follow']}")
+        print(f"{row['truth']:<9}{row['transfer']:<28}{cells}  {row['frames_to_follow']}")
     if a.json:
         Path(a.json).write_text(json.dumps(res, indent=1))
 
