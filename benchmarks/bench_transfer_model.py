@@ -390,11 +390,11 @@ def main(argv=None):
           f"segmentation {res['segmentation_used']} (estimator-alone rows; the pipeline clusters "
           "by itself)")
     ph = res["rows"][0]["phases"]
-    head = "".join(f"  [{p['start']},{p['end']}) dot  up-irr irr-err  up" for p in ph)
+    head = "".join(f"  [{p['start']},{p['end']}) dot  up-irr irr-err    up" for p in ph)
     print(f"{'truth':<9}{'transfer':<26}{head}  follow")
     for row in res["rows"]:
         cells = "".join(f"{p['dot']:>16.3f}{p['up_ratio_rel']:>8.2f}{p['irr_err']:>8.3f}"
-                        f"{p['irr_err_upward']:>6.3f}" for p in row["phases"])
+                        f"{p['irr_err_upward']:>7.3f}" for p in row["phases"])
         print(f"{row['truth']:<9}{row['transfer']:<28}{cells}  {row['frames_to_follow']}")
     if a.json:
         Path(a.json).write_text(json.dumps(res, indent=1))
