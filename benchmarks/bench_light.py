@@ -2,7 +2,8 @@
 from the depth image, the closed-form unoccluded transfer (core.sh.unoccluded_transfer), the
 estimator on every `spacing`-th pixel. Reports per sequence and albedo variant the dominant-
 direction dot product against the ground truth (mean, std: the paper's Table 1), the env-map
-error (DESIGN.md section 2, median over frames) and the estimator's ms per frame; prints a table
+error (DESIGN.md section 2, median over frames), the irradiance-map error
+(core.metrics.irradiance_error, median) and the estimator's ms per frame; prints a table
 and JSON. The lead extends it to run through the reconstruction and the RT sampler.
 
     .venv/bin/python benchmarks/bench_light.py [--frames 30] [--size 160x120] [--sequences a,b]
@@ -28,6 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from app import args as argtypes  # noqa: E402
 from core import envmap as em  # noqa: E402
+from core import metrics as M  # noqa: E402
 from core import sh as shm  # noqa: E402
 from core.config import LightConfig, load_config  # noqa: E402
 from core.frames import backproject, srgb_to_linear  # noqa: E402
@@ -96,6 +98,7 @@ def run_source(src, cfg: LightConfig, spacing: int, frames: int | None, env_size
             gt = np.asarray(frame.light, dtype=np.float64)
             row["dot"] = float(e.dominant_direction @ shm.dominant_direction(gt))
             row["env_error"] = em.env_error(em.equirect(e.sh, *env_size), em.equirect(gt, *env_size))
+            row["irr_error"] = M.irradiance_error(e.sh, gt, *env_size)
         rows.append(row)
     return rows
 
@@ -110,6 +113,8 @@ def summarise(rows) -> dict:
         out["dot_std"] = float(np.std(dots))
         errs = [r["env_error"] for r in rows if "env_error" in r and np.isfinite(r["env_error"])]
         out["env_error_median"] = float(np.median(errs)) if errs else None
+        ie = [r["irr_error"] for r in rows if "irr_error" in r and np.isfinite(r["irr_error"])]
+        out["irr_error_median"] = float(np.median(ie)) if ie else None
     for key in ("dominant_direction", "dominant_direction_first_camera"):
         if rows:
             d = np.mean([r[key] for r in rows], axis=0)
@@ -149,12 +154,14 @@ def main(argv=None) -> int:
                 if name == "light-switch":
                     s["switch_follow_frames"] = _switch_follow(rows)
                 results[f"{name}/{alb}"] = s
-    print(f"{'sequence':28s} {'dot mean':>9s} {'dot std':>8s} {'env err':>8s} {'bands':>6s} "
+    print(f"{'sequence':28s} {'dot mean':>9s} {'dot std':>8s} {'env err':>8s} {'irr err':>8s} "
+          f"{'bands':>6s} "
           f"{'ms':>7s} {'fallbk':>6s}")
     for k, s in results.items():
         f = lambda v, p=3: "-" if v is None else f"{v:.{p}f}"  # noqa: E731
         print(f"{k:28s} {f(s.get('dot_mean')):>9s} {f(s.get('dot_std')):>8s} "
-              f"{f(s.get('env_error_median')):>8s} {f(s.get('bands_mean'), 2):>6s} "
+              f"{f(s.get('env_error_median')):>8s} {f(s.get('irr_error_median')):>8s} "
+              f"{f(s.get('bands_mean'), 2):>6s} "
               f"{f(s.get('ms_mean'), 1):>7s} {s['fallback_frames']:>6d}")
     js = json.dumps(results, indent=1)
     print(js)

@@ -1,0 +1,21 @@
+"""benchmarks/bench_light.py: one tiny reconstruction-free run and its summary."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from core.config import load_config
+from core.recordings import open_recording
+from core.synth import ensure_sequence
+from tests.conftest import load_benchmark
+
+
+def test_run_source_scores_direction_and_both_map_errors():
+    bl = load_benchmark("bench_light")
+    src = open_recording(ensure_sequence("static", "uniform", 4, (80, 60), 0, progress=False))
+    rows = bl.run_source(src, load_config().light, 2, 4)
+    assert len(rows) == 4
+    s = bl.summarise(rows)
+    assert -1 <= s["dot_mean"] <= 1
+    # the radiance-map error carries the truth's band 3, the irradiance error does not
+    assert np.isfinite(s["irr_error_median"]) and 0 <= s["irr_error_median"] < s["env_error_median"]
