@@ -191,16 +191,20 @@ def replay_with_truth(calls, st, intr, pose, dirs, light_cfg) -> dict:
         "  normals true, unoccluded": lambda T, N, Nt, T10: (sh.unoccluded_transfer(Nt), Nt),
         "  true 0.10 m transfer": lambda T, N, Nt, T10: (T10, Nt),
     }
+    # per call, the truth at its samples (a sample without a surface keeps its own), once
+    truth = []
+    for c, pix in zip(calls, pix_of, strict=True):
+        T, N = c[2], c[4]
+        ok = pix >= 0
+        j = np.searchsorted(uniq, pix[ok])
+        Nt, T10 = N.copy(), T.copy()
+        Nt[ok], T10[ok] = N_true[j], T10_true[j]
+        truth.append((Nt, T10))
     out = {}
     for name, swap in variants.items():
         est = LightEstimator(light_cfg)
         shs = []
-        for c, pix in zip(calls, pix_of, strict=True):
-            f, colour, T, P, N, cc, kw = c
-            ok = pix >= 0
-            j = np.searchsorted(uniq, pix[ok])
-            Nt, T10 = N.copy(), T.copy()
-            Nt[ok], T10[ok] = N_true[j], T10_true[j]
+        for (f, colour, T, P, N, cc, kw), (Nt, T10) in zip(calls, truth, strict=True):
             T2, N2 = swap(T, N, Nt, T10)
             shs.append(est.update(f, colour, np.asarray(T2, np.float32), P,
                                   np.asarray(N2, np.float32), cc, **kw).sh)

@@ -216,12 +216,17 @@ def envmap_error(
     return env_error(envmap(est_sh, width, height, up), envmap(true_sh, width, height, up))
 
 
-def envmap_errors(est_seq: np.ndarray, true_seq: np.ndarray, **kw) -> np.ndarray:
-    """(F, 16, 3) estimated and true lights -> (F,) environment-map errors."""
+def _per_frame(error, est_seq: np.ndarray, true_seq: np.ndarray, **kw) -> np.ndarray:
+    """(F, 16, 3) estimated and true lights -> (F,) `error(est, true, **kw)` of each frame."""
     est_seq, true_seq = np.asarray(est_seq), np.asarray(true_seq)
     check_shape("est_seq", est_seq, (None, 16, 3))
     _same(est_seq, true_seq, "SH sequences")
-    return np.array([envmap_error(e, t, **kw) for e, t in zip(est_seq, true_seq, strict=True)])
+    return np.array([error(e, t, **kw) for e, t in zip(est_seq, true_seq, strict=True)])
+
+
+def envmap_errors(est_seq: np.ndarray, true_seq: np.ndarray, **kw) -> np.ndarray:
+    """(F, 16, 3) estimated and true lights -> (F,) environment-map errors."""
+    return _per_frame(envmap_error, est_seq, true_seq, **kw)
 
 
 #: bands a light estimated from diffuse surfaces carries: band 3's Â is 0 (DESIGN.md section 2),
@@ -292,10 +297,7 @@ def irradiance_error(
 
 def irradiance_errors(est_seq: np.ndarray, true_seq: np.ndarray, **kw) -> np.ndarray:
     """(F, 16, 3) estimated and true lights -> (F,) `irradiance_error`s."""
-    est_seq, true_seq = np.asarray(est_seq), np.asarray(true_seq)
-    check_shape("est_seq", est_seq, (None, 16, 3))
-    _same(est_seq, true_seq, "SH sequences")
-    return np.array([irradiance_error(e, t, **kw) for e, t in zip(est_seq, true_seq, strict=True)])
+    return _per_frame(irradiance_error, est_seq, true_seq, **kw)
 
 
 # --------------------------------------------------------------------------------------------
