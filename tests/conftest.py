@@ -38,3 +38,16 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.skip(f"shared data not found at {SHARED_DATA} (a fresh clone has no ../shared)")
     return SHARED_DATA
+
+
+@pytest.fixture(autouse=True)
+def _method_registry_restored():
+    """Each test leaves `core.config.METHODS` (the global preset registry) as it found it: the
+    evaluation's sweep and some benchmarks register presets of their own (`sw-...`), which would
+    otherwise leak into later tests and make their outcome depend on the order they run in."""
+    from core.config import METHODS
+
+    saved = dict(METHODS)
+    yield
+    METHODS.clear()
+    METHODS.update(saved)

@@ -58,12 +58,8 @@ def test_replayed_pipeline_samples_reproduce_the_pipeline_and_swaps_change_it(bt
     """The pipeline's own estimator inputs, replayed into a fresh estimator unchanged, give the
     pipeline's light to the bit; swapping in the true normals and transfer at each sample's
     pixel gives another, finite light."""
-    from core.config import METHODS
-
-    try:
-        res = btm.run("static", "uniform", 8, (80, 60), "REG8", 1.0)
-    finally:
-        METHODS.pop("REG8-long", None)  # run() registers the long-ray copy; the registry is global
+    # run() registers a long-ray copy (REG8-long); conftest restores the global registry after
+    res = btm.run("static", "uniform", 8, (80, 60), "REG8", 1.0)
     rows = {r["transfer"]: r for r in res["rows"] if r["truth"] == "distant"}
     own, pipe = rows["pipeline samples, own T"], rows["pipeline REG8"]
     assert own["phases"] == pipe["phases"]
