@@ -175,8 +175,9 @@ class LightConfig:
     #: a direction counts as unseen where its observability (the light-step matrix's response to
     #: light from it) is below this fraction of the best-observed direction's, fading to it.
     dark_coverage: float = 0.01
-    #: Huber threshold, relative residual, for samples brighter than predicted. 0.15 since
-    #: 2026-12-13; 0.05 before, chosen against 0.1 on an estimator without the dark prior whose
+    #: Huber threshold, relative residual, for samples brighter than predicted. 0.3 since
+    #: 2026-12-14, with huber_delta_dark 0.05 (measured there, below); 0.15 from 2026-12-13 and
+    #: 0.05 before, with 0.1 below. 0.05 was chosen against 0.1 on an estimator without the dark prior whose
     #: raycasts had holes, and by then 82 % of the pipeline's samples lay beyond it (median
     #: |residual| 0.13, MAD sigma 0.19: `static`, ART4, 320x240), so the fit was nearly an L1
     #: fit. Measured (`bench_accuracy.py`, 320x240, tracked, one albedo, RM / ART4), 0.05 ->
@@ -184,11 +185,21 @@ class LightConfig:
     #: 0.959 -> 0.954 / 0.960; both-move (100 frames, the light climbing into the far field the
     #: 0.10 m rays miss) 0.984 / 0.982 -> 0.976 / 0.976 -> 0.971 / 0.971 -> 0.958 / 0.960, and
     #: over its 300 frames ART4 0.960 -> 0.954 -> 0.949 (0.05 -> 0.1 -> 0.15). 0.3 is near the
-    #: textbook 1.345 sigma (about 0.26) and costs the long run most.
-    huber_delta: float = 0.15
+    #: textbook 1.345 sigma (about 0.26) and, with 0.1 below, costs the long run most.
+    huber_delta: float = 0.3
     #: Huber threshold for samples darker than predicted (asymmetric Huber; = huber_delta is the
-    #: symmetric one). 0.3 with 0.3 above: light-switch 0.946 / 0.946, both-move 0.969 / 0.971.
-    huber_delta_dark: float = 0.1
+    #: symmetric one). The 0.10 m rays miss the far field's occlusion, which only darkens: a
+    #: sample well below its prediction is more likely shadowed by walls out of reach than a
+    #: sample above it is lit by something unmodelled, so the fit follows the least occluded
+    #: samples. 0.3 / 0.05 against 0.15 / 0.1 (bench_accuracy.py, 30 frames 320x240, tracked,
+    #: pinned, ART4): light-switch with one albedo 0.961 -> 0.973 and its switch off followed
+    #: against the distant light (floor error in the sky phase 0.25 -> 0.18-0.20), the other
+    #: one-albedo sequences 0.994-0.999 (0.996-0.999), their irradiance error 0.32-0.47 ->
+    #: 0.23-0.41; several albedos 0.963-0.989 (0.959-0.987); both-move over 100 frames, one
+    #: albedo 0.976 -> 0.988 (frame 99: 0.915 -> 0.967), several 0.970 -> 0.954. 0.3 / 0.07 and
+    #: 0.2 / 0.05 miss the switch off; 0.3 / 0.03 and 0.5 / 0.03 cost several albedos (0.942 /
+    #: 0.934 on both-move). 0.3 with 0.3 above: light-switch 0.946 / 0.946.
+    huber_delta_dark: float = 0.05
     #: IRLS iterations.
     irls_iterations: int = 3
     #: exponential forgetting factor per frame (1 = never forget). The history holds about
