@@ -5,7 +5,8 @@ Table 1 and Figure 8 measures).
     .venv/bin/python benchmarks/bench_accuracy.py [--frames 60] [--size 320x240]
         [--methods RM,ART4] [--sequences static,cam-move,...] [--albedo uniform,varied]
         [--poses track|recording] [--set light.key=value ...] [--ray-length L]
-        [--per-frame K] [--flicker] [--true-normals] [--json out.json]
+        [--per-frame K] [--flicker] [--true-normals] [--json out.json] [--markdown]
+    .venv/bin/python benchmarks/bench_accuracy.py --from-json a.json [b.json ...]
 
 Prints a table (dominant-direction dot product mean and std against ground truth, env-map error
 median (DESIGN.md section 2's radiance maps), what an estimate with the frame's band count scores
@@ -30,7 +31,8 @@ frame (core.metrics.sh_relative_change) over all frames and from frame 40 on, on
 reconstruction has settled (the JSON's `flicker`, `flicker_settled`). --true-normals replaces
 the raycast's normals by the synthetic room's true ones before the radiance transfer (the static
 room only, so not on `dynamic`): the light with perfect normals and everything else the
-pipeline's own.
+pipeline's own. --markdown prints the table as the README has it, and --from-json prints that
+table from earlier --json files without running anything (say RM and ART4 run apart).
 """
 
 from __future__ import annotations
@@ -150,6 +152,30 @@ def _follow(v, p) -> str:
     return "; ".join(", ".join("never" if x is None else str(x) for x in w) for w in (v, p))
 
 
+MARKDOWN_HEADER = (
+    "| sequence | albedo | method | dot mean | dot std | probe dot | env-map error (least) "
+    "| irradiance error | facing up | lost | bands | rt+light ms | follow (distant; probe) |\n"
+    "|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+
+
+def markdown_table(rows: list[dict]) -> str:
+    """The rows as the README's accuracy table (Markdown), in the order sequence, albedo, method
+    of SEQUENCES, ALBEDOS and the order the methods first appear in."""
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    key = {s: i for i, s in enumerate(SEQUENCES)}
+    alb = {a: i for i, a in enumerate(ALBEDOS)}
+    lines = [MARKDOWN_HEADER]
+    for r in sorted(rows, key=lambda r: (key.get(r["sequence"], len(key)), alb.get(r["albedo"], 9),
+                                         methods.index(r["method"]))):
+        lines.append(
+            f"| {r['sequence']} | {r['albedo']} | {r['method']} | {r['dot_mean']:.3f} "
+            f"| {r['dot_std']:.3f} | {r['dot_probe_mean']:.3f} | {r['env_err_median']:.3f} "
+            f"({r['env_err_floor_median']:.3f}) | {r['irr_err_median']:.3f} "
+            f"| {r['irr_err_upward_median']:.3f} | {r['lost']} | {r['bands_median']:.0f} "
+            f"| {r['rt_light_ms']:.1f} | {_follow(r['follow'], r['follow_probe']) or '-'} |")
+    return "\n".join(lines)
+
+
 def with_ray_length(method: str, length: float | None) -> str:
     """The preset `method`, or a copy of it with visibility rays of `length` metres registered as
     `method@{length}m`; returns the name to run."""
@@ -189,7 +215,20 @@ def main(argv=None):
                     help="replace the raycast's normals by the synthetic room's true ones (not "
                          "on dynamic): what perfect normals would change")
     ap.add_argument("--json", metavar="FILE")
+    ap.add_argument("--markdown", action="store_true",
+                    help="print the table in the README's Markdown form as well")
+    ap.add_argument("--from-json", metavar="FILE", nargs="+",
+                    help="run nothing: print the Markdown table of the rows in these --json files")
     a = ap.parse_args(argv)
+    if a.from_json:
+        rows = []
+        for f in a.from_json:
+            try:
+                rows += json.loads(Path(f).read_text())["rows"]
+            except (OSError, ValueError, KeyError, TypeError) as e:
+                raise SystemExit(f"bench_accuracy: {f}: not a --json file of this benchmark ({e})") from None
+        print(markdown_table(rows))
+        return
     methods = [with_ray_length(m, a.ray_length) for m in a.methods]
     overrides = parse_overrides(a.set)
     size = a.size
@@ -221,6 +260,8 @@ def main(argv=None):
            "wall_s": time.time() - t0}
     if a.json:
         Path(a.json).write_text(json.dumps(out, indent=1))
+    if a.markdown:
+        print(markdown_table(rows))
     print(json.dumps(out))
 
 

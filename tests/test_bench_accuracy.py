@@ -72,7 +72,9 @@ def test_plot_accuracy_labels_rows_and_writes_a_png(tmp_path):
 
 
 def test_run_one_on_light_switch_records_the_follow_terms(ba, tmp_path):
-    r = ba.run_one("light-switch", "uniform", "REG8", 12, (80, 60), "recording")
+    # 160x120: at 80x60 REG8 draws fewer samples (about 40) than the estimator's min_samples, so
+    # nearly every frame is the neutral fallback and whether anything is followed is chance
+    r = ba.run_one("light-switch", "uniform", "REG8", 12, (160, 120), "recording")
     assert len(r["switches"]) == 2 and r["switches"] == sorted(r["switches"])
     assert len(r["floor_error"]) == len(r["floor_error_probe"]) == 12
     assert len(r["dots_probe"]) == len(r["dots"])
@@ -117,3 +119,34 @@ def test_true_normals_replace_the_raycast_normals(ba):
     np.testing.assert_array_equal(r.maps.normals[v], n[v])
     with pytest.raises(SystemExit, match="dynamic"):
         ba.run_one("dynamic", "uniform", "REG8", 2, (80, 60), "recording", true_normals=True)
+
+
+def _row(seq, albedo, method, follow=(), follow_probe=()):
+    return {"sequence": seq, "albedo": albedo, "method": method, "dot_mean": 0.99851,
+            "dot_std": 0.0012, "dot_probe_mean": 0.9871, "env_err_median": 1.5, "env_err_floor_median": 1.4642,
+            "irr_err_median": 0.2345, "irr_err_upward_median": 0.1, "lost": 0, "bands_median": 3.0,
+            "rt_light_ms": 42.04, "follow": list(follow), "follow_probe": list(follow_probe)}
+
+
+def test_markdown_table_is_the_readme_form_in_table_order(ba, tmp_path, capsys):
+    """--markdown / --from-json: the README's accuracy table, rows ordered by sequence, albedo and
+    the methods' first appearance, `-` where there is no switch to follow, `never` for None."""
+    rows = [_row("light-switch", "uniform", "ART4", [None, 1], [1, 1]), _row("static", "varied", "RM"),
+            _row("static", "uniform", "ART4"), _row("static", "uniform", "RM")]
+    lines = ba.markdown_table(rows).splitlines()
+    assert lines[0].startswith("| sequence | albedo | method | dot mean |") and lines[1].startswith("|---|")
+    assert [tuple(c.strip() for c in ln.split("|")[1:4]) for ln in lines[2:]] == [
+        ("static", "uniform", "ART4"), ("static", "uniform", "RM"), ("static", "varied", "RM"),
+        ("light-switch", "uniform", "ART4")]
+    assert lines[2] == ("| static | uniform | ART4 | 0.999 | 0.001 | 0.987 | 1.500 (1.464) | 0.234 "
+                        "| 0.100 | 0 | 3 | 42.0 | - |")
+    assert lines[-1].endswith("| never, 1; 1, 1 |")
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    a.write_text(json.dumps({"rows": rows[:2]}))
+    b.write_text(json.dumps({"rows": rows[2:]}))
+    ba.main(["--from-json", str(a), str(b)])
+    assert capsys.readouterr().out.strip() == ba.markdown_table(rows)
+    bad = tmp_path / "bad.json"
+    bad.write_text("{}")
+    with pytest.raises(SystemExit, match="bad.json: not a --json file"):
+        ba.main(["--from-json", str(bad)])
