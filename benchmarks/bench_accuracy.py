@@ -227,7 +227,10 @@ def main(argv=None):
                 rows += json.loads(Path(f).read_text())["rows"]
             except (OSError, ValueError, KeyError, TypeError) as e:
                 raise SystemExit(f"bench_accuracy: {f}: not a --json file of this benchmark ({e})") from None
-        print(markdown_table(rows))
+        try:
+            print(markdown_table(rows))
+        except (KeyError, TypeError, ValueError) as e:
+            raise SystemExit(f"bench_accuracy: a row of {', '.join(a.from_json)} lacks a field ({e})") from None
         return
     methods = [with_ray_length(m, a.ray_length) for m in a.methods]
     overrides = parse_overrides(a.set)

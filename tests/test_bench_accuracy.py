@@ -150,3 +150,6 @@ def test_markdown_table_is_the_readme_form_in_table_order(ba, tmp_path, capsys):
     bad.write_text("{}")
     with pytest.raises(SystemExit, match="bad.json: not a --json file"):
         ba.main(["--from-json", str(bad)])
+    bad.write_text(json.dumps({"rows": [{"sequence": "static"}]}))
+    with pytest.raises(SystemExit, match="lacks a field"):
+        ba.main(["--from-json", str(bad)])
