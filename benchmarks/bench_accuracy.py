@@ -162,11 +162,11 @@ def markdown_table(rows: list[dict]) -> str:
     """The rows as the README's accuracy table (Markdown), in the order sequence, albedo, method
     of SEQUENCES, ALBEDOS and the order the methods first appear in."""
     methods = list(dict.fromkeys(r["method"] for r in rows))
-    key = {s: i for i, s in enumerate(SEQUENCES)}
+    seq = {s: i for i, s in enumerate(SEQUENCES)}
     alb = {a: i for i, a in enumerate(ALBEDOS)}
     lines = [MARKDOWN_HEADER]
-    for r in sorted(rows, key=lambda r: (key.get(r["sequence"], len(key)), alb.get(r["albedo"], 9),
-                                         methods.index(r["method"]))):
+    for r in sorted(rows, key=lambda r: (seq.get(r["sequence"], len(seq)),
+                                         alb.get(r["albedo"], len(alb)), methods.index(r["method"]))):
         lines.append(
             f"| {r['sequence']} | {r['albedo']} | {r['method']} | {r['dot_mean']:.3f} "
             f"| {r['dot_std']:.3f} | {r['dot_probe_mean']:.3f} | {r['env_err_median']:.3f} "

@@ -155,8 +155,7 @@ def main(argv=None) -> int:
                     s["switch_follow_frames"] = _switch_follow(rows)
                 results[f"{name}/{alb}"] = s
     print(f"{'sequence':28s} {'dot mean':>9s} {'dot std':>8s} {'env err':>8s} {'irr err':>8s} "
-          f"{'bands':>6s} "
-          f"{'ms':>7s} {'fallbk':>6s}")
+          f"{'bands':>6s} {'ms':>7s} {'fallbk':>6s}")
     for k, s in results.items():
         f = lambda v, p=3: "-" if v is None else f"{v:.{p}f}"  # noqa: E731
         print(f"{k:28s} {f(s.get('dot_mean')):>9s} {f(s.get('dot_std')):>8s} "

@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from core.config import METHODS, get_method
+from core.config import get_method
 from tests.conftest import load_benchmark
 
 
@@ -25,7 +25,7 @@ def test_ray_length_variant_is_a_copy_with_only_the_length_changed(ba):
     for f in ("spacing", "adaptive", "interleave", "rays", "world_cache"):
         assert getattr(v, f) == getattr(base, f)
     assert ba.with_ray_length("ART4", 3.0) == name  # registered once, found again
-    del METHODS[name]
+    # (conftest's autouse fixture takes the copy out of the global registry again)
 
 
 def test_per_frame_line_takes_every_kth_frame_and_the_last(ba):
