@@ -8,7 +8,7 @@ import argparse
 import math
 from collections.abc import Callable, Iterable
 
-#: smallest image side `probeless synth` renders (core.synth.generate's limit)
+#: smallest image side `probeless synth` renders (core.synth.sequences.generate's limit)
 MIN_SIDE = 8
 
 

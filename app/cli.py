@@ -168,7 +168,7 @@ def load_cfg(args):
 
 
 def open_source(args, path=None):
-    from core.recordings import open_recording
+    from core.io.recordings import open_recording
 
     path = path or args.recording
     if not Path(path).exists():
@@ -182,7 +182,7 @@ def open_source(args, path=None):
 
 
 def cmd_synth(args) -> int:
-    from core import synth
+    from core.synth import sequences as synth
 
     if args.list or not args.name:
         for n in synth.SEQUENCES:
@@ -200,7 +200,7 @@ def cmd_synth(args) -> int:
 
 
 def cmd_track(args) -> int:
-    from core.reconstruction import track_recording
+    from core.reconstruction.reconstruction import track_recording
 
     cfg = load_cfg(args)
     src = open_source(args)
@@ -211,7 +211,7 @@ def cmd_track(args) -> int:
 
 
 def track_report(summary: dict, start: int = 0, traj=None, mesh=None) -> dict:
-    """What `probeless track` prints from core.reconstruction.track_recording's summary: counts,
+    """What `probeless track` prints from core.reconstruction.reconstruction.track_recording's summary: counts,
     timings and where the files went, not the per-frame arrays (those are in the trajectory)."""
     lost = [(start + i, r) for i, (g, r) in enumerate(zip(summary["ok"], summary["reasons"])) if not g]
     shown = ", ".join(f"{i}" + (f" ({r})" if r else "") for i, r in lost[:10])
@@ -260,7 +260,7 @@ def cmd_estimate(args) -> int:
 
 def _check_scene(args) -> None:
     if getattr(args, "scene", None):
-        from core.scene_config import load_scene_spec
+        from core.scene.spec import load_scene_spec
 
         load_scene_spec(args.scene)  # ConfigError naming the file and the known scenes
 
@@ -299,8 +299,8 @@ def cmd_live(args) -> int:
 
 
 def cmd_record(args) -> int:
-    from core.record import record
-    from core.sensors import open_sensor
+    from core.io.record import record
+    from core.io.sensors import open_sensor
 
     src = open_sensor(args.sensor)
     try:
@@ -346,7 +346,7 @@ def main(argv: list[str] | None = None) -> int:
     # permission, disk full) is the user's to fix, said in one line with the path
     user_errors: tuple = (UserError, ConfigError, FrameError, OSError)
     try:
-        from core.sensors import SensorError
+        from core.io.sensors import SensorError
 
         user_errors += (SensorError,)
     except ImportError:

@@ -18,7 +18,7 @@ SCENE = "shop"
 
 def run_demo(cfg: Config, out_dir="out/demo", headless=True, start=0, count=None) -> dict:
     from app.cli import UserError
-    from core.recordings import open_recording
+    from core.io.recordings import open_recording
 
     if not SAMPLE.is_dir():
         raise UserError(f"the bundled recording is missing at {SAMPLE} (regenerate: scripts/make_sample.sh)")

@@ -37,8 +37,8 @@ import numpy as np
 
 from app.jsonable import jsonable as _jsonable
 from core import determinism
-from core import metrics as M
 from core.config import PRESET_ORDER, Config, MethodConfig, get_method, load_config
+from core.metrics import light as M
 
 #: bump when what a run stores or how a metric is computed changes (invalidates the cache).
 EVAL_VERSION = 1
@@ -114,8 +114,8 @@ def config_hash(*parts) -> str:
 
 def default_source_factory(name: str, albedo: str, frames: int, size: tuple[int, int], seed: int):
     """The synthetic sequence as a FrameSource (generated into .cache/synth once)."""
-    from core.recordings import open_recording
-    from core.synth import ensure_sequence
+    from core.io.recordings import open_recording
+    from core.synth.sequences import ensure_sequence
 
     return open_recording(ensure_sequence(name, albedo, frames, size, seed, progress=False))
 
@@ -124,10 +124,10 @@ def eval_scene():
     """The one virtual scene of every evaluation run: a box (18 cm, turned 25 degrees) standing
     on the synthetic room's real table, left of the first view's centre, so it casts shadows on
     real surfaces and real geometry occludes it (the light interactions the methods differ in).
-    Placed from the synthetic room's known geometry (core.synth_scene), not by floor detection,
+    Placed from the synthetic room's known geometry (core.synth.room), not by floor detection,
     so every method sees exactly the same object. -> VirtualScene (world = first camera frame)."""
-    from core import synth_scene as SS
-    from core.scene import Material, VirtualMesh, VirtualScene, box
+    from core.scene.mesh import Material, VirtualMesh, VirtualScene, box
+    from core.synth import room as SS
 
     edge = 0.18
     v, t = box((edge, edge, edge))
@@ -155,7 +155,7 @@ class Runner:
 
     source_factory(name, albedo, frames, size, seed) -> FrameSource (len, iteration over
     RGBDFrames with `.light`); pipeline_factory(cfg, intrinsics, ctx) -> object with
-    `.step(frame) -> FrameResult` and `.set_method(m)`. Defaults: core.synth + app.pipeline.
+    `.step(frame) -> FrameResult` and `.set_method(m)`. Defaults: core.synth.sequences + app.pipeline.
     """
 
     def __init__(
@@ -413,17 +413,17 @@ def run_summary(run: dict) -> dict:
         dots = np.einsum("fi,fi->f", run["dom"], M.dominant_directions(true))
         s["dot_mean"], s["dot_std"] = float(dots.mean()), float(dots.std())
         # against a light probe above the table: the light the room's walls let through to where
-        # the virtual objects stand (walls never in view cut the distant sky); core.synth only
+        # the virtual objects stand (walls never in view cut the distant sky); core.synth.sequences only
         probe = None
-        s["dot_probe_mean"] = "n/a (not a core.synth sequence)"
+        s["dot_probe_mean"] = "n/a (not a core.synth.sequences sequence)"
         if _is_synth_light(run, true):
-            from core.synth import probe_light_sh
+            from core.synth.sequences import probe_light_sh
 
             probe = probe_light_sh(run["sequence"], len(true), run["albedo"])
             s["dot_probe_mean"] = float(
                 np.einsum("fi,fi->f", run["dom"], M.dominant_directions(probe)).mean())
         if run["sequence"] == "light-switch":
-            from core.synth import floor_plane
+            from core.synth.sequences import floor_plane
 
             sw = M.light_switches(true)
             try:
@@ -431,7 +431,7 @@ def run_summary(run: dict) -> dict:
                 up = floor_plane()[0]
                 s["frames_to_follow"] = M.frames_to_follow(run["sh"], true, sw, up=up) if len(sw) else []
                 s["frames_to_settle"] = M.frames_to_settle(run["sh"], sw) if len(sw) else []
-                s["frames_to_follow_probe"] = "n/a (not a core.synth sequence)"
+                s["frames_to_follow_probe"] = "n/a (not a core.synth.sequences sequence)"
                 if probe is not None:
                     s["frames_to_follow_probe"] = (
                         M.frames_to_follow(run["sh"], probe, sw, up=up) if len(sw) else [])
@@ -443,8 +443,8 @@ def run_summary(run: dict) -> dict:
 
 
 def _is_synth_light(run, true) -> bool:
-    """Whether `true` (F, 16, 3) is core.synth's light for the run's sequence and albedo."""
-    from core import synth
+    """Whether `true` (F, 16, 3) is core.synth.sequences's light for the run's sequence and albedo."""
+    from core.synth import sequences as synth
 
     try:
         return all(np.allclose(synth.light_sh(run["sequence"], f, len(true), run["albedo"]), true[f],
@@ -800,7 +800,7 @@ def tables_markdown(results: dict) -> str:
         "with in brackets what it is when the estimate's bands are exact, the truth's own first "
         "three bands for a 3-band estimate: most of a compact light's radiance map is in band 3, "
         "which diffuse surfaces show only through occlusion; irradiance error: the same metric "
-        "on the shading the light gives a diffuse object, core.metrics.irradiance_error, which "
+        "on the shading the light gives a diffuse object, core.metrics.light.irradiance_error, which "
         "has no such floor; over all normals, and "
         "over the normals facing up only: no surface in view faces down, so light from below "
         "is unobservable)",
@@ -830,7 +830,7 @@ def tables_markdown(results: dict) -> str:
         "and stays there, and frames until it also agrees with the truth, intensity (irradiance on "
         "the floor's normal) within 20 % and direction within dot 0.9, `never` when it does not "
         "before the next switch), against the distant light and against a light probe above the "
-        "table (the light the room's walls let through, `core.synth.probe_light_sh`))",
+        "table (the light the room's walls let through, `core.synth.sequences.probe_light_sh`))",
         "",
         "| method | dot static | paper | dot moving | paper | light flicker | settled | "
         "image flicker | frames to settle | frames to follow | to follow (probe) |",
@@ -1002,7 +1002,7 @@ def plot_envmap_vs_image(results: dict, path: Path) -> None:
         )
     ax.set_xlabel("image error vs RM, affected region (100 - quality, %)")
     # the irradiance error, not DESIGN.md's radiance-map one: with 3-band estimates that is
-    # mostly band 3 of the truth, which no estimate carries (core.metrics.envmap_error_floor)
+    # mostly band 3 of the truth, which no estimate carries (core.metrics.light.envmap_error_floor)
     ax.set_ylabel("irradiance-map error vs ground truth (median over frames)")
     ax.set_title("Light error against image error (one point per run)")
     ax.legend(fontsize=8)
@@ -1067,9 +1067,9 @@ def plot_examples(runs: list[dict], path: Path) -> None:
 def plot_envmaps(runs: list[dict], path: Path) -> None:
     """Estimated and true light at the middle frame of a sequence with light truth, one row per
     light: its radiance map (DESIGN.md's environment map) and its irradiance map (the shading it
-    gives a diffuse object, `core.metrics.irradiance_sh`), each with its error against the truth.
+    gives a diffuse object, `core.metrics.light.irradiance_sh`), each with its error against the truth.
     A row for the truth's own first three bands shows what a 3-band estimate can match at best."""
-    from core.envmap import equirect, tonemap
+    from core.light.envmap import equirect, tonemap
 
     plt = _plt()
     seq = _pick_sequence(runs, ("light-move", "both-move", "static", "cam-move"))

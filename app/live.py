@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from core.config import PRESET_ORDER, Config
-from core.scene_config import load_scene_spec
+from core.scene.spec import load_scene_spec
 
 DEBUG_VIEWS = ("ar", "side-by-side", "samples", "shading", "mask")
 
@@ -43,14 +43,14 @@ void main() { colour = vec4(texture(image, uv).rgb, 1.0); }
 def run_live(cfg: Config, sensor="auto", scene=None, args=None) -> int:
     """Open the sensor (or a recording path) and run the window."""
     from app.cli import has_display
-    from core.sensors import SensorError, open_sensor
+    from core.io.sensors import SensorError, open_sensor
 
     if not has_display():
         raise no_display()
 
     p = Path(sensor)
     if sensor not in ("auto", "openni", "depthai", "realsense") and p.exists():
-        from core.recordings import open_recording
+        from core.io.recordings import open_recording
 
         source = open_recording(p)
     else:
@@ -190,7 +190,7 @@ class LiveApp:
         fl = self.pipe.floor
         if fl is None or self.last is None:
             return None
-        from core.scene_config import floor_frame
+        from core.scene.spec import floor_frame
 
         return floor_frame(fl.normal, np.zeros(3), self.last.world_from_camera)
 
@@ -285,7 +285,7 @@ class LiveApp:
         return str(out)
 
     def toggle_recording(self) -> None:
-        from core.recordings import RecordingWriter
+        from core.io.recordings import RecordingWriter
 
         if self.recording is None:
             out = Path(f"out/recordings/live-{time.strftime('%Y%m%d-%H%M%S')}")

@@ -1,7 +1,7 @@
 """The frame loop: read -> track -> integrate -> raycast -> G-buffer -> sample -> estimate -> render.
 
 `Pipeline.step` is the whole per-frame pipeline in one short function; everything else lives in
-the stages (core.reconstruction, core.transfer, core.light, app.render). Usable as a library from a
+the stages (core.reconstruction.reconstruction, core.transfer.sampler, core.light.estimator, app.render). Usable as a library from a
 user's own loop (see README, "Use it from your own code").
 """
 
@@ -14,10 +14,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from core.config import Config, MethodConfig, get_method
-from core.floor import detect_floor
 from core.frames import SRGB8_TO_LINEAR, Intrinsics, RGBDFrame
-from core.scene import VirtualScene, raycast_virtual_buffers
-from core.scene_config import (
+from core.reconstruction.floor import detect_floor
+from core.scene.mesh import VirtualScene, raycast_virtual_buffers
+from core.scene.spec import (
     SceneSpec,
     build_scene,
     default_spot,
@@ -94,9 +94,9 @@ class Pipeline:
 
     def __init__(self, cfg: Config, intrinsics: Intrinsics, scene: VirtualScene | SceneSpec | None = None,
                  poses: str = "track", render: bool = True, ctx=None):
-        from core.light import LightEstimator
-        from core.reconstruction import Reconstruction
-        from core.transfer import RadianceTransferSampler
+        from core.light.estimator import LightEstimator
+        from core.reconstruction.reconstruction import Reconstruction
+        from core.transfer.sampler import RadianceTransferSampler
 
         if poses not in ("track", "recording"):
             raise ValueError(f"poses must be 'track' or 'recording', got {poses!r}")
@@ -152,7 +152,7 @@ class Pipeline:
         return self.scene.visible_objects() if self.scene is not None else []
 
     def _virtual_buffers(self, tr):
-        from core.transfer import VirtualBuffers
+        from core.transfer.sampler import VirtualBuffers
 
         h, w = self.intrinsics.height, self.intrinsics.width
         if self.renderer is not None:  # GL G-buffer (render() needs its latest gbuffer())
@@ -175,7 +175,7 @@ class Pipeline:
 
     def _light_floor(self, tr):
         """Give the estimator the floor (an albedo cluster of its own, `light.floor_cluster`): the
-        scene's floor once placed, else core.floor.detect_floor on the model's points, tried every
+        scene's floor once placed, else core.reconstruction.floor.detect_floor on the model's points, tried every
         frame for the first 30 frames, then every 10th."""
         f = self.frame_count
         if self.floor is None and f >= 30 and f % 10:
@@ -226,7 +226,7 @@ class Pipeline:
     def _apply_pending_method(self):
         if self._pending_method is None:
             return
-        from core.transfer import RadianceTransferSampler
+        from core.transfer.sampler import RadianceTransferSampler
 
         self.method = self._pending_method
         self._pending_method = None
@@ -235,8 +235,8 @@ class Pipeline:
 
     def reset(self) -> None:
         """Forget the reconstruction, caches and light history (the scene stays)."""
-        from core.light import LightEstimator
-        from core.transfer import RadianceTransferSampler
+        from core.light.estimator import LightEstimator
+        from core.transfer.sampler import RadianceTransferSampler
 
         self.recon.reset()
         self.sampler = RadianceTransferSampler(self.method, self.cfg.visibility,

@@ -10,10 +10,10 @@ from types import SimpleNamespace
 import numpy as np
 
 from app.jsonable import jsonable
-from core import sh
 from core.config import Config
 from core.frames import keep_partial
-from core.scene_config import load_scene_spec
+from core.light import sh
+from core.scene.spec import load_scene_spec
 
 HUD_STATES = {"tracking": (90, 220, 90), "recovered": (230, 200, 60), "lost": (230, 70, 60),
               "initial": (200, 200, 200)}
@@ -156,13 +156,14 @@ class LightRecords:
 def write_envmap(sh_coeffs, out_dir, floor_normal=None, stem="envmap") -> list[str]:
     """The final light for other tools, into out_dir (returns the paths):
     - `{stem}.exr` / `.png`: the environment map, equirectangular 256 x 128;
-    - `{stem}_cube.exr` / `.png`: the cube map, 64 x 64 faces side by side in core.envmap.CUBE_FACES
+    - `{stem}_cube.exr` / `.png`: the cube map, 64 x 64 faces side by side in core.light.envmap.CUBE_FACES
       order (+X, -X, +Y, -Y, +Z, -Z, OpenGL orientation);
-    - `{stem}_engines.json`: the first three bands for game engines (core.sh_export: Unity's
+    - `{stem}_engines.json`: the first three bands for game engines (core.light.export: Unity's
       SphericalHarmonicsL2 and its shader constants, three.js's SphericalHarmonics3).
     EXR float32 linear radiance, PNG an sRGB preview. Up = floor_normal (world) when known, else
     -y of the world (DESIGN.md section 2), for the maps and the engines' +y alike."""
-    from core import envmap, sh_export
+    from core.light import envmap
+    from core.light import export as sh_export
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -263,8 +264,8 @@ def hud(image: np.ndarray, res, method: str, fps: float | None = None, env_inset
 
 
 def env_inset(light, width=128, floor_normal=None) -> np.ndarray:
-    from core import envmap
     from core.frames import linear_to_srgb8
+    from core.light import envmap
 
     e = envmap.equirect(np.asarray(light.sh), width, width // 2, up=floor_normal)
     m = float(np.percentile(e, 99)) or 1.0

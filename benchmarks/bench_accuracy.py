@@ -10,15 +10,15 @@ Table 1 and Figure 8 measures).
 
 Prints a table (dominant-direction dot product mean and std against ground truth, env-map error
 median (DESIGN.md section 2's radiance maps), what an estimate with the frame's band count scores
-when its bands are exact (`env min`, core.metrics.envmap_error_floor: the truth's own first three
+when its bands are exact (`env min`, core.metrics.light.envmap_error_floor: the truth's own first three
 bands at 3 bands, 0 at 4; the synthetic area light keeps most of its map in band 3, which diffuse
 surfaces show only through occlusion), the irradiance-map error (`irr err`,
-core.metrics.irradiance_error: the same metric on the shading the two lights give a diffuse
+core.metrics.light.irradiance_error: the same metric on the shading the two lights give a diffuse
 object; no such floor; `irr up` over the normals facing up only: no surface in view faces down,
 so light from below is unobservable), frames where tracking was lost, ms per frame of rt +
 light, the dot product mean against
-a light probe above the table (core.synth.probe_light_sh: the light with the room's walls in the
-way); on light-switch, frames to follow each switch, core.metrics.frames_to_follow with the
+a light probe above the table (core.synth.sequences.probe_light_sh: the light with the room's walls in the
+way); on light-switch, frames to follow each switch, core.metrics.light.frames_to_follow with the
 intensity on the floor's normal, against the distant truth and against the probe) and the JSON.
 --ray-length L runs each preset with its visibility rays cut at L metres instead of its own
 max_ray_length (named M@Lm in the table). --per-frame K prints under each row the dot product of
@@ -26,8 +26,8 @@ every K-th frame and of the last one (how an estimate drifts over a long sequenc
 every scored frame's dot product either way (`dots` at `dot_frames`: from frame 5 on, fallback
 frames left out; `dots_probe` against the probe) and, on light-switch, at every frame the
 error of the irradiance on the floor's normal that the follow test bounds by 0.2 (`floor_error`,
-`floor_error_probe`: core.metrics.follow_terms' err_i; `switches`: the switch frames). --flicker prints under each row the output light's mean relative SH change per
-frame (core.metrics.sh_relative_change) over all frames and from frame 40 on, once the
+`floor_error_probe`: core.metrics.light.follow_terms' err_i; `switches`: the switch frames). --flicker prints under each row the output light's mean relative SH change per
+frame (core.metrics.light.sh_relative_change) over all frames and from frame 40 on, once the
 reconstruction has settled (the JSON's `flicker`, `flicker_settled`). --true-normals replaces
 the raycast's normals by the synthetic room's true ones before the radiance transfer (the static
 room only, so not on `dynamic`): the light with perfect normals and everything else the
@@ -50,8 +50,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from app import args as argtypes  # noqa: E402
 from app.pipeline import Pipeline  # noqa: E402
-from core import determinism, sh  # noqa: E402
-from core import metrics as M  # noqa: E402
+from core import determinism  # noqa: E402
 from core.config import (  # noqa: E402
     METHODS,
     get_method,
@@ -59,17 +58,19 @@ from core.config import (  # noqa: E402
     parse_overrides,
     register_method,
 )
-from core.envmap import env_error, equirect  # noqa: E402
-from core.recordings import open_recording  # noqa: E402
-from core.synth import ALBEDOS, SEQUENCES, ensure_sequence, floor_plane, probe_light_sh  # noqa: E402
+from core.io.recordings import open_recording  # noqa: E402
+from core.light import sh  # noqa: E402
+from core.light.envmap import env_error, equirect  # noqa: E402
+from core.metrics import light as M  # noqa: E402
+from core.synth.sequences import ALBEDOS, SEQUENCES, ensure_sequence, floor_plane, probe_light_sh  # noqa: E402
 
 
 def use_true_normals(pipe: Pipeline) -> None:
-    """Make `pipe` replace its raycast normals by the room's true ones (core.synth.surface_truth
+    """Make `pipe` replace its raycast normals by the room's true ones (core.synth.sequences.surface_truth
     at each frame's recorded pose) before the radiance transfer: the light estimate with perfect
     normals and everything else the pipeline's own (reconstruction, visibility, samples,
     colours)."""
-    from core.synth import surface_truth
+    from core.synth.sequences import surface_truth
 
     process = pipe.recon.process
 
@@ -116,7 +117,7 @@ def run_one(seq: str, albedo: str, method: str, frames: int, size, poses: str, s
     # light-switch: frames after each switch until the estimate agrees with the truth (intensity
     # as the floor's normal sees it, direction within dot 0.9); None = never before the next one.
     # Against the distant light and against a light probe above the table (the light the room's
-    # walls let through to where virtual objects stand, core.synth.probe_light_sh).
+    # walls let through to where virtual objects stand, core.synth.sequences.probe_light_sh).
     probe = probe_light_sh(seq, len(true_all), albedo)
     up = floor_plane()[0]
     follow = M.frames_to_follow(est_all, true_all, sw, up=up) if len(sw) else []

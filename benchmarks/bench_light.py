@@ -1,9 +1,9 @@
 """Light-estimation benchmark on the synthetic sequences (recon-free): ground-truth poses, normals
-from the depth image, the closed-form unoccluded transfer (core.sh.unoccluded_transfer), the
+from the depth image, the closed-form unoccluded transfer (core.light.sh.unoccluded_transfer), the
 estimator on every `spacing`-th pixel. Reports per sequence and albedo variant the dominant-
 direction dot product against the ground truth (mean, std: the paper's Table 1), the env-map
 error (DESIGN.md section 2, median over frames), the irradiance-map error
-(core.metrics.irradiance_error, median) and the estimator's ms per frame; prints a table
+(core.metrics.light.irradiance_error, median) and the estimator's ms per frame; prints a table
 and JSON. The lead extends it to run through the reconstruction and the RT sampler.
 
     .venv/bin/python benchmarks/bench_light.py [--frames 30] [--size 160x120] [--sequences a,b]
@@ -28,13 +28,13 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from app import args as argtypes  # noqa: E402
-from core import envmap as em  # noqa: E402
-from core import metrics as M  # noqa: E402
-from core import sh as shm  # noqa: E402
 from core.config import LightConfig, load_config  # noqa: E402
 from core.frames import backproject, srgb_to_linear  # noqa: E402
-from core.light import LightEstimator  # noqa: E402
-from core.synth import ALBEDOS, SEQUENCES  # noqa: E402
+from core.light import envmap as em  # noqa: E402
+from core.light import sh as shm  # noqa: E402
+from core.light.estimator import LightEstimator  # noqa: E402
+from core.metrics import light as M  # noqa: E402
+from core.synth.sequences import ALBEDOS, SEQUENCES  # noqa: E402
 
 
 def depth_normals(points: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -134,7 +134,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     cfg = load_config().light
-    from core.recordings import open_recording
+    from core.io.recordings import open_recording
 
     results = {}
     if a.recording:
@@ -142,7 +142,7 @@ def main(argv=None) -> int:
         rows = run_source(src, cfg, max(a.spacing, 4), a.frames)
         results[Path(a.recording).name] = summarise(rows)
     else:
-        from core.synth import ensure_sequence
+        from core.synth.sequences import ensure_sequence
 
         w, h = a.size
         names = a.sequences or list(SEQUENCES)

@@ -29,8 +29,8 @@ from app import args as argtypes  # noqa: E402
 from app.capture import ClockedFrames, ProcessGrabber, ThreadGrabber  # noqa: E402
 from app.pipeline import Pipeline  # noqa: E402
 from core.config import METHODS, load_config  # noqa: E402
-from core.recordings import open_recording  # noqa: E402
-from core.scene_config import load_scene_spec  # noqa: E402
+from core.io.recordings import open_recording  # noqa: E402
+from core.scene.spec import load_scene_spec  # noqa: E402
 
 #: how frames reach the pipeline: read in the loop, at the recorded pace, from a thread, from a process
 MODES = ("serial", "clocked", "thread", "process")
@@ -81,7 +81,7 @@ def main(argv=None):
     a = ap.parse_args(argv)
     path = a.rec
     if path is None:
-        from core.synth import ensure_sequence
+        from core.synth.sequences import ensure_sequence
 
         path = str(ensure_sequence("cam-move", "varied", max(a.frames, 40), a.size, 0))
     rows = [run(m, path, a.frames, a.method) for m in a.modes]

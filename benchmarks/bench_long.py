@@ -30,11 +30,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from app import args as argtypes  # noqa: E402
 from app.pipeline import Pipeline  # noqa: E402
-from core import sh  # noqa: E402
 from core.config import METHODS, load_config, parse_overrides  # noqa: E402
-from core.recordings import open_recording  # noqa: E402
-from core.scene_config import load_scene_spec  # noqa: E402
-from core.synth import ALBEDOS, SEQUENCES, ensure_sequence  # noqa: E402
+from core.io.recordings import open_recording  # noqa: E402
+from core.light import sh  # noqa: E402
+from core.scene.spec import load_scene_spec  # noqa: E402
+from core.synth.sequences import ALBEDOS, SEQUENCES, ensure_sequence  # noqa: E402
 
 STAGES = ("track", "integrate", "raycast", "rt", "light", "render", "total")
 

@@ -3,8 +3,8 @@
     .venv/bin/python benchmarks/bench_reconstruction.py [--frames N] [--quick] [--json OUT]
         [--size 640x480] [--compare-odometry]
 
-- Synthetic sequences (core.synth.ensure_sequence, uniform albedo): ATE RMSE (Umeyama-aligned,
-  rigid, the evo_ape --align definition; core.reconstruction_traj, agreement with evo tested) and
+- Synthetic sequences (core.synth.sequences.ensure_sequence, uniform albedo): ATE RMSE (Umeyama-aligned,
+  rigid, the evo_ape --align definition; core.metrics.trajectory, agreement with evo tested) and
   RPE (1 frame) against groundtruth.txt; median ms per stage (track, integrate, raycast and their
   per-frame sum) at the given size; mesh extraction time and triangle count at the end.
 - ../shared/data/open3d_redwood_sample against its trajectory.log (5 frames).
@@ -31,10 +31,10 @@ sys.path.insert(0, str(ROOT))
 
 from app import args as argtypes  # noqa: E402
 from core.config import ReconstructionConfig, load_config, parse_overrides  # noqa: E402
-from core.reconstruction import track_recording  # noqa: E402
-from core.reconstruction_traj import ate, rpe  # noqa: E402
-from core.recordings import open_recording  # noqa: E402
-from core.synth import SEQUENCES, ensure_sequence  # noqa: E402
+from core.io.recordings import open_recording  # noqa: E402
+from core.metrics.trajectory import ate, rpe  # noqa: E402
+from core.reconstruction.reconstruction import track_recording  # noqa: E402
+from core.synth.sequences import SEQUENCES, ensure_sequence  # noqa: E402
 
 SHARED = ROOT.parent / "shared" / "data"
 

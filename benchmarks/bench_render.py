@@ -28,10 +28,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from app import args as argtypes  # noqa: E402
 from app.render import Renderer, create_context  # noqa: E402
 from app.render.context import context_info  # noqa: E402
-from core import sh  # noqa: E402
 from core.config import RenderConfig  # noqa: E402
 from core.frames import Intrinsics  # noqa: E402
-from core.scene import Material, VirtualMesh, VirtualScene, box  # noqa: E402
+from core.light import sh  # noqa: E402
+from core.scene.mesh import Material, VirtualMesh, VirtualScene, box  # noqa: E402
 
 PASSES = ("gbuffer", "gbuffer_readback", "upload", "shading", "upsampling", "compositing", "encode", "readback")
 TARGET_MS = 50.0

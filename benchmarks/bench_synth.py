@@ -18,7 +18,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from app import args as argtypes  # noqa: E402
-from core import synth  # noqa: E402
+from core.synth import sequences as synth  # noqa: E402
 
 
 def main(argv=None) -> dict:

@@ -25,15 +25,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from app import args as argtypes  # noqa: E402
 from app.pipeline import light_sample_indices  # noqa: E402
-from core import sh  # noqa: E402
-from core.caches import _look_at  # noqa: E402
 from core.config import PRESET_ORDER, VisibilityConfig, get_method, load_config  # noqa: E402
 from core.directions import fibonacci_sphere  # noqa: E402
 from core.frames import Intrinsics  # noqa: E402
-from core.light import LightEstimator  # noqa: E402
-from core.scene import VirtualMesh, box  # noqa: E402
-from core.transfer import RadianceTransferSampler, VirtualBuffers, brute_force_transfer  # noqa: E402
-from core.visibility import VisibilityTester, offset_origins, primary_raycast  # noqa: E402
+from core.light import sh  # noqa: E402
+from core.light.estimator import LightEstimator  # noqa: E402
+from core.scene.mesh import VirtualMesh, box  # noqa: E402
+from core.transfer.caches import _look_at  # noqa: E402
+from core.transfer.sampler import RadianceTransferSampler, VirtualBuffers, brute_force_transfer  # noqa: E402
+from core.transfer.visibility import VisibilityTester, offset_origins, primary_raycast  # noqa: E402
 
 VOXEL = 0.0075
 PARTS = [

@@ -1,5 +1,5 @@
 """How much of the light-estimation error is the transfer model's, and how much the estimator's:
-the estimator alone (core.light.LightEstimator, default configuration) on a still-camera synthetic
+the estimator alone (core.light.estimator.LightEstimator, default configuration) on a still-camera synthetic
 sequence, fed the renderer's clean linear image at every 4th pixel with three different transfers,
 beside the whole pipeline. The estimator-alone rows get one albedo cluster per part of the room
 (--segmentation parts, a perfect segmentation; each albedo is still solved) or cluster by the pixel
@@ -37,8 +37,8 @@ room's walls and objects blocking it as seen from that point (the distant-light 
 answer for objects placed there). Per light phase (split at the sequence's light switches): dominant-direction dot product against
 ground truth, the ratio of estimated to true irradiance on an upward surface (relative to the first
 phase's ratio, which fixes the unobservable global scale: 1 = the change of brightness was followed)
-the irradiance-map error (core.metrics.irradiance_error, median over the phase's frames; `up`: over
-the normals facing up only) and, for light-switch, core.metrics.frames_to_follow per switch
+the irradiance-map error (core.metrics.light.irradiance_error, median over the phase's frames; `up`: over
+the normals facing up only) and, for light-switch, core.metrics.light.frames_to_follow per switch
 (intensity on the floor's normal).
 The synthetic renderer has no interreflection: its walls block the sky and reflect nothing onto
 the room, a far-field occlusion that no 0.10 m ray sees.
@@ -60,15 +60,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from app import args as argtypes  # noqa: E402
 from app.pipeline import Pipeline  # noqa: E402
-from core import metrics as M  # noqa: E402
-from core import sh  # noqa: E402
-from core import synth as S  # noqa: E402
-from core import synth_render as SR  # noqa: E402
-from core import synth_scene as SS  # noqa: E402
 from core.config import METHODS, get_method, load_config, parse_overrides, register_method  # noqa: E402
-from core.light import LightEstimator  # noqa: E402
-from core.recordings import open_recording  # noqa: E402
-from core.synth_scene import Mesh  # noqa: E402
+from core.io.recordings import open_recording  # noqa: E402
+from core.light import sh  # noqa: E402
+from core.light.estimator import LightEstimator  # noqa: E402
+from core.metrics import light as M  # noqa: E402
+from core.synth import render as SR  # noqa: E402
+from core.synth import room as SS  # noqa: E402
+from core.synth import sequences as S  # noqa: E402
+from core.synth.room import Mesh  # noqa: E402
 
 STILL = ("static", "light-move", "light-switch")
 

@@ -31,12 +31,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_transfer_model import STATIC_ROOM, _limited_transfer, at_samples  # noqa: E402
 
 from app.pipeline import Pipeline  # noqa: E402
-from core import sh  # noqa: E402
-from core import synth as S  # noqa: E402
-from core import synth_render as SR  # noqa: E402
-from core import synth_scene as SS  # noqa: E402
 from core.config import METHODS, load_config  # noqa: E402
-from core.recordings import open_recording  # noqa: E402
+from core.io.recordings import open_recording  # noqa: E402
+from core.light import sh  # noqa: E402
+from core.synth import render as SR  # noqa: E402
+from core.synth import room as SS  # noqa: E402
+from core.synth import sequences as S  # noqa: E402
 
 
 def run(sequence="static", frames=12, size=(320, 240), method="ART4"):

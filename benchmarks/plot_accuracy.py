@@ -8,7 +8,7 @@ a long sequence, and what a setting changes.
 --follow draws the rows with light switches (`light-switch`) in two panels, against the distant
 truth (solid) and against the probe above the table (dashed): the dot product, and the error of
 the irradiance on the floor's normal with the scale removed, relative to the truth or to a
-quarter of the lit level, whichever is larger (`core.metrics.follow_terms`' err_i), with the 0.2
+quarter of the lit level, whichever is larger (`core.metrics.light.follow_terms`' err_i), with the 0.2
 that `frames_to_follow` accepts; the switches as vertical lines.
 """
 

@@ -90,15 +90,15 @@ class ReconstructionConfig:
     mesh_every: int = 10
     #: odometry method: "point_to_plane", "hybrid" or "intensity".
     odometry: str = "point_to_plane"
-    #: keyframes kept for global relocalisation (core.relocalise); 0 = off.
+    #: keyframes kept for global relocalisation (core.reconstruction.relocalise); 0 = off.
     relocalise_keyframes: int = 200
-    #: depth anchors against tracking drift (core.anchors): each well-tracked frame's pose moves
+    #: depth anchors against tracking drift (core.reconstruction.anchors): each well-tracked frame's pose moves
     #: this fraction of the way to its pose tracked against the nearest anchor; 0 = off.
     anchor_blend: float = 0.5
     #: anchors kept at most (one per 15 cm / 15 degrees of camera motion).
     anchors: int = 64
     #: a raycast that has not returned after this many seconds ends the process with its stack
-    #: on stderr (core.watchdog: Open3D's ray_cast can hang); 0 = wait for ever.
+    #: on stderr (core.reconstruction.watchdog: Open3D's ray_cast can hang); 0 = wait for ever.
     raycast_timeout_s: float = 60.0
 
     def validate(self, src: str) -> None:
@@ -165,7 +165,7 @@ class LightConfig:
     #: weight (relative to the data term's trace) of the prior that the light is dark where no
     #: observed surface can receive it (below the floor, behind the only wall in view): the
     #: radiance there, which the data cannot see, is pulled to 0 instead of to whatever the
-    #: smallest coefficients give, which tilts the dominant direction (core.light._dark_gram).
+    #: smallest coefficients give, which tilts the dominant direction (core.light.estimator._dark_gram).
     #: 0 = off. Measured (bench_accuracy.py, tracked, 320x240, one albedo, 0 -> 0.1): 100 frames
     #: RM / ART4 cam-move 0.977 / 0.976 -> 0.992 / 0.990, both-move 0.946 / 0.941 -> 0.984 /
     #: 0.982, dynamic and handheld 0.974-0.979 -> 0.988-0.992; 30 frames within 0.01 except
@@ -207,7 +207,7 @@ class LightConfig:
     #: still one flickers less the longer the memory (0.8: 0.4 times the lag of 0.9, 1.4 times its
     #: flicker; README, the light's memory).
     forgetting: float = 0.8
-    #: output smoothing (core.smoothing.AdaptiveSmoother) after the fit: a new estimate within
+    #: output smoothing (core.light.smoothing.AdaptiveSmoother) after the fit: a new estimate within
     #: smoothing_near (relative SH change) of the last output gets this weight, rising linearly
     #: to 1 (passed through) at smoothing_far; 1 = off. A still light's frame-to-frame wander
     #: stays below near, a moving light's estimate runs ahead of the output and gets more weight

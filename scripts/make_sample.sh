@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Regenerate the bundled sample recording recordings/sample/ with the project's own generator
-# (core.synth): the `cam-move` sequence, varied albedo, 24 frames at 320x240, seed 0 (~4 MB).
+# (core.synth.sequences): the `cam-move` sequence, varied albedo, 24 frames at 320x240, seed 0 (~4 MB).
 # Usage: scripts/make_sample.sh [FRAMES] [WIDTHxHEIGHT]
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -51,7 +51,7 @@ def gl_ctx(gl_session_ctx):
 
 
 # ---------------------------------------------------------------------- stand-in data types
-# (duck typing: the renderer reads only these attributes of core.transfer / core.light results)
+# (duck typing: the renderer reads only these attributes of core.transfer.sampler / core.light.estimator results)
 @dataclass
 class Transfer:
     spacing: int
@@ -80,7 +80,7 @@ class RealMaps:
 
 def make_light(direction, radiance=3.0, ambient=0.15) -> Light:
     """A directional light from `direction` (towards the light) plus uniform ambient radiance."""
-    from core import sh
+    from core.light import sh
 
     L = sh.directional_light(direction, radiance)
     L[0] += ambient * 0.282095 * 4 * np.pi
@@ -100,8 +100,8 @@ def brute_transfer(points, normals, meshes, n_dirs=256, max_len=0.5, offset=1e-3
     points, normals : (M, 3) -> (M, 16) float32."""
     import open3d as o3d
 
-    from core import sh
     from core.directions import fibonacci_sphere
+    from core.light import sh
 
     d = fibonacci_sphere(n_dirs).astype(np.float32)
     p = np.asarray(points, np.float32)
@@ -142,7 +142,7 @@ def floor_scene(w=160, h=120, with_box=True, box_size=0.3, pitch_deg=40.0):
     the floor where the optical axis meets it. Returns (intr, world_from_camera, scene, real maps,
     floor mesh (V, F) world)."""
     from core.frames import Intrinsics
-    from core.scene import Material, VirtualMesh, VirtualScene, box
+    from core.scene.mesh import Material, VirtualMesh, VirtualScene, box
 
     intr = Intrinsics(0.9 * w, 0.9 * w, (w - 1) / 2, (h - 1) / 2, w, h)
     th = np.radians(pitch_deg)
@@ -187,8 +187,8 @@ def raycast_real(intr, wfc, meshes) -> RealMaps:
 
 def camera_image(real: RealMaps, light: Light, albedo_fn=None) -> np.ndarray:
     """(H, W, 3) uint8 sRGB image of the real scene: albedo * L.T_unoccluded(n)."""
-    from core import sh
     from core.frames import linear_to_srgb8
+    from core.light import sh
 
     T = sh.unoccluded_transfer(real.normals.astype(np.float64))
     S = np.maximum(T @ light.sh, 0)
@@ -300,7 +300,7 @@ def visible_surface_case(intr, wfc, scene, real: RealMaps):
     """Visible surface per pixel (virtual by primary rays, else real): z, normals, points (world),
     virtual mask."""
     from core.frames import backproject, transform_points
-    from core.scene import raycast_virtual_buffers
+    from core.scene.mesh import raycast_virtual_buffers
 
     vd, vn, vm, _ = raycast_virtual_buffers(scene, intr, wfc, real.depth)
     z = np.where(vm, vd, real.depth).astype(np.float32)

@@ -1,7 +1,7 @@
 """Synthetic-sequence fixtures (pytest plugin listed in tests/conftest.py).
 
 `synth_seq(name, albedo="uniform", frames=30, size=(160, 120), seed=0)` returns the folder of a
-native recording with ground truth, generated once into the on-disk cache (core.synth.cache_root,
+native recording with ground truth, generated once into the on-disk cache (core.synth.sequences.cache_root,
 <repo>/.cache/synth) so reruns are instant.
 """
 
@@ -16,7 +16,7 @@ import pytest
 @pytest.fixture(scope="session")
 def synth_seq() -> Callable[..., Path]:
     """Factory: synth_seq(name, albedo="uniform", frames=30, size=(160, 120), seed=0) -> Path."""
-    from core.synth import ensure_sequence
+    from core.synth.sequences import ensure_sequence
 
     def make(
         name: str,

@@ -1,5 +1,5 @@
-"""core.anchors: pose blending and distance, the anchor set (spacing, nearest, capacity,
-persistence), and the drift they hold back in core.reconstruction."""
+"""core.reconstruction.anchors: pose blending and distance, the anchor set (spacing, nearest, capacity,
+persistence), and the drift they hold back in core.reconstruction.reconstruction."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from core.anchors import AnchorSet, blend_poses, pose_distance
+from core.reconstruction.anchors import AnchorSet, blend_poses, pose_distance
 
 
 def _pose(rvec, t) -> np.ndarray:
@@ -64,7 +64,7 @@ def test_anchor_set_spacing_nearest_capacity_and_roundtrip():
 @pytest.fixture(scope="module")
 def still_frame():
     from core.frames import Intrinsics
-    from core.reconstruction_scene import BoxRoom, arc_path, sequence
+    from tests.support.box_room import BoxRoom, arc_path, sequence
 
     intr = Intrinsics(262.5, 262.5, 159.5, 119.5, 320, 240)
     frames, _ = sequence(BoxRoom(), arc_path(2), intr, noise=0.001, seed=1)
@@ -74,7 +74,7 @@ def still_frame():
 def _repeat(frame, intr, repeats: int, **kw):
     """The same frame tracked `repeats` times -> (camera offsets from the first pose, m; infos)."""
     from core.config import ReconstructionConfig
-    from core.reconstruction import Reconstruction
+    from core.reconstruction.reconstruction import Reconstruction
 
     rec = Reconstruction(ReconstructionConfig(block_count=8000, **kw), intr)
     p0, off, infos = None, [], []
@@ -118,7 +118,7 @@ def test_an_anchor_that_disagrees_is_not_blended_in(still_frame):
 
 
 def test_anchors_are_saved_and_loaded(still_frame, tmp_path):
-    from core.reconstruction import Reconstruction
+    from core.reconstruction.reconstruction import Reconstruction
 
     frame, intr = still_frame
     _, _, rec = _repeat(frame, intr, 2, anchor_blend=0.5)

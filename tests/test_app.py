@@ -63,7 +63,7 @@ def test_demo_places_furniture_that_changes_the_image(demo_out):
 
     out, summary = demo_out
     assert summary["objects"] != "none (no floor found)"
-    from core.recordings import open_recording
+    from core.io.recordings import open_recording
 
     src = open_recording(SAMPLE)
     last = sorted((out / "frames").glob("*.png"))[-1]
@@ -102,7 +102,7 @@ import numpy as np
 import glfw
 from app.live import LiveApp
 from core.config import load_config
-from core.recordings import open_recording
+from core.io.recordings import open_recording
 
 src = open_recording(sys.argv[1])
 app = LiveApp(load_config(), src, scene="shop")
@@ -131,7 +131,7 @@ def test_live_window_keys_and_screenshot(xvfb, tmp_path):
     camera image where the furniture is."""
     import cv2
 
-    from core.recordings import open_recording
+    from core.io.recordings import open_recording
 
     shot, mask = tmp_path / "shot.png", tmp_path / "mask.npy"
     p = subprocess.run([sys.executable, "-c", LIVE_SCRIPT, str(SAMPLE), str(shot), str(mask),
@@ -159,10 +159,10 @@ def test_live_window_keys_and_screenshot(xvfb, tmp_path):
 
 def test_floor_detection_on_synthetic(synth_seq):
     from core.config import load_config
-    from core.floor import detect_floor
-    from core.reconstruction import Reconstruction
-    from core.recordings import open_recording
-    from core.synth import floor_plane
+    from core.io.recordings import open_recording
+    from core.reconstruction.floor import detect_floor
+    from core.reconstruction.reconstruction import Reconstruction
+    from core.synth.sequences import floor_plane
 
     seq = synth_seq("static", "uniform")
     src = open_recording(seq)
@@ -223,8 +223,8 @@ def test_pipeline_gives_the_estimator_the_floor(synth_seq):
     frames and hands it to the estimator, whose floor samples then have a cluster of their own."""
     from app.pipeline import Pipeline
     from core.config import load_config
-    from core.recordings import open_recording
-    from core.synth import floor_plane
+    from core.io.recordings import open_recording
+    from core.synth.sequences import floor_plane
 
     src = open_recording(synth_seq("static", "uniform"))
     pipe = Pipeline(load_config(overrides={"method": "REG8", "light": {"floor_cluster": True}}),

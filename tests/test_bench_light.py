@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from core.config import load_config
-from core.recordings import open_recording
-from core.synth import ensure_sequence
+from core.io.recordings import open_recording
+from core.synth.sequences import ensure_sequence
 from tests.conftest import load_benchmark
 
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from core import sh
-from core import synth_render as SR
-from core import synth_scene as SS
 from core.config import load_config
+from core.light import sh
+from core.synth import render as SR
+from core.synth import room as SS
 from tests.conftest import load_benchmark
 
 

@@ -1,4 +1,4 @@
-"""core.caches: image-cache reprojection lookup (exact for a static camera, depth-test rejection),
+"""core.transfer.caches: image-cache reprojection lookup (exact for a static camera, depth-test rejection),
 change regions, world-space visibility-state flags (voxel and block cells), validation cameras."""
 
 from __future__ import annotations
@@ -6,11 +6,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from core.caches import CacheValidator, ChangeRegion, ImageCache, WorldVisibilityCache, encode_flags
 from core.directions import fibonacci_sphere
-from core.sampling import select_samples
-from core.transfer import VirtualBuffers
-from core.visibility import primary_raycast
+from core.transfer.caches import (
+    CacheValidator,
+    ChangeRegion,
+    ImageCache,
+    WorldVisibilityCache,
+    encode_flags,
+)
+from core.transfer.sampler import VirtualBuffers
+from core.transfer.selection import select_samples
+from core.transfer.visibility import primary_raycast
 from tests.test_visibility import make_intr, make_maps, make_pose, make_real_mesh, make_virtual
 
 L = 0.10

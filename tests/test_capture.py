@@ -6,7 +6,7 @@ import time
 import pytest
 
 from app.capture import ClockedFrames, ProcessGrabber, ThreadGrabber, paced
-from core.recordings import open_recording
+from core.io.recordings import open_recording
 from tests.conftest import ROOT
 
 

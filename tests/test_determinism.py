@@ -22,7 +22,7 @@ import numpy as np
 sys.path.insert(0, {root!r})
 from app.pipeline import Pipeline
 from core.config import load_config
-from core.recordings import open_recording
+from core.io.recordings import open_recording
 src = open_recording({path!r})
 pipe = Pipeline(load_config(overrides={{"method": "ART4"}}), src.intrinsics, None, poses="track",
                 render=False)

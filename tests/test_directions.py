@@ -6,14 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from core import sh
 from core.directions import (
     fibonacci_sphere,
     interleaved_labels,
     interleaved_subsets,
     subset_mean_lengths,
 )
-from core.transfer import transfer_from_visibility
+from core.light import sh
+from core.transfer.sampler import transfer_from_visibility
 
 #: DESIGN.md section 2: each subset's mean direction must be shorter than this.
 SUBSET_MEAN_MAX = 0.05

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from core import envmap as em
-from core import sh as shm
 from core.directions import fibonacci_sphere
+from core.light import envmap as em
+from core.light import sh as shm
 
 #: float32 EXR round trip is exact.
 EXR_ATOL = 0.0

@@ -165,8 +165,8 @@ class _FakeSource:
     light off for the middle third."""
 
     def __init__(self, name, albedo, frames, size, seed):
-        from core import sh as shm
         from core.frames import Intrinsics
+        from core.light import sh as shm
 
         w, h = size
         self.intrinsics = Intrinsics(w * 0.8, w * 0.8, (w - 1) / 2, (h - 1) / 2, w, h)
@@ -211,7 +211,7 @@ class _FakePipeline:
     def step(self, frame):
         from types import SimpleNamespace
 
-        from core import sh as shm
+        from core.light import sh as shm
 
         n, k = self.method.spacing, self.method.interleave
         self.hist.append(frame.light)
@@ -287,9 +287,9 @@ def test_run_eval_on_fakes_writes_report_and_resumes(tmp_path):
     assert pm["ART4"]["frames_to_follow"] == [[2, 2]]
     assert pm["RM"]["frames_to_settle"] == [[0, 0]]
     assert pm["ART4"]["frames_to_settle"] == [[2, 2]]
-    # the fakes' light is not core.synth's, so there is no probe above its table
-    assert pm["RM"]["frames_to_follow_probe"] == ["n/a (not a core.synth sequence)"]
-    assert {s["dot_probe_mean"] for s in res["runs"]} == {"n/a (not a core.synth sequence)"}
+    # the fakes' light is not core.synth.sequences's, so there is no probe above its table
+    assert pm["RM"]["frames_to_follow_probe"] == ["n/a (not a core.synth.sequences sequence)"]
+    assert {s["dot_probe_mean"] for s in res["runs"]} == {"n/a (not a core.synth.sequences sequence)"}
     assert "| dot (probe) |" in (tmp_path / "report.md").read_text()
     # the cache: a second run computes nothing (the fake pipeline would count steps)
     cached = sorted(p.name for p in (tmp_path / "cache").glob("*.npz"))
@@ -382,12 +382,12 @@ def test_sweep_on_fakes(tmp_path):
 # the real thing: `probeless eval --quick` on the real modules
 
 _REAL = (
-    "core.synth",
-    "core.recordings",
-    "core.reconstruction",
-    "core.transfer",
-    "core.light",
-    "core.floor",
+    "core.synth.sequences",
+    "core.io.recordings",
+    "core.reconstruction.reconstruction",
+    "core.transfer.sampler",
+    "core.light.estimator",
+    "core.reconstruction.floor",
     "app.pipeline",
     "app.render",
 )
@@ -419,13 +419,13 @@ def test_eval_quick_real(tmp_path):
     assert len(res["runs"]) == len(QUICK.sequences) * len(QUICK.albedos) * (len(PRESET_ORDER) + 1)
     for s in res["runs"]:
         assert -1 <= s["dot_mean"] <= 1
-        assert -1 <= s["dot_probe_mean"] <= 1  # core.synth's light: the probe truth exists
+        assert -1 <= s["dot_probe_mean"] <= 1  # core.synth.sequences's light: the probe truth exists
     assert "frames_to_follow" in res["methods"]["RM"]
 
 
 def test_probe_follow_only_for_synth_light():
     from app.evaluation import _is_synth_light
-    from core import synth
+    from core.synth import sequences as synth
 
     true = np.stack([synth.light_sh("light-switch", f, 30, "varied") for f in range(30)])
     run = {"sequence": "light-switch", "albedo": "varied"}
@@ -439,8 +439,8 @@ def test_run_summary_scores_against_the_probe_too():
     """An estimate equal to the probe's light scores 1 against it (and less against the distant
     light where the walls change the direction); one equal to the distant light the reverse."""
     from app.evaluation import run_summary
-    from core import metrics as M
-    from core import synth
+    from core.metrics import light as M
+    from core.synth import sequences as synth
 
     F = 30
     true = np.stack([synth.light_sh("light-switch", f, F, "uniform") for f in range(F)])
@@ -460,11 +460,11 @@ def test_run_summary_scores_against_the_probe_too():
 
 def test_run_summary_flicker_all_frames_and_settled():
     """`flicker_light` counts every frame's step, `flicker_light_settled` those from frame 40 on
-    (core.metrics.settled_flicker): an estimate that drifts for 40 frames and then holds still
+    (core.metrics.light.settled_flicker): an estimate that drifts for 40 frames and then holds still
     flickers over all frames and not once settled."""
     from app.evaluation import run_summary
-    from core import metrics as M
-    from core import synth
+    from core.metrics import light as M
+    from core.synth import sequences as synth
 
     F = 50
     true = np.stack([synth.light_sh("static", f, F, "uniform") for f in range(F)])

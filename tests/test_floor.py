@@ -1,4 +1,4 @@
-"""core.floor: the floor of a rendered room within 2 degrees and 1 cm; walls are not floors; bad
+"""core.reconstruction.floor: the floor of a rendered room within 2 degrees and 1 cm; walls are not floors; bad
 input."""
 
 from __future__ import annotations
@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from core.floor import detect_floor
 from core.frames import Intrinsics, backproject, transform_points
-from core.reconstruction_scene import BoxRoom, look_pose
+from core.reconstruction.floor import detect_floor
+from tests.support.box_room import BoxRoom, look_pose
 
 #: acceptance of the issue: floor normal within 2 degrees, offset within 1 cm.
 ANGLE_TOL_DEG = 2.0

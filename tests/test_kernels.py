@@ -1,4 +1,4 @@
-"""core.kernels: each compiled fast path agrees with its numpy reference."""
+"""core.reconstruction.kernels: each compiled fast path agrees with its numpy reference."""
 
 from __future__ import annotations
 
@@ -6,17 +6,17 @@ import numpy as np
 
 from core.config import ReconstructionConfig
 from core.frames import Intrinsics, backproject
-from core.kernels import (
+from core.reconstruction.kernels import (
     cap_weights,
     cap_weights_reference,
     points_from_depth,
     points_from_depth_reference,
     unique_keys,
 )
-from core.kernels import normals_from_points as normals_fast
-from core.normals import normals_from_points_reference
-from core.reconstruction import Reconstruction
-from core.reconstruction_scene import BoxRoom, arc_path, sequence
+from core.reconstruction.kernels import normals_from_points as normals_fast
+from core.reconstruction.normals import normals_from_points_reference
+from core.reconstruction.reconstruction import Reconstruction
+from tests.support.box_room import BoxRoom, arc_path, sequence
 
 #: float32 rounding of the same arithmetic in another order (unit normals).
 NORMAL_TOL = 2e-5

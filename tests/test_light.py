@@ -8,12 +8,12 @@ import time
 import numpy as np
 import pytest
 
-from core import metrics
-from core import sh as shm
-from core.albedo import AlbedoClusters, chromaticity
 from core.config import ConfigError, LightConfig
-from core.light import LightEstimate, LightEstimator
-from core.light_synth import room_light, room_observations
+from core.light import sh as shm
+from core.light.albedo import AlbedoClusters, chromaticity
+from core.light.estimator import LightEstimate, LightEstimator
+from core.metrics import light as metrics
+from tests.support.observations import room_light, room_observations
 
 # a ceiling light up-right-front of the room plus ambient (up is -y)
 LIGHT_DIR = (0.6, -0.7, -0.4)
@@ -134,7 +134,7 @@ def test_floor_cluster_absorbs_unmodelled_floor_darkening(dark):
 
 
 def test_floor_cluster_labels():
-    from core.albedo import FloorCluster
+    from core.light.albedo import FloorCluster
 
     fc = FloorCluster(label=8)
     P = np.array([[0, 0.01, 1], [1, -0.02, 2], [0, 0.01, 3], [0, 0.5, 1], [0, 0, 4]], float)
@@ -398,7 +398,7 @@ def test_albedo_clusters_shading_invariant(rng):
 def test_asymmetric_huber_weights():
     """_robust_weights: 1 inside each side's threshold, delta/|r| outside; the dark side (r < 0)
     uses its own threshold; equal thresholds are the symmetric Huber."""
-    from core.light import _robust_weights
+    from core.light.estimator import _robust_weights
 
     r = np.array([-0.5, -0.15, -0.05, 0.0, 0.05, 0.15, 0.5])
     w = _robust_weights(r, 0.1, 0.2)
@@ -495,7 +495,7 @@ def test_albedos_held_across_a_detected_light_change():
 def test_world_labels_agree_with_a_dict_reference(rng):
     """WorldLabels (sorted packed keys, binary search, one merge per frame) against a plain dict
     of cell -> [label, frames seen] over 30 frames of points that revisit, leave and find cells."""
-    from core.albedo import WorldLabels
+    from core.light.albedo import WorldLabels
 
     wl = WorldLabels(cell=0.05, settle=3)
     ref: dict[tuple, list] = {}
@@ -645,7 +645,7 @@ def test_censored_rows_take_the_label_of_their_unclipped_rim():
 def test_cluster_balance_weights():
     """Weights max(n_k, floor m)^-beta, mean 1: clusters above the floor weigh the same in total,
     smaller ones in proportion to their samples; beta 0 gives ones."""
-    from core.light import _cluster_balance
+    from core.light.estimator import _cluster_balance
 
     lab = np.repeat([0, 1, 2], [900, 90, 10])  # 90 %, 9 %, 1 % of 1000
     w = _cluster_balance(lab, 1.0, 0.05)
@@ -690,7 +690,7 @@ def test_cluster_balance_limits_a_large_biased_cluster(att, balanced_min, plain_
 
 
 def test_dark_gram_extremes():
-    from core.light import _dark_gram
+    from core.light.estimator import _dark_gram
 
     G, frac = _dark_gram(np.zeros((16, 16)), 0.01)  # nothing observed: the whole sphere is dark
     assert frac == 1.0 and np.allclose(G, np.eye(16))
@@ -712,9 +712,9 @@ def test_dark_gram_extremes():
 
 
 def _zenith_light(elevation_deg: float) -> np.ndarray:
-    """core.synth_light's area light + sky at `elevation_deg` in the unit room (up = -y): dark
+    """core.synth.light's area light + sky at `elevation_deg` in the unit room (up = -y): dark
     below the horizon, as a room's light above an opaque floor is."""
-    from core import synth_light as SL
+    from core.synth import light as SL
 
     world_from_room = np.eye(4)
     world_from_room[:3, :3] = [[1, 0, 0], [0, 0, -1], [0, 1, 0]]  # room z (up) -> world -y

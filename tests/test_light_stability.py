@@ -10,10 +10,10 @@ import warnings
 import numpy as np
 import pytest
 
-from core import sh as shm
 from core.config import LightConfig
-from core.light import LightEstimate, LightEstimator
-from core.light_synth import room_light, room_observations
+from core.light import sh as shm
+from core.light.estimator import LightEstimate, LightEstimator
+from tests.support.observations import room_light, room_observations
 
 LIGHT = room_light(direction=(0.6, -0.7, -0.4), radiance=(1.6, 1.5, 1.4), ambient=0.2)
 #: two estimates of the same data in float32 vs float64 inputs agree to this (relative, SH).

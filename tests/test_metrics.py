@@ -1,4 +1,4 @@
-"""Properties of core.metrics: identities, symmetry, scale invariance, known values, bad input."""
+"""Properties of core.metrics.light: identities, symmetry, scale invariance, known values, bad input."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ import cv2
 import numpy as np
 import pytest
 
-from core import metrics as M
-from core import sh as shm
 from core.directions import fibonacci_sphere
+from core.light import sh as shm
+from core.metrics import light as M
 
 
 @pytest.fixture
@@ -153,7 +153,7 @@ def test_dot_stats(rng):
 
 
 def test_envmap_matches_sh_evaluation(rng):
-    from core.envmap import equirect_directions
+    from core.light.envmap import equirect_directions
 
     L = _random_light(rng)[0]
     d = equirect_directions(32, 16).astype(np.float64)
@@ -183,7 +183,7 @@ def test_irradiance_map_matches_brute_force_cosine_integral(rng):
     """Fast path (each band times Â_l / π) against the integral it stands for: E(n) / π =
     (1 / π) ∫ L(ω) max(0, n·ω) dω over 20,000 Fibonacci directions, at every map pixel's normal.
     Â_3 = 0 exactly, so band 3 must vanish from the irradiance and not from the radiance."""
-    from core.envmap import equirect_directions
+    from core.light.envmap import equirect_directions
 
     L = _random_light(rng)[0]
     normals = equirect_directions(16, 8).astype(np.float64).reshape(-1, 3)
@@ -202,7 +202,7 @@ def test_irradiance_error_ignores_band_3_and_envmap_error_floor():
     surfaces cannot show (Â_3 = 0): its own first three bands score 1.46 on DESIGN.md's map
     error (what a perfect 3-band estimate scores) and exactly 0 on the irradiance
     error; the irradiance error still tells a good estimate from a turned one."""
-    from core.synth import light_sh
+    from core.synth.sequences import light_sh
 
     L = light_sh("static", 0, 30)
     L3 = M.band_limited(L, 3)
@@ -223,7 +223,7 @@ def test_irradiance_error_ignores_band_3_and_envmap_error_floor():
     with pytest.raises(ValueError, match="bands"):
         M.band_limited(L, 5)
     # upward: the upper half of the irradiance maps only, each half at unit mean
-    from core.envmap import env_error
+    from core.light.envmap import env_error
 
     a = M.envmap(M.irradiance_sh(turned))[:16]
     b = M.envmap(M.irradiance_sh(L))[:16]

@@ -1,9 +1,9 @@
-"""core.normals: vertex-map normals against known planes and at a depth edge."""
+"""core.reconstruction.normals: vertex-map normals against known planes and at a depth edge."""
 
 import numpy as np
 
 from core.frames import Intrinsics, backproject
-from core.normals import normals_from_points, normals_from_points_reference
+from core.reconstruction.normals import normals_from_points, normals_from_points_reference
 
 
 def _plane_points(intr, n, d, noise=0.0, rng=None):

@@ -11,10 +11,10 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from app.playback import estimate_recording, in_first_camera, play
-from core import sh
 from core.config import load_config
 from core.directions import fibonacci_sphere
-from core.recordings import open_recording, pose_to_tum, read_tum_trajectory
+from core.io.recordings import open_recording, pose_to_tum, read_tum_trajectory
+from core.light import sh
 
 
 def test_in_first_camera_rotates_sh_and_direction_together():
@@ -125,7 +125,7 @@ def test_a_bad_frame_keeps_what_came_before(cut_recording, tmp_path):
     """estimate, track and play stop at the bad frame with an error naming it, and the frames
     before it are kept: the JSON (marked incomplete), the trajectory, the video."""
     from core.frames import FrameError
-    from core.reconstruction import track_recording
+    from core.reconstruction.reconstruction import track_recording
 
     cfg = load_config(overrides={"method": "ART4"})
     js = tmp_path / "light.json"
@@ -168,7 +168,8 @@ def test_write_envmap_writes_maps_and_engine_exports(tmp_path):
     """`--envmap DIR` (and the demo): equirect and cube map as EXR (linear, read back exactly)
     and PNG, and the game-engine SH exports, all with the same up."""
     from app.playback import write_envmap
-    from core import envmap, sh_export
+    from core.light import envmap
+    from core.light import export as sh_export
 
     d = np.array([0.3, -0.8, 0.52])
     d /= np.linalg.norm(d)

@@ -4,7 +4,7 @@ divisible by the range-map factor (80x60 with factor 8 hung within ~25 frames he
 import subprocess
 import sys
 
-from core.reconstruction import range_map_factor
+from core.reconstruction.reconstruction import range_map_factor
 from tests.conftest import ROOT
 
 SCRIPT = r"""
@@ -12,8 +12,8 @@ import sys
 import open3d as o3d
 o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
 from core.config import load_config
-from core.reconstruction import Reconstruction
-from core.recordings import open_recording
+from core.reconstruction.reconstruction import Reconstruction
+from core.io.recordings import open_recording
 src = open_recording(sys.argv[1])
 frames = [src[i] for i in range(min(len(src), 8))]
 cfg = load_config().reconstruction

@@ -1,4 +1,4 @@
-"""core.reconstruction: sub-voxel raycast accuracy on known planes, tracking on a rendered room,
+"""core.reconstruction.reconstruction: sub-voxel raycast accuracy on known planes, tracking on a rendered room,
 given poses, bad frames, loss and recovery, weight cap (dynamic geometry), mesh, TSDF view,
 save/load, device errors, memory bound, track_recording and the trajectory metrics."""
 
@@ -10,12 +10,12 @@ import cv2
 import numpy as np
 import pytest
 
-import core.reconstruction as cr
+import core.reconstruction.reconstruction as cr
 from core.config import ConfigError, ReconstructionConfig
 from core.frames import FrameError, Intrinsics, RGBDFrame
-from core.reconstruction import Reconstruction, ReconstructionError, track_recording
-from core.reconstruction_scene import BoxRoom, arc_path, look_pose, sequence
-from core.reconstruction_traj import ate, rpe, umeyama
+from core.metrics.trajectory import ate, rpe, umeyama
+from core.reconstruction.reconstruction import Reconstruction, ReconstructionError, track_recording
+from tests.support.box_room import BoxRoom, arc_path, look_pose, sequence
 
 VS = 0.0075
 #: the issue's acceptance: mean raycast error on known planes below 0.1 voxel.
@@ -425,7 +425,7 @@ def test_wrong_frame_size_is_an_error():
 
 # -- recordings and trajectory metrics ------------------------------------------------------------------
 def test_track_recording_writes_tum_and_mesh(tmp_path, room_seq):
-    from core.recordings import RecordingWriter, open_recording, read_tum_trajectory
+    from core.io.recordings import RecordingWriter, open_recording, read_tum_trajectory
 
     frames, _ = room_seq
     with RecordingWriter(tmp_path / "rec", INTR_M, depth_scale=5000.0, sensor="synthetic") as w:
@@ -484,9 +484,9 @@ def test_ate_rpe_against_evo(rng):
 
 # -- shared fixtures: synthetic sequences and real data ---------------------------------------------
 def test_synth_dynamic_sequence_tracks_and_shows_the_new_box(synth_seq):
-    """core.synth's `dynamic` sequence (a box drops onto the table mid-sequence): ATE < 1 cm and
+    """core.synth.sequences's `dynamic` sequence (a box drops onto the table mid-sequence): ATE < 1 cm and
     the model seen from the last pose agrees with the last depth frame (the box is in it)."""
-    from core.recordings import open_recording
+    from core.io.recordings import open_recording
 
     src = open_recording(synth_seq("dynamic"))
     cfg = _cfg(tracking_scale=1.0, weight_cap=10.0)
@@ -503,7 +503,7 @@ def test_synth_dynamic_sequence_tracks_and_shows_the_new_box(synth_seq):
 
 
 def test_redwood_sample_against_trajectory_log(shared_data):
-    from core.recordings import open_recording
+    from core.io.recordings import open_recording
 
     src = open_recording(shared_data / "open3d_redwood_sample")
     res = track_recording(src, _cfg(tracking_scale=0.5), progress=False)
@@ -514,7 +514,7 @@ def test_redwood_sample_against_trajectory_log(shared_data):
 
 def test_real_room_never_crashes(shared_data):
     """Real sensor data (holes, 65535, noise): every frame gets a state, nothing raises."""
-    from core.recordings import open_recording
+    from core.io.recordings import open_recording
 
     src = open_recording(shared_data / "real_room_tum")
     res = track_recording(src, _cfg(tracking_scale=0.5), progress=False, count=6)
@@ -524,7 +524,7 @@ def test_real_room_never_crashes(shared_data):
 
 
 def test_floor_of_the_reconstruction(room_seq):
-    """The fused room's floor (core.floor on the mesh) within 2 degrees and 1 cm of the truth."""
+    """The fused room's floor (core.reconstruction.floor on the mesh) within 2 degrees and 1 cm of the truth."""
     frames, room_from_world = room_seq
     rec = Reconstruction(_cfg(tracking_scale=0.5), INTR_M)
     for f in frames[:3]:
@@ -539,7 +539,7 @@ def test_floor_of_the_reconstruction(room_seq):
 
 
 def test_rotate_fast_path_agrees_with_reference(rng):
-    from core.reconstruction import rotate, rotate_reference
+    from core.reconstruction.reconstruction import rotate, rotate_reference
 
     R = cv2.Rodrigues(np.array([0.3, -1.2, 0.7]))[0]
     for shape in ((480, 640, 3), (1000, 3), (3,), (2, 5, 7, 3)):

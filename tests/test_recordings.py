@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from core.frames import FrameError, Intrinsics, RGBDFrame
-from core.recordings import (
+from core.io.recordings import (
     DEPTH_SATURATED,
     FrameSource,
     RecordingWarning,
@@ -33,7 +33,7 @@ from core.recordings import (
     read_open3d_log,
     tum_to_poses,
 )
-from core.sh import directional_light
+from core.light.sh import directional_light
 
 ROOT = Path(__file__).resolve().parent.parent
 W, H = 32, 24
@@ -170,8 +170,8 @@ def test_partial_last_index_line_ignored(native):
 _WRITER = r"""
 import sys, numpy as np
 from core.frames import Intrinsics, RGBDFrame
-from core.recordings import RecordingWriter
-from core.sh import directional_light
+from core.io.recordings import RecordingWriter
+from core.light.sh import directional_light
 K = Intrinsics(100.0, 100.0, 79.5, 59.5, 160, 120)
 w = RecordingWriter(sys.argv[1], K, sensor="crash-test")
 for i in range(100000):

@@ -1,4 +1,4 @@
-"""Global relocalisation (core.relocalise + Reconstruction): keyframes, ranking, recovery after a
+"""Global relocalisation (core.reconstruction.relocalise + Reconstruction): keyframes, ranking, recovery after a
 jump back to a place seen long before, persistence."""
 
 from __future__ import annotations
@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from core.config import load_config
-from core.reconstruction import Reconstruction
-from core.recordings import open_recording
-from core.relocalise import KeyframeDB, dissimilarity, small_image
+from core.io.recordings import open_recording
+from core.reconstruction.reconstruction import Reconstruction
+from core.reconstruction.relocalise import KeyframeDB, dissimilarity, small_image
 
 
 def _pose(t=(0.0, 0.0, 0.0), yaw_deg=0.0):

@@ -8,10 +8,10 @@ import pytest
 
 from app.render import GBuffer, Renderer, projection_matrix
 from app.render.reference import render_reference
-from core import sh
 from core.config import RenderConfig
 from core.frames import Intrinsics, project, transform_points
-from core.scene import Material, VirtualMesh, VirtualScene, box, raycast_virtual_buffers
+from core.light import sh
+from core.scene.mesh import Material, VirtualMesh, VirtualScene, box, raycast_virtual_buffers
 from tests.fixtures_gl import (
     RealMaps,
     Transfer,
@@ -446,7 +446,7 @@ def test_real_shadow_removes_the_highlight(renderer, matte):
 
 
 def test_gbuffer_as_virtual_buffers(renderer, box_case):
-    pytest.importorskip("core.transfer")
+    pytest.importorskip("core.transfer.sampler")
     c = box_case
     gb = renderer.gbuffer(c.scene, c.intr, c.world_from_camera, c.real.depth)
     vb = gb.to_virtual_buffers()

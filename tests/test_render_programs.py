@@ -105,7 +105,7 @@ if not win:
 glfw.make_context_current(win)
 from types import SimpleNamespace as NS
 from app.render import Renderer, create_context
-from core import sh
+from core.light import sh
 from core.frames import Intrinsics
 ctx = create_context(headless=False)
 r = Renderer(ctx, 64, 48)

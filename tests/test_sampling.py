@@ -1,4 +1,4 @@
-"""core.sampling: grid cell centres, adaptive dense pixels only where virtual content is in view,
+"""core.transfer.selection: grid cell centres, adaptive dense pixels only where virtual content is in view,
 virtual edges, real pixels hit by rays from virtual objects, bad input."""
 
 from __future__ import annotations
@@ -8,8 +8,8 @@ import warnings
 import numpy as np
 
 from core.directions import fibonacci_sphere
-from core.sampling import grid_pixels, select_samples, virtual_edge_mask
-from core.transfer import VirtualBuffers
+from core.transfer.sampler import VirtualBuffers
+from core.transfer.selection import grid_pixels, select_samples, virtual_edge_mask
 from tests.test_visibility import (
     VIRT_BOX,
     make_intr,
@@ -104,7 +104,7 @@ def test_bad_input_nan_points_zero_normals():
 def test_edge_mask_crop_equals_full_image():
     """virtual_edge_mask works on the virtual pixels' bounding box: same result as the whole image
     (also for an object touching the image border)."""
-    from core.sampling import _edge_mask_full
+    from core.transfer.selection import _edge_mask_full
 
     intr, pose, maps, vb = _frame()
     cols = np.flatnonzero(vb.mask.any(axis=0))

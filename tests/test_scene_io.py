@@ -1,4 +1,4 @@
-"""Mesh loading (core.scene_io): OBJ + MTL + texture, PLY, glTF; bad files raise."""
+"""Mesh loading (core.scene.mesh_io): OBJ + MTL + texture, PLY, glTF; bad files raise."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from core.scene_io import SceneIOError, load_mesh, load_meshes
+from core.scene.mesh_io import SceneIOError, load_mesh, load_meshes
 
 QUAD_OBJ = """mtllib quad.mtl
 v 0 0 0
@@ -124,7 +124,7 @@ def test_loaded_textured_mesh_renders(gl_ctx, tmp_path):
     row conventions agree end to end)."""
     from app.render import Renderer
     from core.frames import Intrinsics
-    from core.scene import VirtualScene
+    from core.scene.mesh import VirtualScene
 
     vm = load_mesh(_write_obj(tmp_path))
     vm.material.albedo = (1.0, 1.0, 1.0)

@@ -1,4 +1,4 @@
-"""Sensor backends (core/sensors) and recording (core/record.py).
+"""Sensor backends (core/sensors) and recording (core/io/record.py).
 
 Two kinds of test:
 - the real libraries with no device attached (this machine): each backend must fail within
@@ -25,12 +25,12 @@ import pytest
 
 from core.config import ConfigError
 from core.frames import Intrinsics, project
-from core.record import record
-from core.recordings import open_recording
-from core.sensors import BACKENDS, LiveSource, RawFrame, SensorError, load_settings, open_sensor
-from core.sensors import depthai_sensor as dai_mod
-from core.sensors import openni as ni_mod
-from core.sensors import realsense as rs_mod
+from core.io.record import record
+from core.io.recordings import open_recording
+from core.io.sensors import BACKENDS, LiveSource, RawFrame, SensorError, load_settings, open_sensor
+from core.io.sensors import oak as dai_mod
+from core.io.sensors import openni as ni_mod
+from core.io.sensors import realsense as rs_mod
 
 #: a backend with no device must give up within this many seconds (issue: "within seconds").
 NO_DEVICE_MAX_S = 5.0
@@ -125,7 +125,7 @@ def test_open_sensor_unknown_name_and_options():
 
 
 def test_auto_collects_every_reason(monkeypatch):
-    import core.sensors as sensors
+    import core.io.sensors as sensors
 
     def failing(name):
         def f(**opts):

@@ -1,7 +1,7 @@
 import numpy as np
 
-from core import sh
 from core.directions import fibonacci_sphere
+from core.light import sh
 
 
 def test_orthonormal_by_quadrature():

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from core import sh as shm
-from core import sh_export as ex
 from core.directions import fibonacci_sphere
+from core.light import export as ex
+from core.light import sh as shm
 
 #: float64 maths with 6-digit engine constants (0.886227 etc.): agreement to this, relative.
 ENGINE_RTOL = 2e-5

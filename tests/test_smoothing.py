@@ -1,4 +1,4 @@
-"""Output smoothing of the light (core.smoothing.AdaptiveSmoother): an exponential smoother on a
+"""Output smoothing of the light (core.light.smoothing.AdaptiveSmoother): an exponential smoother on a
 still signal, a pass-through on a moving or jumping one."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.signal import lfilter
 
-from core.smoothing import AdaptiveSmoother
+from core.light.smoothing import AdaptiveSmoother
 
 
 def _run(sm, xs):

@@ -1,4 +1,4 @@
-"""Synthetic sequences (core.synth): names, generation, determinism, ground-truth consistency,
+"""Synthetic sequences (core.synth.sequences): names, generation, determinism, ground-truth consistency,
 sensor models, the fast transfer paths against their references."""
 
 from __future__ import annotations
@@ -8,12 +8,12 @@ import json
 import numpy as np
 import pytest
 
-from core import sh
-from core import synth as S
-from core import synth_render as SR
-from core import synth_scene as SS
 from core.frames import srgb_to_linear
-from core.recordings import open_recording
+from core.io.recordings import open_recording
+from core.light import sh
+from core.synth import render as SR
+from core.synth import room as SS
+from core.synth import sequences as S
 from core.tolerances import TOL
 
 DESIGN_NAMES = {

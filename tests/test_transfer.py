@@ -1,4 +1,4 @@
-"""core.transfer: the radiance-transfer sampler end to end on small synthetic scenes.
+"""core.transfer.sampler: the radiance-transfer sampler end to end on small synthetic scenes.
 
 Properties: a box corner against a 4096-direction brute force; RM equals brute force; static camera
 + static scene: the interleaved caches equal full sampling; moving camera: fused visibility matches
@@ -13,16 +13,16 @@ import warnings
 import numpy as np
 import pytest
 
-from core import sh
 from core.config import VisibilityConfig, get_method
 from core.directions import fibonacci_sphere
-from core.transfer import (
+from core.light import sh
+from core.transfer.sampler import (
     RadianceTransferSampler,
     TransferResult,
     VirtualBuffers,
     brute_force_transfer,
 )
-from core.visibility import VisibilityTester
+from core.transfer.visibility import VisibilityTester
 from tests.test_visibility import make_intr, make_maps, make_pose, make_real_mesh, make_virtual
 
 VOXEL = 0.0075

@@ -1,4 +1,4 @@
-"""core.tsdf: the voxel-centre convention against Open3D, trilinear sampling of known planes,
+"""core.reconstruction.tsdf: the voxel-centre convention against Open3D, trilinear sampling of known planes,
 fast lookup vs a slow reference, bad input."""
 
 from __future__ import annotations
@@ -8,8 +8,8 @@ import open3d as o3d
 import open3d.core as o3c
 import pytest
 
-import core.tsdf as tsdf_mod
-from core.tsdf import TSDFView, trilinear_blocks
+import core.reconstruction.tsdf as tsdf_mod
+from core.reconstruction.tsdf import TSDFView, trilinear_blocks
 
 VS = 0.01
 R = 8

@@ -1,4 +1,4 @@
-"""core.visibility: two-flag ray tests (real / virtual), Embree split vs combined, the numpy TSDF
+"""core.transfer.visibility: two-flag ray tests (real / virtual), Embree split vs combined, the numpy TSDF
 marcher against Embree on the same scene, self-intersection offset, rebuild-on-version, bad input.
 
 Also the small synthetic scenes used by the sampler tests (make_* helpers)."""
@@ -12,13 +12,13 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from core.caches import _look_at
 from core.config import VisibilityConfig
 from core.directions import fibonacci_sphere
 from core.frames import Intrinsics
-from core.scene import VirtualMesh, box
-from core.tsdf import TSDFView
-from core.visibility import VisibilityTester, march_tsdf, offset_origins, primary_raycast
+from core.reconstruction.tsdf import TSDFView
+from core.scene.mesh import VirtualMesh, box
+from core.transfer.caches import _look_at
+from core.transfer.visibility import VisibilityTester, march_tsdf, offset_origins, primary_raycast
 
 VOXEL = 0.0075
 #: marcher vs Embree on the same analytic scene: share of rays whose real flag differs. The two

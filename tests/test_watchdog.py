@@ -1,4 +1,4 @@
-"""core.watchdog: a stuck raycast ends the process with its stack; quick guarded calls pass."""
+"""core.reconstruction.watchdog: a stuck raycast ends the process with its stack; quick guarded calls pass."""
 
 from __future__ import annotations
 
@@ -6,15 +6,15 @@ import subprocess
 import sys
 import time
 
-from core.watchdog import guard
+from core.reconstruction.watchdog import guard
 from tests.conftest import ROOT
 
 STUCK = r"""
 import time
-import core.reconstruction as cr
+import core.reconstruction.reconstruction as cr
 from core.config import ReconstructionConfig
 from core.frames import Intrinsics
-from core.reconstruction_scene import BoxRoom, arc_path, sequence
+from tests.support.box_room import BoxRoom, arc_path, sequence
 
 intr = Intrinsics(131.25, 131.25, 79.5, 59.5, 160, 120)
 frames, _ = sequence(BoxRoom(), arc_path(2), intr, noise=0.0, seed=1)

@@ -26,10 +26,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from core import sh as shm
 from core.config import RenderConfig
 from core.frames import Intrinsics, linear_to_srgb8, srgb_to_linear
-from core.light import at_camera_gain
+from core.light import sh as shm
+from core.light.estimator import at_camera_gain
 from core.tolerances import TOL
 
 #: tent radius of the upsampling filter, grid cells (same value as the renderer's).

@@ -27,8 +27,8 @@ import numpy as np
 from app.render.programs import Program
 from core.config import RenderConfig
 from core.frames import Intrinsics, check_shape
-from core.light import at_camera_gain
-from core.scene import VirtualMesh, VirtualScene
+from core.light.estimator import at_camera_gain
+from core.scene.mesh import VirtualMesh, VirtualScene
 from core.tolerances import TOL
 
 #: near / far clip planes of the virtual camera, metres.
@@ -41,7 +41,7 @@ _token = itertools.count(1)
 
 @dataclass
 class GBuffer:
-    """Virtual-content buffers of one view (duck-types core.transfer.VirtualBuffers).
+    """Virtual-content buffers of one view (duck-types core.transfer.sampler.VirtualBuffers).
 
     depth : (H, W) float32, camera z in metres, 0 = no virtual surface visible
     normals : (H, W, 3) float32, world, unit, facing the camera (0 where no virtual)
@@ -59,8 +59,8 @@ class GBuffer:
     token: int = 0
 
     def to_virtual_buffers(self):
-        """The same arrays as a core.transfer.VirtualBuffers (the sampler's input type)."""
-        from core.transfer import VirtualBuffers
+        """The same arrays as a core.transfer.sampler.VirtualBuffers (the sampler's input type)."""
+        from core.transfer.sampler import VirtualBuffers
 
         return VirtualBuffers(self.depth, self.normals, self.mask, self.material_id)
 
@@ -472,7 +472,7 @@ class Renderer:
         normals = np.asarray(real_maps.normals, dtype=np.float32)
         check_shape("real_maps.normals", normals, (H, W, 3))
         check_shape("light.sh", np.asarray(light.sh), (16, 3))
-        # the estimate is in gain-corrected units (core.light); the camera image is at this
+        # the estimate is in gain-corrected units (core.light.estimator); the camera image is at this
         # frame's gain, so the virtual radiance is too (real pixels use a ratio: unaffected)
         light = at_camera_gain(light)
         sh = light.sh

@@ -1,0 +1,195 @@
+"""Environment maps from SH light (DESIGN.md section 2): equirectangular and cube maps, OpenEXR
+(float32 linear) and PNG (tone-mapped sRGB) output, and the env-map error metric.
+
+All maps are (H, W, 3) float32 linear radiance, the value of L(ω) = Σ_i l_i Y_i(ω) at each pixel's
+direction. Frame of a map ("env frame"): `up` (default -y of the world, or the floor normal when
+known), `forward` = world +z made orthogonal to `up` (world x when +z is parallel to up), and
+`right` = forward × up (world +x for the default up).
+
+Equirectangular layout: row 0 looks at the zenith (up), the last row at the nadir; the centre column
+looks `forward`, columns increase towards `right`; pixel (row i, col j) has polar angle
+θ = π (i + 0.5) / H from up and azimuth φ = 2π (j + 0.5) / W - π.
+
+Cube map: six (N, N, 3) faces in the order +X, -X, +Y, -Y, +Z, -Z of the right-handed y-up frame
+X = right, Y = up, Z = -forward (the OpenGL / three.js orientation: a viewer at the centre looks
+down -Z = forward); each face follows the OpenGL cube-map texel convention (row 0 = t = 0), so the
+faces load unchanged as a GL cube texture.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from core.frames import linear_to_srgb8
+from core.light import sh as shm
+from core.tolerances import TOL
+
+DEFAULT_UP = np.array([0.0, -1.0, 0.0])
+CUBE_FACES = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
+
+
+def env_frame(up: np.ndarray | None = None) -> np.ndarray:
+    """(3, 3) float64 rows (right, up, forward) in world coordinates for the given up vector
+    (default -y of the world). Raises ValueError for a zero or non-finite up."""
+    u = DEFAULT_UP if up is None else np.asarray(up, dtype=np.float64).reshape(3)
+    n = np.linalg.norm(u)
+    if not np.isfinite(n) or n < TOL.unit_norm_min:
+        raise ValueError(f"env_frame: up must be a finite non-zero vector, got {up!r}")
+    u = u / n
+    f = np.array([0.0, 0.0, 1.0])
+    f = f - u * (f @ u)
+    if np.linalg.norm(f) < 1e-3:
+        f = np.array([1.0, 0.0, 0.0]) - u * u[0]
+    f /= np.linalg.norm(f)
+    r = np.cross(f, u)
+    return np.stack([r, u, f])
+
+
+def equirect_directions(width: int, height: int, up: np.ndarray | None = None) -> np.ndarray:
+    """(H, W, 3) float32 world unit directions of the equirectangular pixel centres."""
+    if width < 1 or height < 1:
+        raise ValueError(f"equirect: width and height must be >= 1, got {width}x{height}")
+    r, u, f = env_frame(up)
+    theta = np.pi * (np.arange(height) + 0.5) / height
+    phi = 2.0 * np.pi * (np.arange(width) + 0.5) / width - np.pi
+    st, ct = np.sin(theta)[:, None, None], np.cos(theta)[:, None, None]
+    sp, cp = np.sin(phi)[None, :, None], np.cos(phi)[None, :, None]
+    d = st * (cp * f + sp * r) + ct * u
+    return d.astype(np.float32)
+
+
+def equirect(sh: np.ndarray, width: int, height: int, up: np.ndarray | None = None) -> np.ndarray:
+    """sh : (16, 3) world SH light -> (H, W, 3) float32 linear radiance, equirectangular."""
+    sh = _check_sh(sh)
+    return shm.evaluate(sh, equirect_directions(width, height, up).astype(np.float64)).astype(
+        np.float32
+    )
+
+
+def cube_directions(size: int, up: np.ndarray | None = None) -> np.ndarray:
+    """(6, N, N, 3) float32 world unit directions of the cube-map texel centres (faces in
+    CUBE_FACES order, OpenGL orientation)."""
+    if size < 1:
+        raise ValueError(f"cube map: size must be >= 1, got {size}")
+    r, u, f = env_frame(up)
+    X, Y, Z = r, u, -f
+    c = (np.arange(size) + 0.5) / size * 2.0 - 1.0
+    tc, sc = np.meshgrid(c, c, indexing="ij")  # row -> t, column -> s
+    sc, tc = sc[..., None], tc[..., None]
+    # (major axis, s axis, t axis) per face, OpenGL spec table 8.19.
+    faces = [
+        X - sc * Z - tc * Y,
+        -X + sc * Z - tc * Y,
+        Y + sc * X + tc * Z,
+        -Y + sc * X - tc * Z,
+        Z + sc * X - tc * Y,
+        -Z - sc * X - tc * Y,
+    ]
+    d = np.stack(faces)
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    return d.astype(np.float32)
+
+
+def cube_map(sh: np.ndarray, size: int, up: np.ndarray | None = None) -> np.ndarray:
+    """sh : (16, 3) -> (6, N, N, 3) float32 linear radiance faces (+X, -X, +Y, -Y, +Z, -Z)."""
+    sh = _check_sh(sh)
+    return shm.evaluate(sh, cube_directions(size, up).astype(np.float64)).astype(np.float32)
+
+
+def cube_strip(faces: np.ndarray) -> np.ndarray:
+    """(6, N, N, 3) faces -> (N, 6N, 3) horizontal strip in CUBE_FACES order (file layout)."""
+    return np.concatenate(list(faces), axis=1)
+
+
+def env_error(est: np.ndarray, ref: np.ndarray) -> float:
+    """DESIGN.md section 2: both maps scaled to unit mean (over all pixels and channels), then the
+    mean absolute pixel difference. est, ref : same-shape float arrays. Returns nan when a map's
+    mean is not positive (no meaningful normalisation) unless both are identically zero (0.0)."""
+    a = np.asarray(est, dtype=np.float64)
+    b = np.asarray(ref, dtype=np.float64)
+    if a.shape != b.shape:
+        raise ValueError(f"env_error: shapes differ {a.shape} vs {b.shape}")
+    ma, mb = a.mean(), b.mean()
+    if not (np.isfinite(ma) and np.isfinite(mb)):
+        return float("nan")
+    if ma <= 0 or mb <= 0:
+        return 0.0 if (not a.any() and not b.any()) else float("nan")
+    return float(np.mean(np.abs(a / ma - b / mb)))
+
+
+def tonemap(img: np.ndarray, key: float = 0.5) -> np.ndarray:
+    """Linear radiance -> uint8 sRGB preview: negatives clipped, scaled so the mean maps to `key`,
+    Reinhard x / (1 + x) per channel, sRGB encoding."""
+    x = np.nan_to_num(np.asarray(img, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+    x = np.maximum(x, 0.0)
+    m = x.mean()
+    if m > 0:
+        x = x * (key / m)
+    return linear_to_srgb8(x / (1.0 + x))
+
+
+def write_exr(path: str | Path, img: np.ndarray) -> Path:
+    """Write (H, W, 3) linear float32 RGB to OpenEXR (OpenEXR 3.x `OpenEXR.File` API, ZIP)."""
+    import OpenEXR
+
+    img = np.ascontiguousarray(np.asarray(img, dtype=np.float32))
+    if img.ndim != 3 or img.shape[2] != 3:
+        raise ValueError(f"write_exr: expected (H, W, 3), got {img.shape}")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    with OpenEXR.File(header, {"RGB": img}) as f:
+        f.write(str(path))
+    return path
+
+
+def read_exr(path: str | Path) -> np.ndarray:
+    """Read an RGB OpenEXR written by `write_exr` -> (H, W, 3) float32."""
+    import OpenEXR
+
+    with OpenEXR.File(str(path)) as f:
+        ch = f.channels()
+        if "RGB" in ch:
+            return np.asarray(ch["RGB"].pixels, dtype=np.float32)
+        return np.stack([np.asarray(ch[c].pixels, dtype=np.float32) for c in "RGB"], axis=-1)
+
+
+def write_png(path: str | Path, img: np.ndarray) -> Path:
+    """Tone-mapped sRGB PNG preview of a linear (H, W, 3) map."""
+    import cv2
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(path), tonemap(img)[..., ::-1]):
+        raise OSError(f"write_png: could not write {path}")
+    return path
+
+
+def save_envmaps(
+    sh: np.ndarray,
+    out_dir: str | Path,
+    stem: str = "env",
+    width: int = 256,
+    cube_size: int = 64,
+    up: np.ndarray | None = None,
+) -> dict[str, Path]:
+    """Write `{stem}_equirect.exr/.png` (width x width/2) and `{stem}_cube.exr/.png` (a 6-face
+    strip, CUBE_FACES order) to out_dir; returns the paths by key."""
+    out = Path(out_dir)
+    eq = equirect(sh, width, max(1, width // 2), up)
+    cb = cube_strip(cube_map(sh, cube_size, up))
+    return {
+        "equirect_exr": write_exr(out / f"{stem}_equirect.exr", eq),
+        "equirect_png": write_png(out / f"{stem}_equirect.png", eq),
+        "cube_exr": write_exr(out / f"{stem}_cube.exr", cb),
+        "cube_png": write_png(out / f"{stem}_cube.png", cb),
+    }
+
+
+def _check_sh(sh: np.ndarray) -> np.ndarray:
+    a = np.asarray(sh, dtype=np.float64)
+    if a.shape != (16, 3):
+        raise ValueError(f"sh: expected shape (16, 3), got {a.shape}")
+    return a
