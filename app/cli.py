@@ -1,4 +1,5 @@
-"""`probeless` command line (DESIGN.md section 5).
+"""`probeless` command line (docs/DESIGN.md, command line): parse the arguments, dispatch to the
+command's module (app/commands/<name>.py), and say an error the user can fix on one line.
 
 Every command has --help with examples. Errors in what the user gave (a wrong path, format, preset
 or scene) end in one line saying what was wrong and what is accepted, exit status 2.
@@ -7,11 +8,14 @@ or scene) end in one line saying what was wrong and what is accepted, exit statu
 from __future__ import annotations
 
 import argparse
-import os
+import importlib
 import sys
-from pathlib import Path
 
 from app import args as argtypes
+from app.errors import UserError, one_line
+from core.config import ConfigError
+from core.frames import FrameError
+from core.io.sensors import SensorError
 
 EXAMPLES = {
     "demo": "examples:\n  probeless demo\n  probeless demo --out out/demo --frames 40 --headless",
@@ -33,9 +37,22 @@ EXAMPLES = {
     "  probeless eval --out out/eval --from-cache --readme   # report again, nothing rerun",
 }
 
+#: command name -> the module whose `run(args)` carries it out; imported when the command runs,
+#: so `probeless --help` and each command load only what they use (Open3D, GL, sensor SDKs).
+COMMANDS = {
+    "demo": "app.commands.demo",
+    "live": "app.commands.live",
+    "play": "app.commands.play",
+    "record": "app.commands.record",
+    "synth": "app.commands.synth",
+    "track": "app.commands.track",
+    "estimate": "app.commands.estimate",
+    "eval": "app.commands.eval",
+}
 
-class UserError(Exception):
-    """An error in what the user asked for; printed as one line, exit status 2."""
+#: errors that are the user's to fix, said in one line (OSError: a path that cannot be read or
+#: written: missing, a file where a folder goes, no permission, disk full).
+USER_ERRORS = (UserError, ConfigError, FrameError, SensorError, OSError)
 
 
 def _add_common(p: argparse.ArgumentParser, recording: bool = True) -> None:
@@ -157,225 +174,22 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def load_cfg(args):
-    from core.config import get_method, load_config, parse_overrides
-
-    ov = parse_overrides(getattr(args, "set", []) or [])
-    if getattr(args, "method", None):
-        get_method(args.method)  # raises ConfigError listing the known presets
-        ov["method"] = args.method
-    return load_config(getattr(args, "config", None), ov)
-
-
-def open_source(args, path=None):
-    from core.io.recordings import open_recording
-
-    path = path or args.recording
-    if not Path(path).exists():
-        raise UserError(f"recording not found: {path} (a folder in the native, TUM or Redwood layout)")
-    intr = None
-    if getattr(args, "intrinsics", None):
-        from core.frames import Intrinsics
-
-        intr = Intrinsics.load(args.intrinsics)
-    return open_recording(path, intrinsics=intr, depth_scale=getattr(args, "depth_scale", None))
-
-
-def cmd_synth(args) -> int:
-    from core.synth import sequences as synth
-
-    if args.list or not args.name:
-        for n in synth.SEQUENCES:
-            print(n)
-        return 0
-    if args.name not in synth.SEQUENCES:
-        raise UserError(f"unknown sequence {args.name!r}; known: {', '.join(synth.SEQUENCES)}")
-    if not args.out:
-        raise UserError("synth: give an output folder: probeless synth NAME OUT")
-    w, h = args.size
-    synth.generate(args.name, args.out, albedo=args.albedo, frames=args.frames, size=(w, h),
-                   seed=args.seed, progress=True)
-    print(f"wrote {args.name} ({args.albedo}, {args.frames} frames, {w}x{h}) to {args.out}")
-    return 0
-
-
-def cmd_track(args) -> int:
-    from core.reconstruction.reconstruction import track_recording
-
-    cfg = load_cfg(args)
-    src = open_source(args)
-    summary = track_recording(src, cfg.reconstruction, out_traj=args.out, out_mesh=args.mesh,
-                              start=args.start, count=args.frames, progress=True)
-    _print_summary(track_report(summary, args.start, args.out, args.mesh))
-    return 0
-
-
-def track_report(summary: dict, start: int = 0, traj=None, mesh=None) -> dict:
-    """What `probeless track` prints from core.reconstruction.reconstruction.track_recording's summary: counts,
-    timings and where the files went, not the per-frame arrays (those are in the trajectory)."""
-    lost = [(start + i, r) for i, (g, r) in enumerate(zip(summary["ok"], summary["reasons"])) if not g]
-    shown = ", ".join(f"{i}" + (f" ({r})" if r else "") for i, r in lost[:10])
-    out = {
-        "frames": summary["frames"],
-        "states": summary["states"],
-        "lost": "none" if not lost else f"{len(lost)}: {shown}" + (" ..." if len(lost) > 10 else ""),
-        "ms": summary["ms"],
-        "ms_mean": summary["ms_mean"],
-        "memory_mib": summary["memory_bytes"] / 2**20,
-        "blocks": summary["blocks"],
-    }
-    if "anchored" in summary:
-        out["anchored"] = (f"{summary['anchored']} of {summary['frames']} frames "
-                           f"({summary['anchors']} depth anchors kept)")
-    if traj:
-        out["trajectory"] = f"{traj} ({summary['frames'] - len(lost)} poses, TUM)"
-    if mesh:
-        out["mesh"] = f"{mesh} ({summary['mesh_ms']:.0f} ms to extract)"
-    return out
-
-
-def _print_summary(summary: dict) -> None:
-    for k, v in summary.items():
-        if isinstance(v, dict):
-            print(f"{k}: " + ", ".join(f"{a}={_fmt(b)}" for a, b in v.items()))
-        else:
-            print(f"{k}: {_fmt(v)}")
-
-
-def _fmt(v):
-    return f"{v:.2f}" if isinstance(v, float) else str(v)
-
-
-def cmd_estimate(args) -> int:
-    from app.playback import estimate_recording
-
-    cfg = load_cfg(args)
-    _check_scene(args)
-    src = open_source(args)
-    summary = estimate_recording(src, cfg, out_json=args.out, poses=args.poses, scene=args.scene,
-                                 start=args.start, count=args.frames, envmap_dir=args.envmap)
-    _print_summary(summary)
-    return 0
-
-
-def _check_scene(args) -> None:
-    if getattr(args, "scene", None):
-        from core.scene.spec import load_scene_spec
-
-        load_scene_spec(args.scene)  # ConfigError naming the file and the known scenes
-
-
-def cmd_play(args) -> int:
-    from app.playback import play
-
-    cfg = load_cfg(args)
-    _check_scene(args)
-    src = open_source(args)
-    headless = args.headless or not has_display()
-    out = args.out or (f"out/play/{Path(args.recording).name}" if headless else None)
-    summary = play(src, cfg, scene=args.scene, headless=headless, out_dir=out, start=args.start,
-                   count=args.frames, realtime=args.realtime, poses=args.poses, loop=args.loop,
-                   envmap_dir=args.envmap)
-    _print_summary(summary)
-    return 0
-
-
-def cmd_demo(args) -> int:
-    from app.demo import run_demo
-
-    cfg = load_cfg(args)
-    headless = args.headless or not has_display()
-    summary = run_demo(cfg, out_dir=args.out, headless=headless, start=args.start,
-                       count=args.frames)
-    _print_summary(summary)
-    return 0
-
-
-def cmd_live(args) -> int:
-    from app.live import run_live
-
-    cfg = load_cfg(args)
-    return run_live(cfg, sensor=args.sensor, scene=args.scene, args=args)
-
-
-def cmd_record(args) -> int:
-    from core.io.record import record
-    from core.io.sensors import open_sensor
-
-    src = open_sensor(args.sensor)
-    try:
-        n = record(src, args.out, frames=args.frames, progress=True)
-    finally:
-        src.close()
-    print(f"recorded {n} frames to {args.out}")
-    return 0
-
-
-def cmd_eval(args) -> int:
-    from app.evaluation import main_eval
-
-    return main_eval(args)
-
-
-def has_display() -> bool:
-    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
-
-
-COMMANDS = {
-    "demo": cmd_demo,
-    "live": cmd_live,
-    "play": cmd_play,
-    "record": cmd_record,
-    "synth": cmd_synth,
-    "track": cmd_track,
-    "estimate": cmd_estimate,
-    "eval": cmd_eval,
-}
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
     if not args.command:
         ap.print_help()
         return 0
-    from core.config import ConfigError
-    from core.frames import FrameError
-
-    # OSError: a path that cannot be read or written (missing, a file where a folder goes, no
-    # permission, disk full) is the user's to fix, said in one line with the path
-    user_errors: tuple = (UserError, ConfigError, FrameError, OSError)
     try:
-        from core.io.sensors import SensorError
-
-        user_errors += (SensorError,)
-    except ImportError:
-        pass
-    try:
-        return COMMANDS[args.command](args) or 0
-    except user_errors as e:
-        print(f"probeless {args.command}: {_with_notes(e)}", file=sys.stderr)
+        command = importlib.import_module(COMMANDS[args.command])
+        return command.run(args) or 0
+    except USER_ERRORS as e:
+        print(f"probeless {args.command}: {one_line(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as e:
-        print(f"probeless {args.command}: {_with_notes(e, 'interrupted')}", file=sys.stderr)
+        print(f"probeless {args.command}: {one_line(e, 'interrupted')}", file=sys.stderr)
         return 130
 
 
-def _with_notes(e: BaseException, text: str | None = None) -> str:
-    """The error's message and its notes (core.frames.keep_partial: what was kept) on one line;
-    an OSError as "PATH: reason" (not "[Errno 20] Not a directory: 'PATH'")."""
-    if text is None:
-        text = str(e)
-        if isinstance(e, OSError) and e.filename is not None and e.strerror:
-            text = f"{e.filename}: {e.strerror.lower()}"
-            if e.filename2 is not None:
-                text += f" ({e.filename2})"
-    return "; ".join([text, *getattr(e, "__notes__", [])])
-
-
 if __name__ == "__main__":
-    # `python -m app.cli` runs this file as __main__: call the main of the importable module, so
-    # that UserError raised by other modules (they import app.cli) is the class caught above
-    from app.cli import main as _main
-
-    sys.exit(_main())
+    sys.exit(main())

@@ -13,9 +13,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from app.render import Renderer, create_context
 from core.config import Config, MethodConfig, get_method
 from core.frames import SRGB8_TO_LINEAR, Intrinsics, RGBDFrame
+from core.light.estimator import LightEstimator
 from core.reconstruction.floor import detect_floor
+from core.reconstruction.reconstruction import Reconstruction
 from core.scene.mesh import VirtualScene, raycast_virtual_buffers
 from core.scene.spec import (
     SceneSpec,
@@ -25,6 +28,7 @@ from core.scene.spec import (
     footprint_radius,
     free_floor_spot,
 )
+from core.transfer.sampler import RadianceTransferSampler, VirtualBuffers
 
 _SRGB_LUT = SRGB8_TO_LINEAR  # per-sample colour conversion without a full linear image
 
@@ -94,10 +98,6 @@ class Pipeline:
 
     def __init__(self, cfg: Config, intrinsics: Intrinsics, scene: VirtualScene | SceneSpec | None = None,
                  poses: str = "track", render: bool = True, ctx=None):
-        from core.light.estimator import LightEstimator
-        from core.reconstruction.reconstruction import Reconstruction
-        from core.transfer.sampler import RadianceTransferSampler
-
         if poses not in ("track", "recording"):
             raise ValueError(f"poses must be 'track' or 'recording', got {poses!r}")
         self.cfg = cfg
@@ -112,8 +112,6 @@ class Pipeline:
         self.floor = None
         self.renderer = None
         if render:
-            from app.render import Renderer, create_context
-
             self.ctx = ctx or create_context(headless=True)
             self.renderer = Renderer(self.ctx, intrinsics.width, intrinsics.height, cfg.render)
             self.renderer.upsample_region = True  # the AR image only needs the affected region
@@ -152,8 +150,6 @@ class Pipeline:
         return self.scene.visible_objects() if self.scene is not None else []
 
     def _virtual_buffers(self, tr):
-        from core.transfer.sampler import VirtualBuffers
-
         h, w = self.intrinsics.height, self.intrinsics.width
         if self.renderer is not None:  # GL G-buffer (render() needs its latest gbuffer())
             self._gbuffer = self.renderer.gbuffer(self.scene or VirtualScene([]), self.intrinsics,
@@ -226,8 +222,6 @@ class Pipeline:
     def _apply_pending_method(self):
         if self._pending_method is None:
             return
-        from core.transfer.sampler import RadianceTransferSampler
-
         self.method = self._pending_method
         self._pending_method = None
         self.sampler = RadianceTransferSampler(self.method, self.cfg.visibility,
@@ -235,9 +229,6 @@ class Pipeline:
 
     def reset(self) -> None:
         """Forget the reconstruction, caches and light history (the scene stays)."""
-        from core.light.estimator import LightEstimator
-        from core.transfer.sampler import RadianceTransferSampler
-
         self.recon.reset()
         self.sampler = RadianceTransferSampler(self.method, self.cfg.visibility,
                                                self.cfg.reconstruction.voxel_size)

@@ -129,6 +129,8 @@ class Intrinsics:
         return Intrinsics.from_open3d_json(d, str(path))
 
     def to_open3d(self):
+        """open3d.camera.PinholeCameraIntrinsic (Open3D loads here, not when core.frames does:
+        every tool imports this module, few need Open3D's camera type)."""
         import open3d as o3d
 
         return o3d.camera.PinholeCameraIntrinsic(

@@ -20,7 +20,7 @@ SAMPLE = ROOT / "recordings" / "sample"
 
 @pytest.fixture(scope="module")
 def demo_out(tmp_path_factory):
-    from app.demo import run_demo
+    from app.commands.demo import run_demo
     from core.config import load_config
 
     out = tmp_path_factory.mktemp("demo")
@@ -100,7 +100,7 @@ import json, sys
 from pathlib import Path
 import numpy as np
 import glfw
-from app.live import LiveApp
+from app.window import LiveApp
 from core.config import load_config
 from core.io.recordings import open_recording
 
@@ -178,7 +178,7 @@ def test_floor_detection_on_synthetic(synth_seq):
 
 
 def test_json_safe_diagnostics():
-    from app.playback import _json_safe
+    from app.lightfile import json_safe as _json_safe
 
     v = _json_safe({"a": np.float32(1.5), "b": np.nan, "c": [np.int64(3), np.inf], "d": {"e": True},
                     "f": np.array([1.0, 2.0]), "g": None, "h": "x", "i": np.bool_(False)})

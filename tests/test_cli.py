@@ -103,7 +103,7 @@ def test_good_numbers_parse():
 def test_track_report_counts_not_arrays():
     import numpy as np
 
-    from app.cli import track_report
+    from app.commands.track import track_report
 
     summary = {
         "frames": 4, "states": {"initial": 1, "tracking": 2, "lost": 1},
@@ -148,7 +148,7 @@ def test_a_bad_frame_is_one_line_naming_what_was_kept(synth_seq, tmp_path):
 
 
 def test_interrupt_and_error_lines_carry_the_notes():
-    from app.cli import _with_notes
+    from app.errors import one_line as _with_notes
 
     e = KeyboardInterrupt()
     e.add_note("the 12 frames before it are in t.txt (12 poses)")
@@ -188,7 +188,7 @@ def test_an_output_path_that_is_a_file_is_one_line(tmp_path):
 
 
 def test_os_errors_read_as_path_and_reason():
-    from app.cli import _with_notes
+    from app.errors import one_line as _with_notes
 
     assert _with_notes(NotADirectoryError(20, "Not a directory", "/x/frames")) == "/x/frames: not a directory"
     assert _with_notes(FileNotFoundError("recording.json is missing")) == "recording.json is missing"

@@ -1,4 +1,4 @@
-"""app.playback's estimate JSON: always in the first camera's frame (DESIGN.md section 5), also
+"""app.lightfile's estimate JSON: always in the first camera's frame (DESIGN.md section 5), also
 with `--poses recording`, whose pipeline works in the recording's own world (section 2)."""
 
 from __future__ import annotations
@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from app.playback import estimate_recording, in_first_camera, play
+from app.commands.estimate import estimate_recording
+from app.commands.play import play
+from app.lightfile import in_first_camera
 from core.config import load_config
 from core.directions import fibonacci_sphere
 from core.io.recordings import open_recording, pose_to_tum, read_tum_trajectory
@@ -125,7 +127,7 @@ def test_a_bad_frame_keeps_what_came_before(cut_recording, tmp_path):
     """estimate, track and play stop at the bad frame with an error naming it, and the frames
     before it are kept: the JSON (marked incomplete), the trajectory, the video."""
     from core.frames import FrameError
-    from core.reconstruction.reconstruction import track_recording
+    from app.commands.track import track_recording
 
     cfg = load_config(overrides={"method": "ART4"})
     js = tmp_path / "light.json"
@@ -167,7 +169,7 @@ def test_a_whole_run_is_marked_complete(synth_seq, tmp_path):
 def test_write_envmap_writes_maps_and_engine_exports(tmp_path):
     """`--envmap DIR` (and the demo): equirect and cube map as EXR (linear, read back exactly)
     and PNG, and the game-engine SH exports, all with the same up."""
-    from app.playback import write_envmap
+    from app.lightfile import write_envmap
     from core.light import envmap
     from core.light import export as sh_export
 

@@ -14,7 +14,8 @@ import core.reconstruction.reconstruction as cr
 from core.config import ConfigError, ReconstructionConfig
 from core.frames import FrameError, Intrinsics, RGBDFrame
 from core.metrics.trajectory import ate, rpe, umeyama
-from core.reconstruction.reconstruction import Reconstruction, ReconstructionError, track_recording
+from app.commands.track import track_recording
+from core.reconstruction.reconstruction import Reconstruction, ReconstructionError
 from tests.support.box_room import BoxRoom, arc_path, look_pose, sequence
 
 VS = 0.0075

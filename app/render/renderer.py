@@ -30,6 +30,7 @@ from core.frames import Intrinsics, check_shape
 from core.light.estimator import at_camera_gain
 from core.scene.mesh import VirtualMesh, VirtualScene
 from core.tolerances import TOL
+from core.transfer.sampler import VirtualBuffers
 
 #: near / far clip planes of the virtual camera, metres.
 NEAR, FAR = 0.01, 100.0
@@ -60,8 +61,6 @@ class GBuffer:
 
     def to_virtual_buffers(self):
         """The same arrays as a core.transfer.sampler.VirtualBuffers (the sampler's input type)."""
-        from core.transfer.sampler import VirtualBuffers
-
         return VirtualBuffers(self.depth, self.normals, self.mask, self.material_id)
 
 

@@ -6,6 +6,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from tqdm import tqdm
+
 from core.io.recordings import FrameSource, RecordingWriter
 
 
@@ -63,10 +65,6 @@ def record(
 
 
 def _progress(total: int | None, out_dir: Path):
-    try:
-        from tqdm import tqdm
-    except ImportError:  # pragma: no cover - tqdm is a dependency
-        return None
     return tqdm(
         total=total, unit="frame", desc=f"recording {out_dir}", file=sys.stderr, dynamic_ncols=True
     )

@@ -22,6 +22,8 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import OpenEXR
+from scipy.spatial.transform import Rotation, Slerp
 
 from core.frames import FrameError, Intrinsics, RGBDFrame, sanitize_depth
 from core.tolerances import TOL
@@ -363,8 +365,6 @@ def _read_depth_file(path: Path, index: int) -> np.ndarray:
 
 
 def _read_exr(path: Path, index: int) -> np.ndarray:
-    import OpenEXR
-
     try:
         with OpenEXR.File(str(path)) as f:
             ch = f.channels()
@@ -423,8 +423,6 @@ def _warn_not_increasing(path: Path, lines: list[int], t: np.ndarray) -> None:
 
 def pose_to_tum(world_from_camera: np.ndarray) -> tuple[float, ...]:
     """(4, 4) -> (tx, ty, tz, qx, qy, qz, qw)."""
-    from scipy.spatial.transform import Rotation
-
     T = np.asarray(world_from_camera, dtype=np.float64)
     q = Rotation.from_matrix(T[:3, :3]).as_quat()  # x, y, z, w
     if q[3] < 0:
@@ -434,8 +432,6 @@ def pose_to_tum(world_from_camera: np.ndarray) -> tuple[float, ...]:
 
 def tum_to_poses(rows: np.ndarray) -> np.ndarray:
     """(n, 7) tx ty tz qx qy qz qw -> (n, 4, 4) float64 world_from_camera."""
-    from scipy.spatial.transform import Rotation
-
     rows = np.asarray(rows, dtype=np.float64).reshape(-1, 7)
     T = np.tile(np.eye(4), (len(rows), 1, 1))
     if len(rows):
@@ -476,8 +472,6 @@ def poses_at(
     """Ground-truth poses at times `t`: exact sample when one is within TIME_MATCH_EPS, else
     interpolated (linear translation, slerp rotation) between bracketing samples at most `max_gap`
     apart, else the nearest sample within `max_dt`, else None."""
-    from scipy.spatial.transform import Rotation, Slerp
-
     out: list[np.ndarray | None] = []
     n = len(gt_t)
     if n == 0:

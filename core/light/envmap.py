@@ -20,7 +20,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
+import OpenEXR
 
 from core.frames import linear_to_srgb8
 from core.light import sh as shm
@@ -132,8 +134,6 @@ def tonemap(img: np.ndarray, key: float = 0.5) -> np.ndarray:
 
 def write_exr(path: str | Path, img: np.ndarray) -> Path:
     """Write (H, W, 3) linear float32 RGB to OpenEXR (OpenEXR 3.x `OpenEXR.File` API, ZIP)."""
-    import OpenEXR
-
     img = np.ascontiguousarray(np.asarray(img, dtype=np.float32))
     if img.ndim != 3 or img.shape[2] != 3:
         raise ValueError(f"write_exr: expected (H, W, 3), got {img.shape}")
@@ -147,8 +147,6 @@ def write_exr(path: str | Path, img: np.ndarray) -> Path:
 
 def read_exr(path: str | Path) -> np.ndarray:
     """Read an RGB OpenEXR written by `write_exr` -> (H, W, 3) float32."""
-    import OpenEXR
-
     with OpenEXR.File(str(path)) as f:
         ch = f.channels()
         if "RGB" in ch:
@@ -158,8 +156,6 @@ def read_exr(path: str | Path) -> np.ndarray:
 
 def write_png(path: str | Path, img: np.ndarray) -> Path:
     """Tone-mapped sRGB PNG preview of a linear (H, W, 3) map."""
-    import cv2
-
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(path), tonemap(img)[..., ::-1]):

@@ -75,8 +75,10 @@ from dataclasses import dataclass, field
 from types import SimpleNamespace
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from core.config import LightConfig
+from core.directions import fibonacci_sphere
 from core.light import sh as shm
 from core.light.albedo import AlbedoClusters, FloorCluster, WorldLabels
 from core.light.smoothing import AdaptiveSmoother
@@ -546,8 +548,6 @@ class LightEstimator:
             todo = np.flatnonzero(lab < 0)
             okk = labels_k >= 0
             if len(todo) and okk.any():
-                from scipy.spatial import cKDTree
-
                 r = 2.5 * self.cfg.label_cell
                 tree = cKDTree(np.asarray(Pk[okk], np.float64))
                 d, j = tree.query(np.asarray(P[idx[todo]], np.float64), k=8,
@@ -846,8 +846,6 @@ _DARK_DIRS = 512
 
 @functools.lru_cache(maxsize=1)
 def _dark_basis() -> np.ndarray:
-    from core.directions import fibonacci_sphere
-
     return shm.basis(fibonacci_sphere(_DARK_DIRS).astype(np.float64))  # (N, 16)
 
 

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from core.directions import fibonacci_sphere
+
 N_COEFFS = 16
 N_BANDS = 4
 #: Â_l, the clamped-cosine convolution weights for bands l = 0..3 (Â_3 = 0).
@@ -114,8 +116,6 @@ def rotation_matrix_band1(R: np.ndarray) -> np.ndarray:
 def rotate(l: np.ndarray, R: np.ndarray, n_dirs: int = 2000) -> np.ndarray:
     """Rotate SH light (16, C) by the direction rotation R (3, 3): returns l' with
     L'(ω) = L(Rᵀ ω). Exact for bands <= 3 by least-squares refit on Fibonacci directions."""
-    from core.directions import fibonacci_sphere
-
     d = fibonacci_sphere(n_dirs).astype(np.float64)
     vals = evaluate(l, d @ R)  # L(R^T ω) with ω rows: (R^T ω)^T = ω^T R
     Y = basis(d)

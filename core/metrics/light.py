@@ -20,10 +20,13 @@ images. Every function is vectorised over pixels; loops run over frames at most.
 
 from __future__ import annotations
 
+import cv2
+import flip_evaluator
 import numpy as np
 
 from core.frames import check_shape
 from core.light import sh as shm
+from core.light.envmap import env_error, equirect
 from core.tolerances import TOL
 
 #: FLIP visibility threshold. FLIP errors lie in [0, 1]; 0.1 is well above what 8-bit rounding and
@@ -90,8 +93,6 @@ def quality(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None) -> flo
 
 def dilate(mask: np.ndarray, radius: int) -> np.ndarray:
     """(H, W) bool mask dilated by a (2r+1) square, r pixels -> (H, W) bool."""
-    import cv2
-
     mask = np.asarray(mask, dtype=bool)
     if radius < 0:
         raise ValueError(f"dilation radius must be >= 0, got {radius}")
@@ -135,8 +136,6 @@ def region_mask(
 
 def flip_map(reference: np.ndarray, test: np.ndarray) -> np.ndarray:
     """LDR FLIP error map (H, W) float32 in [0, 1] of uint8 sRGB images (default 67 px/degree)."""
-    import flip_evaluator
-
     reference, test = _img("reference", reference), _img("test", test)
     _same(reference, test)
     ref = reference.astype(np.float32) / 255.0
@@ -193,8 +192,6 @@ def dot_stats(est_dirs: np.ndarray, true_dirs: np.ndarray) -> tuple[float, float
 def envmap(sh: np.ndarray, width: int = ENVMAP_SIZE[0], height: int = ENVMAP_SIZE[1], up=None):
     """Equirectangular radiance map (height, width, 3) float32 of SH light (16, 3): the project's
     one environment map, `core.light.envmap.equirect` (row 0 looks at `up`, default world -y)."""
-    from core.light.envmap import equirect
-
     sh = np.asarray(sh, dtype=np.float64)
     check_shape("sh", sh, (16, 3))
     return equirect(sh, width, height, up)
@@ -211,8 +208,6 @@ def envmap_error(
     channels), then the mean absolute pixel difference (`core.light.envmap.env_error` on
     `core.light.envmap.equirect` maps). Scale-free (the global albedo x light scale is unobservable);
     nan when a map's mean is not positive (an estimate of no light has no normalisation)."""
-    from core.light.envmap import env_error
-
     return env_error(envmap(est_sh, width, height, up), envmap(true_sh, width, height, up))
 
 
@@ -286,8 +281,6 @@ def irradiance_error(
     has (in a room seen from above, those facing down: light from below is unobservable and the
     estimator holds it dark); `upward=True` compares only the map's upper half, the normals
     facing `up` (each half scaled to its own mean)."""
-    from core.light.envmap import env_error
-
     a = envmap(irradiance_sh(est_sh), width, height, up)
     b = envmap(irradiance_sh(true_sh), width, height, up)
     if upward:

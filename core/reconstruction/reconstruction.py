@@ -76,8 +76,9 @@ import open3d as o3d
 import open3d.core as o3c
 
 from core.config import ReconstructionConfig
-from core.frames import SRGB8_TO_LINEAR, FrameError, Intrinsics, RGBDFrame, keep_partial
+from core.frames import SRGB8_TO_LINEAR, FrameError, Intrinsics, RGBDFrame
 from core.reconstruction.anchors import AnchorSet, blend_poses, pose_distance
+from core.reconstruction.floor import detect_floor
 from core.reconstruction.kernels import (
     cap_weights,
     normals_from_points,
@@ -961,8 +962,6 @@ class Reconstruction:
     def floor(self, up_hint: np.ndarray | None = None):
         """core.reconstruction.floor.detect_floor on the model's mesh vertices (world): FloorPlane | None.
         up_hint defaults to the first camera's -y (world -y); the normal faces the last pose."""
-        from core.reconstruction.floor import detect_floor
-
         m = self.mesh()
         if "positions" not in m.vertex or m.vertex.positions.shape[0] == 0:
             return None
@@ -1037,113 +1036,3 @@ class Reconstruction:
             dl, nl, cl, vl = rec._raycast_low(rec.pose)
             rec._target = rec._as_target(dl, cl, vl)
         return rec
-
-
-# -- whole recordings ---------------------------------------------------------------------------
-def track_recording(
-    source,
-    cfg: ReconstructionConfig,
-    out_traj: str | Path | None = None,
-    out_mesh: str | Path | None = None,
-    progress: bool = True,
-    start: int = 0,
-    count: int | None = None,
-    use_recording_poses: bool = False,
-) -> dict:
-    """Track and fuse a FrameSource (core.io.recordings), used by `probeless track REC`.
-
-    out_traj : TUM trajectory (timestamp tx ty tz qx qy qz qw, world_from_camera), one line per
-        frame that was not lost (lost frames have no pose estimate of their own).
-    out_mesh : PLY of the fused model.
-    Returns {"frames", "states" {state: count}, "ms" {stage: median ms, also
-    "track+integrate+raycast" per frame}, "ms_mean", "timestamps" (n,), "poses" (n, 4, 4),
-    "state_per_frame" list, "reasons" (failure reason or None per frame), "ok" (n,) bool (not
-    lost), "memory_bytes", "blocks", "mesh_ms", "reconstruction" (the Reconstruction)}.
-    """
-    from core.io.recordings import pose_to_tum
-
-    rec = Reconstruction(cfg, source.intrinsics)
-    n = len(source)
-    stop = n if count is None else min(n, start + count)
-    it = range(start, stop)
-    bar = None
-    if progress:
-        try:
-            from tqdm import tqdm
-
-            bar = tqdm(total=len(it), desc="track", unit="frame")
-        except ImportError:  # pragma: no cover
-            bar = None
-    ts, poses, states, ok, reasons = [], [], [], [], []
-    anchored = 0  # frames whose pose was blended towards a depth anchor
-    ms: dict[str, list[float]] = {
-        "track": [], "integrate": [], "raycast": [], "mesh": [], "track+integrate+raycast": []
-    }
-
-    def write_outputs() -> float:
-        """The trajectory and the mesh of the frames so far; returns the mesh's ms."""
-        if out_traj is not None:
-            lines = [
-                f"{t:.6f} " + " ".join(f"{v:.7f}" for v in pose_to_tum(P))
-                for t, P, g in zip(ts, poses, ok)
-                if g
-            ]
-            Path(out_traj).write_text("\n".join(lines) + ("\n" if lines else ""))
-        if out_mesh is None:
-            return 0.0
-        t0 = time.perf_counter()
-        mesh = rec.mesh()
-        took = (time.perf_counter() - t0) * 1e3
-        o3d.t.io.write_triangle_mesh(str(out_mesh), mesh.cpu())
-        return took
-
-    def save_partial(reason: str) -> str | None:
-        if not ts or (out_traj is None and out_mesh is None):
-            return None
-        write_outputs()
-        kept = [f"{out_traj} ({sum(ok)} poses)"] if out_traj is not None else []
-        kept += [str(out_mesh)] if out_mesh is not None else []
-        return f"the {len(ts)} frames before it are in {' and '.join(kept)}"
-
-    with keep_partial(save_partial, bar):
-        for i in it:
-            f = source[i]
-            given = f.world_from_camera if use_recording_poses else None
-            if use_recording_poses and given is None:
-                raise FrameError(f"frame {i}: --poses recording but the recording has no pose for it")
-            r = rec.process(f, pose=given)
-            ts.append(f.timestamp)
-            poses.append(r.world_from_camera)
-            states.append(r.state)
-            reasons.append(r.info.get("reason") or r.info.get("first_try"))
-            ok.append(r.state != "lost")
-            anchored += isinstance(r.info.get("anchor"), int)
-            for k in ("track", "integrate", "raycast", "mesh"):
-                ms[k].append(r.ms.get(k, 0.0))
-            ms["track+integrate+raycast"].append(r.ms["track"] + r.ms["integrate"] + r.ms["raycast"])
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix_str(r.state)
-    poses_a = np.array(poses).reshape(-1, 4, 4)
-    ok_a = np.array(ok, bool)
-    mesh_ms = write_outputs()
-    counts: dict[str, int] = {}
-    for s in states:
-        counts[s] = counts.get(s, 0) + 1
-    return {
-        "frames": len(states),
-        "states": counts,
-        "state_per_frame": states,
-        "reasons": reasons,
-        "ok": ok_a,
-        "timestamps": np.array(ts, np.float64),
-        "poses": poses_a,
-        "ms": {k: float(np.median(v)) if v else 0.0 for k, v in ms.items()},
-        "ms_mean": {k: float(np.mean(v)) if v else 0.0 for k, v in ms.items()},
-        "memory_bytes": rec.memory_bytes(),
-        "blocks": int(rec.vbg.hashmap().size()),
-        "anchored": anchored,
-        "anchors": len(rec.anchors),
-        "mesh_ms": mesh_ms,
-        "reconstruction": rec,
-    }

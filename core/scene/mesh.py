@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import open3d as o3d
 
 from core.frames import check_shape, rotate_vectors, transform_points
 
@@ -129,8 +130,6 @@ def raycast_virtual_buffers(scene: VirtualScene, intr, world_from_camera: np.nda
     mask (H, W) bool virtual visible in front of `real_depth`; material_id (H, W) int32, 1-based,
     0 = real).
     """
-    import open3d as o3d
-
     h, w = intr.height, intr.width
     depth = np.zeros((h, w), np.float32)
     normals = np.zeros((h, w, 3), np.float32)

@@ -19,6 +19,7 @@ import re
 from pathlib import Path
 
 import numpy as np
+import open3d as o3d
 
 from core.frames import srgb_to_linear
 from core.scene.mesh import Material, VirtualMesh
@@ -116,8 +117,6 @@ def _virtual_from_legacy(m, material: Material, name: str) -> VirtualMesh:
 def load_meshes(path: str | Path, material: Material | None = None) -> list[VirtualMesh]:
     """All meshes of a file as VirtualMesh (object frame = file frame, metres). `material`
     overrides the file's materials."""
-    import open3d as o3d
-
     path = Path(path)
     if not path.is_file():
         raise SceneIOError(f"{path}: mesh file not found")

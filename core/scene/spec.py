@@ -12,10 +12,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy import ndimage
 
 from core.config import CONFIG_DIR, ConfigError
 from core.scene.catalogue import CATALOGUE
 from core.scene.mesh import Material, VirtualMesh, VirtualScene
+from core.scene.mesh_io import load_mesh
 
 _KEYS = {"kind", "mesh", "name", "placement", "offset", "yaw", "scale", "albedo", "specular",
          "shininess", "visible", "world_from_object"}
@@ -144,8 +146,6 @@ def free_floor_spot(points: np.ndarray, floor_normal: np.ndarray, floor_offset: 
     points : (N, 3) float world points of the real scene (e.g. the raycast maps' valid points).
     Returns a (3,) world point on the floor, or None when no such spot is in view.
     """
-    from scipy import ndimage
-
     n = np.asarray(floor_normal, dtype=np.float64)
     p = np.asarray(points, dtype=np.float64)
     p = p[np.all(np.isfinite(p), axis=1)]
@@ -202,8 +202,6 @@ def build_scene(spec: SceneSpec, world_from_floor: np.ndarray | None) -> Virtual
             mat = Material(**{**mat.__dict__})
             normals = uvs = None
         else:
-            from core.scene.mesh_io import load_mesh
-
             vm = load_mesh(o.mesh)
             v, t, mat, normals, uvs = vm.vertices, vm.triangles, vm.material, vm.normals, vm.uvs
         if o.albedo is not None:

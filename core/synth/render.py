@@ -27,7 +27,7 @@ import numpy as np
 import open3d as o3d
 
 from core.directions import fibonacci_sphere
-from core.frames import Intrinsics
+from core.frames import Intrinsics, linear_to_srgb8
 from core.light import sh
 from core.synth.room import Mesh
 
@@ -351,8 +351,6 @@ def encode_srgb8(lin: np.ndarray) -> np.ndarray:
     within one level at bin edges; 10x faster than the power law on 640x480)."""
     global _SRGB_LUT
     if _SRGB_LUT is None:
-        from core.frames import linear_to_srgb8
-
         _SRGB_LUT = linear_to_srgb8((np.arange(_LUT_N, dtype=np.float64) + 0.5) / _LUT_N)
     idx = (np.clip(lin, 0.0, 1.0) * (_LUT_N - 1) + 0.5).astype(np.int32)
     return _SRGB_LUT[idx]

@@ -25,8 +25,11 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+import open3d as o3d
+from tqdm import tqdm
 
 from core.frames import Intrinsics, RGBDFrame
+from core.io.recordings import RecordingWriter
 from core.light import sh
 from core.synth import light as SL
 from core.synth import render as SR
@@ -148,8 +151,6 @@ _PROBE_DIRS = 20000
 def _probe_free_in(scene, probe_room, n_dirs: int) -> tuple[np.ndarray, np.ndarray]:
     """World directions (N, 3) of a Fibonacci quadrature and which of them (N,) bool escape
     `scene` (open3d RaycastingScene, unbounded rays) from `probe_room` (room frame)."""
-    import open3d as o3d
-
     d_w = SR.fibonacci_sphere(n_dirs).astype(np.float64)
     origin = (SS.WORLD_FROM_ROOM @ np.r_[np.asarray(probe_room, np.float64), 1.0])[:3]
     rays = np.c_[np.repeat(origin[None], len(d_w), 0), d_w].astype(np.float32)
@@ -210,8 +211,6 @@ def scene_meshes(name: str, frame: int = 0, frames: int = 300, albedo: str = "un
     """open3d.t.geometry.TriangleMesh of the scene at `frame`, world frame, with vertex "normals"
     (float32), triangle "albedo" (float32 linear RGB) and triangle "part" (int32 id into
     core.synth.room.PARTS)."""
-    import open3d as o3d
-
     m = scene_geometry(name, frame, frames)
     alb = SS.albedo_table(albedo)
     t = o3d.t.geometry.TriangleMesh()
@@ -364,10 +363,6 @@ def generate(
     """Write sequence `name` as a native recording into `out_dir` (created; must not already hold
     a recording) with groundtruth.txt and light.json, plus synth.json (generation statistics).
     Deterministic from `seed` (sensor noise, hand-held jitter). Returns the folder."""
-    from tqdm import tqdm
-
-    from core.io.recordings import RecordingWriter
-
     _check(name, albedo, frames, size)
     out = Path(out_dir)
     t0 = time.perf_counter()

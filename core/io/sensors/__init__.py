@@ -12,6 +12,9 @@ check; it comes within seconds. docs/SENSORS.md says which paths were never run 
 from __future__ import annotations
 
 from core.io.sensors.base import LiveSource, RawFrame, SensorError, load_settings
+from core.io.sensors.oak import open_depthai
+from core.io.sensors.openni import open_openni
+from core.io.sensors.realsense import open_realsense
 
 #: backends in the order "auto" tries them.
 BACKENDS = ("openni", "depthai", "realsense")
@@ -21,16 +24,10 @@ __all__ = ["BACKENDS", "LiveSource", "RawFrame", "SensorError", "load_settings",
 
 def _opener(name: str):
     if name == "openni":
-        from core.io.sensors.openni import open_openni
-
         return open_openni
     if name == "depthai":
-        from core.io.sensors.oak import open_depthai
-
         return open_depthai
     if name == "realsense":
-        from core.io.sensors.realsense import open_realsense
-
         return open_realsense
     raise SensorError(f"unknown sensor {name!r} (choose auto, {', '.join(BACKENDS)})")
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import os
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -193,8 +194,6 @@ def find_library_dir(dirs: list[str], cache_dir: Path | None = None) -> str | No
         try:
             priv.mkdir(parents=True, exist_ok=True)
         except OSError:
-            import tempfile
-
             priv = Path(tempfile.mkdtemp(prefix="probeless-openni2-"))
         _symlink(priv / LIB_NAME, so0)
         drivers = os.path.join(d, "OpenNI2")

@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import open3d
 
 from core.frames import Intrinsics
 from core.io.sensors.base import (
@@ -151,14 +152,6 @@ def timestamp_seconds(us: int) -> float:
     return float(us) * 1e-6
 
 
-def _import_open3d():
-    try:
-        import open3d as o3d
-    except ImportError as e:
-        raise SensorError(f"{BACKEND}: open3d is not installed ({e})") from None
-    return o3d
-
-
 def realsense_support(o3d) -> bool:
     """True when this Open3D build has RealSense support compiled in."""
     return hasattr(getattr(getattr(o3d, "t", None), "io", None), "RealSenseSensor")
@@ -178,7 +171,7 @@ class RealSenseSensor(LiveSource):
     def __init__(self, settings: RealSenseSettings | None = None, o3d=None):
         super().__init__(settings or load_settings(RealSenseSettings, BACKEND))
         s: RealSenseSettings = self.settings
-        self._o3d = o3d = o3d or _import_open3d()
+        self._o3d = o3d = o3d or open3d
         self._rs = None
         self._capturing = False
         if not realsense_support(o3d):

@@ -1,4 +1,5 @@
-"""`probeless live`: the AR desktop window (glfw + moderngl).
+"""The live AR window (glfw + moderngl): the pipeline's AR frames on screen, with keys and mouse
+to switch presets and views and to place the pieces.
 
 glfw is used for the window: it is a thin ctypes wrapper whose wheel carries the library, gives a
 plain GL context that moderngl attaches to (`moderngl.create_context()`), and has key and mouse
@@ -7,21 +8,32 @@ callbacks; moderngl-window would add a resource system we do not need, pyglet it
 Keys: 1-6 method presets (RM REG4 REG8 ART1 ART4 ART8), D cycle debug views (AR / side by side /
 sample pattern / shading maps / virtual mask), R reset the reconstruction, SPACE start/stop
 recording, S screenshot, L export the current light (environment maps, game-engine SH, JSON),
-TAB select the next piece, H hide/show the selected piece, arrows move it
-on the floor, Q/E rotate it, ESC quit. Mouse: left click puts the selected piece on the floor
-under the cursor, left drag moves it, right drag rotates it.
+TAB select the next piece, H hide/show the selected piece, arrows move it on the floor, Q/E
+rotate it, ESC quit. Mouse: left click puts the selected piece on the floor under the cursor,
+left drag moves it, right drag rotates it.
 """
 
 from __future__ import annotations
 
-import os
 import time
 from pathlib import Path
 
+import cv2
+import glfw
+import moderngl
 import numpy as np
 
+from app.capture import ClockedFrames, ThreadGrabber
+from app.display import no_display
+from app.hud import env_inset, hud
+from app.lightfile import LightRecords, light_record, write_envmap
+from app.paths import DEMO_SCENE, LIVE_OUT
+from app.pipeline import Pipeline
+from app.render import outputs
+from app.runs import summarise
 from core.config import PRESET_ORDER, Config
-from core.scene.spec import load_scene_spec
+from core.io.recordings import RecordingWriter
+from core.scene.spec import floor_frame, load_scene_spec
 
 DEBUG_VIEWS = ("ar", "side-by-side", "samples", "shading", "mask")
 
@@ -40,49 +52,6 @@ void main() { colour = vec4(texture(image, uv).rgb, 1.0); }
 """
 
 
-def run_live(cfg: Config, sensor="auto", scene=None, args=None) -> int:
-    """Open the sensor (or a recording path) and run the window."""
-    from app.cli import has_display
-    from core.io.sensors import SensorError, open_sensor
-
-    if not has_display():
-        raise no_display()
-
-    p = Path(sensor)
-    if sensor not in ("auto", "openni", "depthai", "realsense") and p.exists():
-        from core.io.recordings import open_recording
-
-        source = open_recording(p)
-    else:
-        try:
-            source = open_sensor(sensor)
-        except SensorError as e:
-            if sensor == "auto":
-                from app.demo import SAMPLE
-
-                raise SensorError(f"{e}. To try the app without a camera: probeless live --sensor {SAMPLE}") from None
-            raise
-    try:
-        run_window(cfg, source, scene=scene or "shop", realtime=True, loop=True)
-    finally:
-        source.close()
-    return 0
-
-
-def no_display(what: str | None = None):
-    """The one-line error (app.cli.UserError) when the live window cannot open: what failed (None:
-    no display is set at all), and how to run without a display."""
-    from app.cli import UserError
-
-    if what is None:
-        why = "the live window needs a display: DISPLAY and WAYLAND_DISPLAY are not set"
-    else:
-        shown = os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY") or "none set"
-        why = f"the live window cannot open on display {shown!r}: {what}"
-    return UserError(f"{why}. Without a display: probeless play REC --headless --out DIR, or "
-                     "xvfb-run -s '-screen 0 1280x1024x24' probeless live ...")
-
-
 def _glfw_description(e: Exception) -> str:
     """GLFWError "(65550) b'X11: Failed to open display :99'" -> "X11: Failed to open display :99"."""
     text = str(e)
@@ -95,12 +64,7 @@ def _glfw_description(e: Exception) -> str:
 class LiveApp:
     """The window, the pipeline and the input handling. `frame()` runs one iteration."""
 
-    def __init__(self, cfg: Config, source, scene="shop", poses="track", size=None, visible=True):
-        import glfw
-        import moderngl
-
-        from app.pipeline import Pipeline
-
+    def __init__(self, cfg: Config, source, scene=DEMO_SCENE, poses="track", size=None, visible=True):
         glfw.ERROR_REPORTING = "raise"  # the reason into the one-line error, not a warning
         try:
             if not glfw.init():
@@ -143,7 +107,7 @@ class LiveApp:
         self.screenshots: list[str] = []
         self.exports: list[str] = []
         #: screenshots go to out_root/screenshots, light exports to out_root/light
-        self.out_root = Path("out")
+        self.out_root = Path(LIVE_OUT)
         self._drag = None
         glfw.set_key_callback(self.window, self._on_key_cb)
         glfw.set_mouse_button_callback(self.window, self._on_mouse_cb)
@@ -190,8 +154,6 @@ class LiveApp:
         fl = self.pipe.floor
         if fl is None or self.last is None:
             return None
-        from core.scene.spec import floor_frame
-
         return floor_frame(fl.normal, np.zeros(3), self.last.world_from_camera)
 
     def move_selected(self, right: float, forward: float) -> None:
@@ -253,8 +215,6 @@ class LiveApp:
 
     # ------------------------------------------------------------ actions
     def screenshot(self, path=None) -> str:
-        import cv2
-
         stamp = f"probeless-{time.strftime('%Y%m%d-%H%M%S')}-{len(self.screenshots)}.png"
         path = Path(path or self.out_root / "screenshots" / stamp)
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -266,12 +226,10 @@ class LiveApp:
         return str(path)
 
     def export_light(self, out_dir=None) -> str | None:
-        """The light of the last frame for other tools (key L): app.playback.write_envmap's files
+        """The light of the last frame for other tools (key L): app.lightfile.write_envmap's files
         (equirect and cube maps, EXR + PNG; envmap_engines.json for Unity and three.js; up = the
-        floor's normal once found) and light.json (that frame, DESIGN.md section 5), into out_dir
+        floor's normal once found) and light.json (that frame, docs/DESIGN.md), into out_dir
         (default out_root/light/<time>). Returns the folder, None before the first frame."""
-        from app.playback import LightRecords, light_record, write_envmap
-
         if self.last is None:
             return None
         stamp = f"probeless-{time.strftime('%Y%m%d-%H%M%S')}-{len(self.exports)}"
@@ -285,10 +243,8 @@ class LiveApp:
         return str(out)
 
     def toggle_recording(self) -> None:
-        from core.io.recordings import RecordingWriter
-
         if self.recording is None:
-            out = Path(f"out/recordings/live-{time.strftime('%Y%m%d-%H%M%S')}")
+            out = self.out_root / "recordings" / f"live-{time.strftime('%Y%m%d-%H%M%S')}"
             self.recording = RecordingWriter(out, self.source.intrinsics, sensor="probeless live")
         else:
             self.recording.close()
@@ -296,11 +252,6 @@ class LiveApp:
 
     # ------------------------------------------------------------ loop
     def display_image(self, res) -> np.ndarray:
-        import cv2
-
-        from app.playback import env_inset, hud
-        from app.render import outputs
-
         view = DEBUG_VIEWS[self.view]
         img = res.ar_image
         if view == "side-by-side":
@@ -353,25 +304,19 @@ class LiveApp:
         self.glfw.terminate()
 
 
-def run_window(cfg: Config, source, scene="shop", start=0, count=None, realtime=True,
+def run_window(cfg: Config, source, scene=DEMO_SCENE, start=0, count=None, realtime=True,
                poses="track", loop=True) -> dict:
     """Run the window over a frame source until closed (or the frames end without loop)."""
-    from app.playback import summarise
-
-    app = LiveApp(cfg, source, scene=scene or "shop", poses=poses)
+    app = LiveApp(cfg, source, scene=scene or DEMO_SCENE, poses=poses)
     mss, states = [], []
     try:
         if realtime and _has_len(source):
-            from app.capture import ClockedFrames
-
             # a recording at its recorded pace: the frame due now is read on demand, the ones
             # skipped over are never decoded
             frames = ClockedFrames(source, start=start, count=count, loop=loop)
         elif _has_len(source):
             frames = source.frames(start=start, count=count, loop=loop)
         else:
-            from app.capture import ThreadGrabber
-
             # a live sensor: capture apart from processing; stale frames dropped
             frames = ThreadGrabber(source.frames())
         for rgbd in frames:

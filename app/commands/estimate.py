@@ -1,0 +1,54 @@
+"""`probeless estimate`: light estimation only (no renderer); the estimate JSON and, with
+--envmap, the final light's environment maps and game-engine SH."""
+
+from __future__ import annotations
+
+from app.inputs import check_scene, load_cfg, open_source
+from app.lightfile import LightRecords, final_light
+from app.pipeline import Pipeline
+from app.runs import frame_range, print_summary, progress_bar, summarise
+from core.config import Config
+from core.frames import keep_partial
+from core.scene.spec import load_scene_spec
+
+
+def run(args) -> int:
+    cfg = load_cfg(args)
+    check_scene(args)
+    src = open_source(args)
+    summary = estimate_recording(src, cfg, out_json=args.out, poses=args.poses, scene=args.scene,
+                                 start=args.start, count=args.frames, envmap_dir=args.envmap)
+    print_summary(summary)
+    return 0
+
+
+def estimate_recording(source, cfg: Config, out_json="light.json", poses="track", scene=None,
+                       start=0, count=None, envmap_dir=None, progress=True) -> dict:
+    """Light estimation only (no renderer) over a frame source; the estimate JSON to out_json.
+    Returns the run's summary (app.runs.summarise)."""
+    n = frame_range(source, start, count)
+    spec = load_scene_spec(scene) if scene else None
+    pipe = Pipeline(cfg, source.intrinsics, spec, poses=poses, render=False)
+    records, mss, states = LightRecords(poses), [], []
+    bar = progress_bar(n, "estimate") if progress else None
+    res = None
+
+    def save_partial(reason: str) -> str | None:
+        if not records.frames:
+            return None
+        records.write(out_json, cfg.method, stopped=reason)
+        return f"the {len(records.frames)} frames before it are in {out_json} (\"complete\": false)"
+
+    with keep_partial(save_partial, bar):
+        for frame in source.frames(start=start, count=n):
+            res = pipe.step(frame)
+            records.add(frame, res)
+            mss.append(res.ms)
+            states.append(res.state)
+            if bar:
+                bar.update(1)
+                bar.set_postfix(state=res.state, bands=res.light.bands)
+    records.write(out_json, cfg.method)
+    extra = {"light_json": str(out_json)}
+    last = final_light(records, res, pipe, envmap_dir, extra)
+    return summarise(mss, states, last, extra)

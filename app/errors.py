@@ -1,0 +1,19 @@
+"""The error a user can fix, and how any such error is said on one line."""
+
+from __future__ import annotations
+
+
+class UserError(Exception):
+    """An error in what the user asked for; printed as one line, exit status 2."""
+
+
+def one_line(e: BaseException, text: str | None = None) -> str:
+    """The error's message and its notes (core.frames.keep_partial: what was kept) on one line;
+    an OSError as "PATH: reason" (not "[Errno 20] Not a directory: 'PATH'")."""
+    if text is None:
+        text = str(e)
+        if isinstance(e, OSError) and e.filename is not None and e.strerror:
+            text = f"{e.filename}: {e.strerror.lower()}"
+            if e.filename2 is not None:
+                text += f" ({e.filename2})"
+    return "; ".join([text, *getattr(e, "__notes__", [])])

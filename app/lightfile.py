@@ -1,0 +1,154 @@
+"""The estimated light written for people and tools: the estimate JSON (docs/DESIGN.md, command
+line) and the environment maps and game-engine SH of the final light."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+from app.jsonable import jsonable
+from core.light import envmap, sh
+from core.light import export as sh_export
+
+#: the estimator's per-frame diagnostics written to the estimate JSON (docs/INTERFACES.md).
+DIAGNOSTIC_KEYS = (
+    "samples_in", "samples_used", "rejected", "censored", "unclustered", "settled", "residual",
+    "prediction_error", "condition_number", "band_info", "dark_fraction", "gain_source", "clusters",
+    "albedo",
+    "change_detected", "reset", "memory_frames", "smoothing_weight", "fallback_reason",
+    "dominant_intensity",
+    "floor_albedo",
+)
+
+
+def light_record(res) -> dict:
+    """One frame of the estimate JSON from an app.pipeline.FrameResult."""
+    L = res.light
+    return {
+        "index": int(res.index),
+        "timestamp": float(res.timestamp),
+        "state": res.state,
+        "sh": np.asarray(L.sh, dtype=float).round(6).tolist(),
+        "dominant_direction": np.asarray(L.dominant_direction, dtype=float).round(6).tolist(),
+        "dominant_color": np.asarray(L.dominant_color, dtype=float).round(6).tolist(),
+        "bands": int(L.bands),
+        "fallback": bool(L.fallback),
+        "gain": float(getattr(L, "gain", 1.0)),
+        "ms": {k: round(float(v), 3) for k, v in res.ms.items()},
+        "diagnostics": json_safe({k: v for k, v in (getattr(L, "diagnostics", None) or {}).items()
+                                  if k in DIAGNOSTIC_KEYS}),
+    }
+
+
+def json_safe(v):
+    """Diagnostics -> strict JSON values (floats to 6 digits, non-finite -> None)."""
+    return jsonable(v, digits=6)
+
+
+def write_light_json(path, method: str, records: list[dict], extra: dict | None = None) -> None:
+    """The estimate JSON, written to a temporary file and renamed over `path`."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    doc = {"method": method, "world": "first camera frame", **(extra or {}), "frames": records}
+    tmp.write_text(json.dumps(doc))
+    tmp.replace(path)
+
+
+def in_first_camera(record: dict, first_from_world: np.ndarray) -> dict:
+    """One estimate-JSON frame (`light_record`) expressed in the first camera's frame: the SH and
+    the dominant direction rotated by first_from_world (4, 4). With `--poses recording` the pipeline
+    works in the recording's own world, while the estimate JSON is in the first camera's frame
+    (docs/DESIGN.md); for tracked poses the two are the same."""
+    R = np.asarray(first_from_world, dtype=np.float64)[:3, :3]
+    out = dict(record)
+    out["sh"] = sh.rotate(np.asarray(record["sh"], dtype=np.float64), R).round(6).tolist()
+    out["dominant_direction"] = (R @ np.asarray(record["dominant_direction"])).round(6).tolist()
+    return out
+
+
+class LightRecords:
+    """The estimate JSON's frames (`light_record`) in the first camera's frame whatever the poses:
+    with poses "recording" each is turned out of the recording's world by the first frame's pose
+    (`in_first_camera`), and the JSON names that pose."""
+
+    def __init__(self, poses: str):
+        self.poses = poses
+        self.first_from_world = None
+        self.frames: list[dict] = []
+
+    def add(self, frame, res) -> None:
+        rec = light_record(res)
+        if self.poses == "recording":
+            if self.first_from_world is None:
+                wfc = np.asarray(frame.world_from_camera, dtype=np.float64)
+                self.first_from_world = np.linalg.inv(wfc)
+            rec = in_first_camera(rec, self.first_from_world)
+        self.frames.append(rec)
+
+    def write(self, path, method: str, stopped: str | None = None) -> None:
+        """stopped : why the run ended before its last frame (None: it did not); the JSON says
+        `"complete": false` and `"stopped": stopped` then."""
+        meta = {"poses": self.poses, "complete": stopped is None}
+        if stopped is not None:
+            meta["stopped"] = stopped
+        if self.first_from_world is not None:
+            meta["recording_world_from_first_camera"] = (
+                np.linalg.inv(self.first_from_world).round(9).tolist())
+        write_light_json(path, method, self.frames, meta)
+
+    def last(self, bands: int):
+        """The last frame's light in the JSON's frame (sh, dominant_direction, bands), or None."""
+        if not self.frames:
+            return None
+        r = self.frames[-1]
+        return SimpleNamespace(sh=np.asarray(r["sh"]), bands=bands,
+                               dominant_direction=np.asarray(r["dominant_direction"]))
+
+    def to_first_camera(self, v):
+        """A world direction (3,) in the JSON's frame (None stays None)."""
+        if v is None or self.first_from_world is None:
+            return v
+        return self.first_from_world[:3, :3] @ np.asarray(v, dtype=np.float64)
+
+
+def write_envmap(sh_coeffs, out_dir, floor_normal=None, stem="envmap") -> list[str]:
+    """The final light for other tools, into out_dir (returns the paths):
+    - `{stem}.exr` / `.png`: the environment map, equirectangular 256 x 128;
+    - `{stem}_cube.exr` / `.png`: the cube map, 64 x 64 faces side by side in
+      core.light.envmap.CUBE_FACES order (+X, -X, +Y, -Y, +Z, -Z, OpenGL orientation);
+    - `{stem}_engines.json`: the first three bands for game engines (core.light.export: Unity's
+      SphericalHarmonicsL2 and its shader constants, three.js's SphericalHarmonics3).
+    EXR float32 linear radiance, PNG an sRGB preview. Up = floor_normal (world) when known, else
+    -y of the world (docs/DESIGN.md), for the maps and the engines' +y alike."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    l = np.asarray(sh_coeffs, dtype=np.float64)
+    up = None if floor_normal is None else np.asarray(floor_normal, dtype=np.float64)
+    img = envmap.equirect(l, 256, 128, up=up)
+    cube = envmap.cube_strip(envmap.cube_map(l, 64, up=up))
+    files = [out_dir / f"{stem}.exr", out_dir / f"{stem}.png", out_dir / f"{stem}_cube.exr",
+             out_dir / f"{stem}_cube.png", out_dir / f"{stem}_engines.json"]
+    envmap.write_exr(files[0], img)
+    envmap.write_png(files[1], img)
+    envmap.write_exr(files[2], cube)
+    envmap.write_png(files[3], cube)
+    doc = {"world": "first camera frame",
+           "up": (up if up is not None else np.array([0.0, -1.0, 0.0])).tolist(),
+           **sh_export.export_json(l, up)}
+    files[4].write_text(json.dumps(jsonable(doc, 7)))
+    return [str(f) for f in files]
+
+
+def final_light(records: LightRecords, res, pipe, envmap_dir, extra: dict):
+    """The last frame's light (`LightRecords.last`, None without frames); with envmap_dir also
+    written there (`write_envmap`, up = the floor's normal in the JSON's frame), extra["envmap"]
+    naming the files."""
+    last = records.last(res.light.bands) if res is not None else None
+    if envmap_dir and last is not None:
+        fl = records.to_first_camera(pipe.floor.normal if pipe.floor is not None else None)
+        extra["envmap"] = ", ".join(write_envmap(last.sh, envmap_dir, fl))
+    return last
