@@ -796,7 +796,7 @@ def tables_markdown(results: dict) -> str:
         "**Image quality against RM** (MSAD: median over frames of the sum of absolute 8-bit "
         "differences; quality 100 % x (1 - mean abs diff / 255), region = affected by virtual "
         f"content; FLIP: mean error and fraction of region pixels above {M.FLIP_THRESHOLD}) and "
-        "the light's maps against ground truth (DESIGN.md's env-map error, median over frames, "
+        "the light's maps against ground truth (docs/DESIGN.md's env-map error, median over frames, "
         "with in brackets what it is when the estimate's bands are exact, the truth's own first "
         "three bands for a 3-band estimate: most of a compact light's radiance map is in band 3, "
         "which diffuse surfaces show only through occlusion; irradiance error: the same metric "
@@ -1001,7 +1001,7 @@ def plot_envmap_vs_image(results: dict, path: Path) -> None:
             alpha=0.8,
         )
     ax.set_xlabel("image error vs RM, affected region (100 - quality, %)")
-    # the irradiance error, not DESIGN.md's radiance-map one: with 3-band estimates that is
+    # the irradiance error, not docs/DESIGN.md's radiance-map one: with 3-band estimates that is
     # mostly band 3 of the truth, which no estimate carries (core.metrics.light.envmap_error_floor)
     ax.set_ylabel("irradiance-map error vs ground truth (median over frames)")
     ax.set_title("Light error against image error (one point per run)")
@@ -1066,7 +1066,7 @@ def plot_examples(runs: list[dict], path: Path) -> None:
 
 def plot_envmaps(runs: list[dict], path: Path) -> None:
     """Estimated and true light at the middle frame of a sequence with light truth, one row per
-    light: its radiance map (DESIGN.md's environment map) and its irradiance map (the shading it
+    light: its radiance map (docs/DESIGN.md's environment map) and its irradiance map (the shading it
     gives a diffuse object, `core.metrics.light.irradiance_sh`), each with its error against the truth.
     A row for the truth's own first three bands shows what a 3-band estimate can match at best."""
     from core.light.envmap import equirect, tonemap

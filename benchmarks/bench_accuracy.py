@@ -9,7 +9,7 @@ Table 1 and Figure 8 measures).
     .venv/bin/python benchmarks/bench_accuracy.py --from-json a.json [b.json ...]
 
 Prints a table (dominant-direction dot product mean and std against ground truth, env-map error
-median (DESIGN.md section 2's radiance maps), what an estimate with the frame's band count scores
+median (docs/DESIGN.md section 2's radiance maps), what an estimate with the frame's band count scores
 when its bands are exact (`env min`, core.metrics.light.envmap_error_floor: the truth's own first three
 bands at 3 bands, 0 at 4; the synthetic area light keeps most of its map in band 3, which diffuse
 surfaces show only through occlusion), the irradiance-map error (`irr err`,

@@ -2,7 +2,7 @@
 from the depth image, the closed-form unoccluded transfer (core.light.sh.unoccluded_transfer), the
 estimator on every `spacing`-th pixel. Reports per sequence and albedo variant the dominant-
 direction dot product against the ground truth (mean, std: the paper's Table 1), the env-map
-error (DESIGN.md section 2, median over frames), the irradiance-map error
+error (docs/DESIGN.md section 2, median over frames), the irradiance-map error
 (core.metrics.light.irradiance_error, median) and the estimator's ms per frame; prints a table
 and JSON. The lead extends it to run through the reconstruction and the RT sampler.
 

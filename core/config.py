@@ -26,7 +26,7 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class MethodConfig:
-    """A radiance-transfer method preset (DESIGN.md section 3)."""
+    """A radiance-transfer method preset (docs/DESIGN.md section 3)."""
 
     #: preset name (RM, REG4, ...).
     name: str = "ART4"
@@ -158,7 +158,7 @@ class LightConfig:
 
     #: maximum SH bands estimated (1..4); fewer are used when the normals cannot constrain them.
     bands: int = 4
-    #: mean albedo of the real surfaces that fixes the global scale (DESIGN.md section 2).
+    #: mean albedo of the real surfaces that fixes the global scale (docs/DESIGN.md section 2).
     mean_albedo: float = 0.5
     #: ridge weight per band l = 0..3 (relative to the data term's trace).
     ridge: tuple[float, float, float, float] = (1e-4, 1e-3, 1e-2, 1e-1)

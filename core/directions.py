@@ -1,5 +1,5 @@
 """Visibility directions: spherical-Fibonacci sets fixed in world space, split into k interleaved
-subsets that each cover the sphere (DESIGN.md section 2). Functions returning (N, 3) float32 unit
+subsets that each cover the sphere (docs/DESIGN.md section 2). Functions returning (N, 3) float32 unit
 vectors."""
 
 from __future__ import annotations
@@ -76,6 +76,6 @@ def interleaved_subsets(n: int, k: int) -> list[np.ndarray]:
 
 
 def subset_mean_lengths(n: int, k: int) -> np.ndarray:
-    """(k,) float64 length of each subset's mean direction (DESIGN.md section 2 asks < 0.05)."""
+    """(k,) float64 length of each subset's mean direction (docs/DESIGN.md section 2 asks < 0.05)."""
     d = fibonacci_sphere(n).astype(np.float64)
     return np.array([np.linalg.norm(d[s].mean(axis=0)) for s in interleaved_subsets(n, k)])

@@ -1,6 +1,6 @@
 """Frames and camera intrinsics: the data every stage passes around.
 
-Conventions (DESIGN.md section 2): OpenCV camera axes, pixel centres at integer coordinates,
+Conventions (docs/DESIGN.md section 2): OpenCV camera axes, pixel centres at integer coordinates,
 colour 8-bit sRGB on entry, depth float32 metres with 0 = invalid, poses `world_from_camera`.
 """
 

@@ -1,5 +1,5 @@
 """Config: precedence (defaults < user file < command line), errors naming key and file, the six
-method presets with the DESIGN.md section 3 parameters."""
+method presets with the docs/DESIGN.md section 3 parameters."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ from core.config import (
     register_method,
 )
 
-# DESIGN.md section 3: name -> (spacing n, adaptive, interleave k, rays N, max ray length m)
+# docs/DESIGN.md section 3: name -> (spacing n, adaptive, interleave k, rays N, max ray length m)
 DESIGN_PRESETS = {
     "RM": (1, False, 1, 81, 0.10),
     "REG4": (4, False, 1, 81, 0.10),

@@ -15,7 +15,7 @@ from core.directions import (
 from core.light import sh
 from core.transfer.sampler import transfer_from_visibility
 
-#: DESIGN.md section 2: each subset's mean direction must be shorter than this.
+#: docs/DESIGN.md section 2: each subset's mean direction must be shorter than this.
 SUBSET_MEAN_MAX = 0.05
 #: issue 4: unoccluded transfer, 81 directions vs closed form, relative L2 of the 16-vector.
 UNOCC_MEAN_REL = 0.015
@@ -30,7 +30,7 @@ def test_subsets_cover_the_sphere(k):
 def test_every_kth_index_fails_at_8_but_balanced_split_passes():
     d = fibonacci_sphere(81).astype(np.float64)
     naive = max(np.linalg.norm(d[i::8].mean(axis=0)) for i in range(8))
-    assert naive > 0.4  # DESIGN.md: 0.52
+    assert naive > 0.4  # docs/DESIGN.md: 0.52
     assert subset_mean_lengths(81, 8).max() < SUBSET_MEAN_MAX
 
 

@@ -199,7 +199,7 @@ def test_irradiance_map_matches_brute_force_cosine_integral(rng):
 
 def test_irradiance_error_ignores_band_3_and_envmap_error_floor():
     """The synthetic area light carries most of its radiance map in band 3, which diffuse
-    surfaces cannot show (Â_3 = 0): its own first three bands score 1.46 on DESIGN.md's map
+    surfaces cannot show (Â_3 = 0): its own first three bands score 1.46 on docs/DESIGN.md's map
     error (what a perfect 3-band estimate scores) and exactly 0 on the irradiance
     error; the irradiance error still tells a good estimate from a turned one."""
     from core.synth.sequences import light_sh

@@ -1,4 +1,4 @@
-"""app.lightfile's estimate JSON: always in the first camera's frame (DESIGN.md section 5), also
+"""app.lightfile's estimate JSON: always in the first camera's frame (docs/DESIGN.md section 5), also
 with `--poses recording`, whose pipeline works in the recording's own world (section 2)."""
 
 from __future__ import annotations

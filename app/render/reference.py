@@ -4,7 +4,7 @@ twin of shaders/shade_grid, shade_dense, upsample, composite_real, composite_vir
 Same inputs, same outputs as `Renderer.render`, plus the scene / camera that the renderer keeps
 from its gbuffer() call. Functions on full-resolution (H, W, ...) float32 arrays, linear RGB.
 
-Maths (DESIGN.md section 2):
+Maths (docs/DESIGN.md section 2):
   shading        S = sum_i T_i l_i per grid / dense sample (S_real from T_real, S_full from T_full)
   upsampling     for pixel p with visible surface (P_p, n_p) (camera frame; virtual G-buffer where
                  virtual, else the real raycast) at grid coordinate f = (p - n//2) / n and the grid

@@ -49,7 +49,7 @@ NATIVE_VERSION = 1
 LIGHT_CONVENTION = (
     "real orthonormal SH, no Condon-Shortley phase, index i = l(l+1)+m, 4 bands (16 coefficients), "
     "linear RGB radiance arriving from direction w (w points towards the light), world frame "
-    "(DESIGN.md section 2)"
+    "(docs/DESIGN.md section 2)"
 )
 
 COLOR_EXTS = (".png", ".jpg", ".jpeg")

@@ -1,4 +1,4 @@
-"""Environment maps from SH light (DESIGN.md section 2): equirectangular and cube maps, OpenEXR
+"""Environment maps from SH light (docs/DESIGN.md section 2): equirectangular and cube maps, OpenEXR
 (float32 linear) and PNG (tone-mapped sRGB) output, and the env-map error metric.
 
 All maps are (H, W, 3) float32 linear radiance, the value of L(ω) = Σ_i l_i Y_i(ω) at each pixel's
@@ -106,7 +106,7 @@ def cube_strip(faces: np.ndarray) -> np.ndarray:
 
 
 def env_error(est: np.ndarray, ref: np.ndarray) -> float:
-    """DESIGN.md section 2: both maps scaled to unit mean (over all pixels and channels), then the
+    """docs/DESIGN.md section 2: both maps scaled to unit mean (over all pixels and channels), then the
     mean absolute pixel difference. est, ref : same-shape float arrays. Returns nan when a map's
     mean is not positive (no meaningful normalisation) unless both are identically zero (0.0)."""
     a = np.asarray(est, dtype=np.float64)

@@ -5,7 +5,7 @@ Observation model per real sample j of albedo cluster k and channel c:
     colour_jc ≈ g · a_kc · (T_j · l_c)
 
 colour : linear RGB, g : camera gain of the frame, a : per-cluster albedo, T_j : (16,) transfer,
-l : (16, 3) SH light (DESIGN.md section 2). The estimator solves l and a jointly by alternating
+l : (16, 3) SH light (docs/DESIGN.md section 2). The estimator solves l and a jointly by alternating
 least squares (ALS) on per-cluster normal equations that are accumulated over frames in world
 space with exponential forgetting (the light is fixed in the world while the camera moves):
 
@@ -96,7 +96,7 @@ _Y0 = 0.282095
 class LightEstimate:
     """One frame's light.
 
-    sh : (16, 3) float64 world SH radiance coefficients (DESIGN.md section 2).
+    sh : (16, 3) float64 world SH radiance coefficients (docs/DESIGN.md section 2).
     dominant_direction : (3,) float64 unit towards the light (zeros when band 1 is zero).
     dominant_color : (3,) float64 per-channel radiance of the matching directional light.
     bands : SH bands used this frame (1..4). fallback : True when the neutral fallback is output.

@@ -1,6 +1,6 @@
 """Export the first three SH bands (9 coefficients) to game-engine conventions.
 
-Our light (DESIGN.md section 2): `l` (16, 3), real orthonormal SH, no Condon-Shortley phase,
+Our light (docs/DESIGN.md section 2): `l` (16, 3), real orthonormal SH, no Condon-Shortley phase,
 index i = l(l+1)+m, L(ω) = Σ_i l_i Y_i(ω) is the *radiance* arriving from ω, world axes = the first
 camera's OpenCV frame (x right, y down, z forward; right-handed). Basis constants
 c = (0.282095, 0.488603 (y), 0.488603 (z), 0.488603 (x), 1.092548 (xy), 1.092548 (yz),

@@ -1,4 +1,4 @@
-"""Real spherical harmonics, 4 bands (16 coefficients), DESIGN.md section 2.
+"""Real spherical harmonics, 4 bands (16 coefficients), docs/DESIGN.md section 2.
 
 Real, orthonormal over the sphere, no Condon-Shortley phase, index i = l(l+1)+m.
 Functions on (..., 3) unit directions; light `l` is (16, 3) linear RGB radiance coefficients.

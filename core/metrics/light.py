@@ -1,7 +1,7 @@
 """Image and light metrics for the evaluation (the paper's section 5), pure numpy.
 
 Data forms: AR / camera images are (H, W, 3) uint8 sRGB, masks (H, W) bool, SH light (16, 3)
-linear RGB (DESIGN.md section 2), sequences of them stack a leading frame axis F. Image differences
+linear RGB (docs/DESIGN.md section 2), sequences of them stack a leading frame axis F. Image differences
 are in 8-bit levels (0..255) of the sRGB-encoded images, as the paper compares the displayed AR
 images. Every function is vectorised over pixels; loops run over frames at most.
 
@@ -11,7 +11,7 @@ images. Every function is vectorised over pixels; loops run over frames at most.
   either AR image differs from the camera image).
 - `flip_map`, `flip_stats`: NVIDIA FLIP (LDR) mean error and fraction of pixels above a threshold.
 - `dot_stats`: dominant-direction dot product against ground truth, mean and std.
-- `envmap`, `envmap_error`: DESIGN.md section 2's environment-map error (core.light.envmap's).
+- `envmap`, `envmap_error`: docs/DESIGN.md section 2's environment-map error (core.light.envmap's).
 - `sh_relative_change`, `settled_flicker`, `image_change`: frame-to-frame flicker of the light
   (all frames; from `FLICKER_SETTLED` on) and of the AR image.
 - `light_switches`, `frames_to_follow`: how many frames the estimate needs after a switch to
@@ -204,7 +204,7 @@ def envmap_error(
     height: int = ENVMAP_SIZE[1],
     up: np.ndarray | None = None,
 ) -> float:
-    """DESIGN.md section 2: both environment maps normalised to unit mean (over pixels and
+    """docs/DESIGN.md section 2: both environment maps normalised to unit mean (over pixels and
     channels), then the mean absolute pixel difference (`core.light.envmap.env_error` on
     `core.light.envmap.equirect` maps). Scale-free (the global albedo x light scale is unobservable);
     nan when a map's mean is not positive (an estimate of no light has no normalisation)."""
@@ -224,7 +224,7 @@ def envmap_errors(est_seq: np.ndarray, true_seq: np.ndarray, **kw) -> np.ndarray
     return _per_frame(envmap_error, est_seq, true_seq, **kw)
 
 
-#: bands a light estimated from diffuse surfaces carries: band 3's Â is 0 (DESIGN.md section 2),
+#: bands a light estimated from diffuse surfaces carries: band 3's Â is 0 (docs/DESIGN.md section 2),
 #: so it is seen only through occlusion and the estimator uses 3 bands unless told otherwise.
 DIFFUSE_BANDS = 3
 
@@ -272,7 +272,7 @@ def irradiance_error(
     up: np.ndarray | None = None,
     upward: bool = False,
 ) -> float:
-    """DESIGN.md section 2's map error (unit mean, mean absolute difference) on irradiance maps
+    """docs/DESIGN.md section 2's map error (unit mean, mean absolute difference) on irradiance maps
     (`irradiance_sh`, indexed by the surface normal) instead of radiance maps: how differently
     the two lights shade an unoccluded diffuse object, which is what a virtual object's shading
     takes from the light. Unlike `envmap_error` it has no floor from band 3 (0 for an estimate
@@ -334,7 +334,7 @@ def image_change(prev: np.ndarray, cur: np.ndarray, mask: np.ndarray | None = No
 
 
 def sh_irradiance(sh_seq: np.ndarray, normal: np.ndarray) -> np.ndarray:
-    """(F, 16, 3) SH lights -> (F,) luminance of the irradiance (albedo 1, / pi: DESIGN.md's
+    """(F, 16, 3) SH lights -> (F,) luminance of the irradiance (albedo 1, / pi: docs/DESIGN.md's
     transfer) on an unoccluded surface facing `normal` (3,), normalised here; raises ValueError
     for a non-finite or zero normal."""
     u = np.asarray(normal, dtype=np.float64).reshape(3)

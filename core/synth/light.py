@@ -1,7 +1,7 @@
 """Ground-truth light of the synthetic sequences: a circular area light whose radiance falls off
 from its centre to its border plus a dim sky, projected into 16 SH coefficients by quadrature
 (the paper's section 5.3 set-up). Functions on (N, 3) unit directions; light (16, 3) float64 linear
-RGB in the convention of DESIGN.md section 2 (radiance arriving from direction w).
+RGB in the convention of docs/DESIGN.md section 2 (radiance arriving from direction w).
 
 The light is defined in the room frame (z up, core.synth.room) and projected directly in the world
 frame: L_world(w) = L_room(room_from_world w), evaluated on world-frame quadrature directions.

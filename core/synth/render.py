@@ -1,7 +1,7 @@
 """Renderer of the synthetic sequences: visibility-aware diffuse SH shading and Kinect-like depth.
 
 Independent of the project's radiance-transfer sampler (core.transfer.sampler): the transfer
-T_i(x) = (1/pi) sum_k V(x, w_k) max(0, n.w_k) Y_i(w_k) (4 pi / K) of DESIGN.md section 2 is
+T_i(x) = (1/pi) sum_k V(x, w_k) max(0, n.w_k) Y_i(w_k) (4 pi / K) of docs/DESIGN.md section 2 is
 computed here with Open3D RaycastingScene and K = 1024 long (unbounded) rays per vertex.
 
 Fast path: the transfer of the static scene is computed once per vertex of the finely tessellated
@@ -371,7 +371,7 @@ def reference_shading(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Brute-force shading of every pixel: primary hit, normal interpolated from the vertex
     normals, `n_rays` directions (a randomly rotated Fibonacci set, not the renderer's) traced
-    against the whole `mesh` (world frame), transfer by the DESIGN.md formula, albedo * T . l.
+    against the whole `mesh` (world frame), transfer by the docs/DESIGN.md formula, albedo * T . l.
     Returns ((H, W, 3) float32 linear radiance clamped at 0, (H, W) bool hit mask). Slow: for
     small images in tests."""
     scene = make_scene(mesh)

@@ -1,7 +1,7 @@
 """Procedural indoor scene and camera paths of the synthetic sequences (core.synth.sequences).
 
 The scene is built in a "room" frame (metres, right-handed, x right, y forward = away from the
-first camera, z up, floor at z = 0) and then expressed in the world frame of DESIGN.md section 2:
+first camera, z up, floor at z = 0) and then expressed in the world frame of docs/DESIGN.md section 2:
 the first camera's frame (OpenCV axes, x right, y down, z forward). Every sequence starts at the
 same camera pose, so `WORLD_FROM_ROOM` is one constant and the floor plane in world coordinates is
 the same for all of them.

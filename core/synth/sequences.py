@@ -1,4 +1,4 @@
-"""Synthetic RGB-D sequences with exact ground truth (DESIGN.md section 4, `probeless synth`).
+"""Synthetic RGB-D sequences with exact ground truth (docs/DESIGN.md section 4, `probeless synth`).
 
 A procedural room (core.synth.room), an animated area light + dim sky projected into 16 SH
 coefficients (core.synth.light), colour rendered from those 16 coefficients with visibility-aware

@@ -389,7 +389,7 @@ class _ValidationCamera:
 class CacheValidator:
     """Cache-validation cameras (section 3.3).
 
-    overhead : a camera above the real mesh's bounding box looking down (world up = -y, DESIGN.md),
+    overhead : a camera above the real mesh's bounding box looking down (world up = -y, docs/DESIGN.md),
     placed at the first mesh and re-placed when the box grows; follower : the user's camera at
     reduced resolution. On every real-mesh change each camera raycasts the new mesh from its stored
     pose and compares with its stored depth (ping-pong); pixels differing by more than

@@ -8,13 +8,13 @@ Per frame (`RadianceTransferSampler.process`):
    rejected entries are re-traced;
 4. world-space visibility-state cache: flagged real points take the closed-form unoccluded T_real
    without real rays (virtual rays are still traced when a virtual object is within reach);
-5. projection: T_i = (1/π) Σ_k V_k max(0, n·ω_k) Y_i(ω_k) (4π/N) (DESIGN.md section 2).
+5. projection: T_i = (1/π) Σ_k V_k max(0, n·ω_k) Y_i(ω_k) (4π/N) (docs/DESIGN.md section 2).
 Validation cameras raycast the real mesh when its version changes; changed regions clear world
 flags and cache entries, effective from the next frame.
 
 Timings in `TransferResult.ms`: selection, fusion (cache reprojection + lookup), trace (visibility
 rays), projection (visibility -> SH transfer), cache (cache and world-flag updates), validation,
-total (all of it: the `rt` stage of DESIGN.md section 5).
+total (all of it: the `rt` stage of docs/DESIGN.md section 5).
 """
 
 from __future__ import annotations
@@ -82,7 +82,7 @@ def single_thread_blas():
 
 @dataclass
 class VirtualBuffers:
-    """Virtual-content G-buffer for one frame (DESIGN.md section 6).
+    """Virtual-content G-buffer for one frame (docs/DESIGN.md section 6).
 
     depth : (H, W) float32 camera z metres (0 = no virtual); normals : (H, W, 3) float32 world
     unit; mask : (H, W) bool virtual visible in front of the real surface; material_id :

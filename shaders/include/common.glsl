@@ -1,4 +1,4 @@
-// Colour conversion and real spherical harmonics (DESIGN.md section 2), shared by the passes.
+// Colour conversion and real spherical harmonics (docs/DESIGN.md section 2), shared by the passes.
 #pragma once
 
 const float PI = 3.14159265358979;

@@ -95,7 +95,7 @@ def arc_path(
 
 
 def sequence(room: BoxRoom, room_poses: list[np.ndarray], intr: Intrinsics, noise: float = 0.0, seed: int = 0):
-    """Frames with ground truth in the world = first camera frame (as DESIGN.md asks of synthetic
+    """Frames with ground truth in the world = first camera frame (as docs/DESIGN.md asks of synthetic
     sequences). Returns (frames, room_from_world)."""
     rng = np.random.default_rng(seed)
     room_from_world = room_poses[0]

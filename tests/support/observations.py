@@ -2,7 +2,7 @@
 reconstruction): points on the planes of a small room (floor, three walls, a table box) seen from a
 camera, with known albedos and a known SH light, colour = albedo ⊙ (T · l).
 
-World axes as everywhere (DESIGN.md): y down, so the floor's normal is (0, -1, 0); the camera at
+World axes as everywhere (docs/DESIGN.md): y down, so the floor's normal is (0, -1, 0); the camera at
 `camera_centre` looks roughly along +z.
 """
 
@@ -94,7 +94,7 @@ def room_light(direction=(-0.45, -0.8, -0.35), radiance=(2.6, 2.5, 2.3), ambient
 
 
 def occluded_transfer(normals: np.ndarray, points: np.ndarray, n_dirs: int = 81) -> np.ndarray:
-    """Transfer by quadrature (DESIGN.md) with the directions towards the nearest wall corner
+    """Transfer by quadrature (docs/DESIGN.md) with the directions towards the nearest wall corner
     partly blocked: a cone of half-angle 35° around the direction to the room's upper-left corner
     is occluded for points within 1 m of the left wall (a cupboard). (M, 16) float32."""
     d = fibonacci_sphere(n_dirs).astype(np.float64)
