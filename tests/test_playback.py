@@ -126,8 +126,8 @@ def cut_recording(synth_seq, tmp_path):
 def test_a_bad_frame_keeps_what_came_before(cut_recording, tmp_path):
     """estimate, track and play stop at the bad frame with an error naming it, and the frames
     before it are kept: the JSON (marked incomplete), the trajectory, the video."""
-    from core.frames import FrameError
     from app.commands.track import track_recording
+    from core.frames import FrameError
 
     cfg = load_config(overrides={"method": "ART4"})
     js = tmp_path / "light.json"

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 import core.reconstruction.reconstruction as cr
+from app.commands.track import track_recording
 from core.config import ConfigError, ReconstructionConfig
 from core.frames import FrameError, Intrinsics, RGBDFrame
 from core.metrics.trajectory import ate, rpe, umeyama
-from app.commands.track import track_recording
 from core.reconstruction.reconstruction import Reconstruction, ReconstructionError
 from tests.support.box_room import BoxRoom, arc_path, look_pose, sequence
 
