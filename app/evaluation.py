@@ -115,7 +115,7 @@ def config_hash(*parts) -> str:
 def default_source_factory(name: str, albedo: str, frames: int, size: tuple[int, int], seed: int):
     """The synthetic sequence as a FrameSource (generated into .cache/synth once)."""
     from core.io.recordings import open_recording
-    from core.synth.sequences import ensure_sequence
+    from core.synth import ensure_sequence
 
     return open_recording(ensure_sequence(name, albedo, frames, size, seed, progress=False))
 
@@ -417,13 +417,13 @@ def run_summary(run: dict) -> dict:
         probe = None
         s["dot_probe_mean"] = "n/a (not a core.synth.sequences sequence)"
         if _is_synth_light(run, true):
-            from core.synth.sequences import probe_light_sh
+            from core.synth import probe_light_sh
 
             probe = probe_light_sh(run["sequence"], len(true), run["albedo"])
             s["dot_probe_mean"] = float(
                 np.einsum("fi,fi->f", run["dom"], M.dominant_directions(probe)).mean())
         if run["sequence"] == "light-switch":
-            from core.synth.sequences import floor_plane
+            from core.synth import floor_plane
 
             sw = M.light_switches(true)
             try:
@@ -444,7 +444,7 @@ def run_summary(run: dict) -> dict:
 
 def _is_synth_light(run, true) -> bool:
     """Whether `true` (F, 16, 3) is core.synth.sequences's light for the run's sequence and albedo."""
-    from core.synth import sequences as synth
+    from core import synth as synth
 
     try:
         return all(np.allclose(synth.light_sh(run["sequence"], f, len(true), run["albedo"]), true[f],

@@ -62,7 +62,7 @@ from core.io.recordings import open_recording  # noqa: E402
 from core.light import sh  # noqa: E402
 from core.light.envmap import env_error, equirect  # noqa: E402
 from core.metrics import light as M  # noqa: E402
-from core.synth.sequences import ALBEDOS, SEQUENCES, ensure_sequence, floor_plane, probe_light_sh  # noqa: E402
+from core.synth import ALBEDOS, SEQUENCES, ensure_sequence, floor_plane, probe_light_sh  # noqa: E402
 
 
 def use_true_normals(pipe: Pipeline) -> None:
@@ -70,7 +70,7 @@ def use_true_normals(pipe: Pipeline) -> None:
     at each frame's recorded pose) before the radiance transfer: the light estimate with perfect
     normals and everything else the pipeline's own (reconstruction, visibility, samples,
     colours)."""
-    from core.synth.sequences import surface_truth
+    from core.synth import surface_truth
 
     process = pipe.recon.process
 

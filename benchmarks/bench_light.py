@@ -34,7 +34,7 @@ from core.light import envmap as em  # noqa: E402
 from core.light import sh as shm  # noqa: E402
 from core.light.estimator import LightEstimator  # noqa: E402
 from core.metrics import light as M  # noqa: E402
-from core.synth.sequences import ALBEDOS, SEQUENCES  # noqa: E402
+from core.synth import ALBEDOS, SEQUENCES  # noqa: E402
 
 
 def depth_normals(points: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -142,7 +142,7 @@ def main(argv=None) -> int:
         rows = run_source(src, cfg, max(a.spacing, 4), a.frames)
         results[Path(a.recording).name] = summarise(rows)
     else:
-        from core.synth.sequences import ensure_sequence
+        from core.synth import ensure_sequence
 
         w, h = a.size
         names = a.sequences or list(SEQUENCES)

@@ -81,7 +81,7 @@ def main(argv=None):
     a = ap.parse_args(argv)
     path = a.rec
     if path is None:
-        from core.synth.sequences import ensure_sequence
+        from core.synth import ensure_sequence
 
         path = str(ensure_sequence("cam-move", "varied", max(a.frames, 40), a.size, 0))
     rows = [run(m, path, a.frames, a.method) for m in a.modes]

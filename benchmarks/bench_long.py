@@ -34,7 +34,7 @@ from core.config import METHODS, load_config, parse_overrides  # noqa: E402
 from core.io.recordings import open_recording  # noqa: E402
 from core.light import sh  # noqa: E402
 from core.scene.spec import load_scene_spec  # noqa: E402
-from core.synth.sequences import ALBEDOS, SEQUENCES, ensure_sequence  # noqa: E402
+from core.synth import ALBEDOS, SEQUENCES, ensure_sequence  # noqa: E402
 
 STAGES = ("track", "integrate", "raycast", "rt", "light", "render", "total")
 

@@ -34,7 +34,7 @@ from app.commands.track import track_recording  # noqa: E402
 from core.config import ReconstructionConfig, load_config, parse_overrides  # noqa: E402
 from core.io.recordings import open_recording  # noqa: E402
 from core.metrics.trajectory import ate, rpe  # noqa: E402
-from core.synth.sequences import SEQUENCES, ensure_sequence  # noqa: E402
+from core.synth import SEQUENCES, ensure_sequence  # noqa: E402
 
 SHARED = ROOT.parent / "shared" / "data"
 

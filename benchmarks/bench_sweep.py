@@ -31,7 +31,7 @@ from app import args as argtypes  # noqa: E402
 from app.auto_preset import AutoPreset, FrontPoint, front_from_points, save_front  # noqa: E402
 from app.evaluation import EvalSpec, Runner, run_summary  # noqa: E402
 from core.config import get_method  # noqa: E402
-from core.synth.sequences import ALBEDOS, SEQUENCES  # noqa: E402
+from core.synth import ALBEDOS, SEQUENCES  # noqa: E402
 
 FULL = {
     "spacing": (1, 2, 4, 8, 16),

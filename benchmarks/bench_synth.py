@@ -18,7 +18,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from app import args as argtypes  # noqa: E402
-from core.synth import sequences as synth  # noqa: E402
+from core import synth  # noqa: E402
+from core.synth import truth as ST  # noqa: E402
 
 
 def main(argv=None) -> dict:
@@ -34,7 +35,7 @@ def main(argv=None) -> dict:
     albedos = a.albedos
 
     t0 = time.perf_counter()
-    st = synth._static_state()
+    st = ST._static_state()
     precompute_s = time.perf_counter() - t0
 
     rows = []

@@ -60,14 +60,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from app import args as argtypes  # noqa: E402
 from app.pipeline import Pipeline  # noqa: E402
+from core import synth as S  # noqa: E402
 from core.config import METHODS, get_method, load_config, parse_overrides, register_method  # noqa: E402
 from core.io.recordings import open_recording  # noqa: E402
 from core.light import sh  # noqa: E402
 from core.light.estimator import LightEstimator  # noqa: E402
 from core.metrics import light as M  # noqa: E402
+from core.synth import generator as SG  # noqa: E402
 from core.synth import render as SR  # noqa: E402
 from core.synth import room as SS  # noqa: E402
-from core.synth import sequences as S  # noqa: E402
 from core.synth.room import Mesh  # noqa: E402
 
 STILL = ("static", "light-move", "light-switch")
@@ -216,7 +217,7 @@ def run(sequence, albedo, frames, size, method, long_len, probe=S.PROBE_ROOM,
         segmentation="auto", spacing=4, overrides=None):
     if sequence not in STILL:
         raise SystemExit(f"bench_transfer_model: {sequence!r} moves the camera; use one of {STILL}")
-    r = S._Renderer(sequence, albedo, frames, size, 0)
+    r = SG._Renderer(sequence, albedo, frames, size, 0)
     st = r.st
     pose = S.camera_pose(sequence, 0, 0)
     p = SR.primary([st.scene], r.intr, pose)
@@ -296,7 +297,7 @@ def run_moving(sequence, albedo, frames, size, method, long_len, segmentation="a
     whole room (a complete reconstruction with long rays), rays of 0.10 m; the estimator alone on
     each, then the pipeline (and with `long_len` rays). Dot against the distant truth at the frames
     in `marks` and the last one, and the mean from frame 5 on."""
-    r = S._Renderer(sequence, albedo, frames, size, 0)
+    r = SG._Renderer(sequence, albedo, frames, size, 0)
     st = r.st
     dirs = st.dirs.astype(np.float32)
     t0 = time.time()

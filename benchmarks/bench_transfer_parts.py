@@ -31,12 +31,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_transfer_model import STATIC_ROOM, _limited_transfer, at_samples  # noqa: E402
 
 from app.pipeline import Pipeline  # noqa: E402
+from core import synth as S  # noqa: E402
 from core.config import METHODS, load_config  # noqa: E402
 from core.io.recordings import open_recording  # noqa: E402
 from core.light import sh  # noqa: E402
 from core.synth import render as SR  # noqa: E402
 from core.synth import room as SS  # noqa: E402
-from core.synth import sequences as S  # noqa: E402
+from core.synth import truth as ST  # noqa: E402
 
 
 def run(sequence="static", frames=12, size=(320, 240), method="ART4"):
@@ -53,7 +54,7 @@ def run(sequence="static", frames=12, size=(320, 240), method="ART4"):
     real = ~tr.is_virtual
     px, Tp = tr.pixels[real], tr.T_real[real].astype(np.float64)
     Np, Pp = tr.normals[real].astype(np.float64), tr.points[real].astype(np.float64)
-    st = S._static_state()
+    st = ST._static_state()
     intr = src.intrinsics
     prim = SR.primary([st.scene], intr, S.camera_pose(sequence, frames - 1, 0))
     li = px[:, 1] * intr.width + px[:, 0]

@@ -16,7 +16,7 @@ import pytest
 @pytest.fixture(scope="session")
 def synth_seq() -> Callable[..., Path]:
     """Factory: synth_seq(name, albedo="uniform", frames=30, size=(160, 120), seed=0) -> Path."""
-    from core.synth.sequences import ensure_sequence
+    from core.synth import ensure_sequence
 
     def make(
         name: str,

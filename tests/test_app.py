@@ -162,7 +162,7 @@ def test_floor_detection_on_synthetic(synth_seq):
     from core.io.recordings import open_recording
     from core.reconstruction.floor import detect_floor
     from core.reconstruction.reconstruction import Reconstruction
-    from core.synth.sequences import floor_plane
+    from core.synth import floor_plane
 
     seq = synth_seq("static", "uniform")
     src = open_recording(seq)
@@ -224,7 +224,7 @@ def test_pipeline_gives_the_estimator_the_floor(synth_seq):
     from app.pipeline import Pipeline
     from core.config import load_config
     from core.io.recordings import open_recording
-    from core.synth.sequences import floor_plane
+    from core.synth import floor_plane
 
     src = open_recording(synth_seq("static", "uniform"))
     pipe = Pipeline(load_config(overrides={"method": "REG8", "light": {"floor_cluster": True}}),

@@ -105,7 +105,7 @@ def test_true_normals_replace_the_raycast_normals(ba):
     from app.pipeline import Pipeline
     from core.config import load_config
     from core.io.recordings import open_recording
-    from core.synth.sequences import ensure_sequence, surface_truth
+    from core.synth import ensure_sequence, surface_truth
 
     src = open_recording(ensure_sequence("static", "uniform", 2, (80, 60), 0, progress=False))
     f = next(iter(src.frames()))

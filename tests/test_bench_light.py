@@ -6,7 +6,7 @@ import numpy as np
 
 from core.config import load_config
 from core.io.recordings import open_recording
-from core.synth.sequences import ensure_sequence
+from core.synth import ensure_sequence
 from tests.conftest import load_benchmark
 
 

@@ -202,7 +202,7 @@ def test_irradiance_error_ignores_band_3_and_envmap_error_floor():
     surfaces cannot show (Â_3 = 0): its own first three bands score 1.46 on docs/DESIGN.md's map
     error (what a perfect 3-band estimate scores) and exactly 0 on the irradiance
     error; the irradiance error still tells a good estimate from a turned one."""
-    from core.synth.sequences import light_sh
+    from core.synth import light_sh
 
     L = light_sh("static", 0, 30)
     L3 = M.band_limited(L, 3)

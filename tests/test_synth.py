@@ -8,12 +8,14 @@ import json
 import numpy as np
 import pytest
 
+from core import synth as S
 from core.frames import srgb_to_linear
 from core.io.recordings import open_recording
 from core.light import sh
 from core.synth import render as SR
 from core.synth import room as SS
-from core.synth import sequences as S
+from core.synth import sequences as SQ
+from core.synth import truth as ST
 from core.tolerances import TOL
 
 DESIGN_NAMES = {
@@ -199,7 +201,7 @@ def test_light_is_rgb_scaled_and_circles():
     for alb in S.ALBEDOS:
         l = S.light_sh("static", 0, 300, alb)
         peak = SS.albedo_table(alb).max() * (sh.unoccluded_transfer(n[None]) @ l).max()
-        assert 0.5 < peak <= S.BRIGHTEST + 1e-6
+        assert 0.5 < peak <= SQ.BRIGHTEST + 1e-6
 
 
 def test_transfer_unoccluded_matches_closed_form():
@@ -218,8 +220,8 @@ def test_transfer_unoccluded_matches_closed_form():
 def test_moving_object_correction_equals_full_retrace(rng):
     """blocked_delta (re-trace only rays that can meet the object) == full re-trace of the static
     vertices against static + object, on a random subset near and far from the object."""
-    st = S._static_state()
-    obj = S._dynamic_mesh(29, 30)
+    st = ST._static_state()
+    obj = ST._dynamic_mesh(29, 30)
     osc = SR.make_scene(obj)
     c = obj.vertices.mean(axis=0)
     r = float(np.linalg.norm(obj.vertices - c, axis=1).max()) + 1e-3
@@ -240,7 +242,7 @@ def test_camera_paths_trackable_and_in_range(name):
     step_r = np.degrees(np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1) / 2, -1, 1)))
     assert step_t.max() < 0.03 and step_r.max() < 3.0  # per frame at 30 fps
     assert step_t.sum() > 0.2, "the camera does move"
-    st = S._static_state()
+    st = ST._static_state()
     intr = S.intrinsics_for((40, 30))
     for i in range(0, 300, 50):
         p = SR.primary([st.scene], intr, poses[i])
@@ -308,7 +310,7 @@ def test_surface_truth_is_the_room_seen_from_the_pose():
     height = pts[floor] @ n_floor + d_floor  # the floor (0) and the upward faces above it
     assert np.isclose(height, 0.0, atol=1e-4).mean() > 0.5
     assert len(np.unique(np.round(height, 3))) <= 6  # a few flat levels, nothing in between
-    p = SR.primary([S._static_state().scene], intr, pose)
+    p = SR.primary([ST._static_state().scene], intr, pose)
     z_cam = (pts.reshape(-1, 3) - pose[:3, 3]) @ pose[:3, 2]  # camera z = depth
     ok = hit.ravel()
     np.testing.assert_allclose(z_cam[ok], p.depth[ok] * (SR.camera_rays(intr, pose)[ok, 3:] @ pose[:3, 2]),
