@@ -20,14 +20,8 @@ from core.light.estimator import LightEstimator
 from core.reconstruction.floor import detect_floor
 from core.reconstruction.reconstruction import Reconstruction
 from core.scene.mesh import VirtualScene, raycast_virtual_buffers
-from core.scene.spec import (
-    SceneSpec,
-    build_scene,
-    default_spot,
-    floor_frame,
-    footprint_radius,
-    free_floor_spot,
-)
+from core.scene.placement import default_spot, floor_frame, footprint_radius, free_floor_spot
+from core.scene.spec import SceneSpec, build_scene
 from core.transfer.sampler import RadianceTransferSampler, VirtualBuffers
 
 _SRGB_LUT = SRGB8_TO_LINEAR  # per-sample colour conversion without a full linear image

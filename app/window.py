@@ -33,7 +33,8 @@ from app.render import outputs
 from app.runs import summarise
 from core.config import PRESET_ORDER, Config
 from core.io.recordings import RecordingWriter
-from core.scene.spec import floor_frame, load_scene_spec
+from core.scene.placement import floor_frame
+from core.scene.spec import load_scene_spec
 
 DEBUG_VIEWS = ("ar", "side-by-side", "samples", "shading", "mask")
 

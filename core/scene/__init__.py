@@ -1,6 +1,6 @@
 """The virtual scene as plain data (no GL): meshes with world poses and materials (`mesh`), the
-built-in furniture catalogue (`catalogue`), meshes from files (`mesh_io`), and scene files with
-their placement on the detected floor (`spec`).
+built-in furniture catalogue (`catalogue`), meshes from files (`mesh_io`), scene files (`spec`) and
+where their pieces go on the detected floor (`placement`).
 """
 
 from core.scene.mesh import Material, VirtualMesh, VirtualScene
