@@ -38,7 +38,11 @@ def test_short_run_reports_every_window(bl, tmp_path):
         assert w["lost"] == 0 and np.isfinite(w["dot"])
         assert set(w) >= {"keyframes", "world_cells", "label_cells", "wall_s"}
         assert 0 <= w["step_mm"] < 5 and w["drift_mm"] < 20
-    assert res["growth"]["rss_mb"] == ws[-1]["rss_mb"] - ws[0]["rss_mb"]
+    # a still camera in a room it has seen: the model stops growing (+67 of 3,234 blocks on this
+    # run, sensor noise at the surfaces' edges) and the light is as good at the end as at the start
+    g = res["growth"]
+    assert 0 <= g["blocks"] < 0.1 * ws[0]["blocks"]
+    assert abs(g["dot"]) < 0.1 and min(w["dot"] for w in ws) > 0.8
     assert json.loads((tmp_path / "l.json").read_text())["frames"] == 24
     assert (tmp_path / "l.png").stat().st_size > 10_000
 
