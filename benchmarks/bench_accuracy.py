@@ -31,7 +31,7 @@ frame (core.metrics.light.sh_relative_change) over all frames and from frame 40 
 reconstruction has settled (the JSON's `flicker`, `flicker_settled`). --true-normals replaces
 the raycast's normals by the synthetic room's true ones before the radiance transfer (the static
 room only, so not on `dynamic`): the light with perfect normals and everything else the
-pipeline's own. --markdown prints the table as the README has it, and --from-json prints that
+pipeline's own. --markdown prints the table as docs/RESULTS.md has it, and --from-json prints that
 table from earlier --json files without running anything (say RM and ART4 run apart).
 """
 
@@ -160,7 +160,7 @@ MARKDOWN_HEADER = (
 
 
 def markdown_table(rows: list[dict]) -> str:
-    """The rows as the README's accuracy table (Markdown), in the order sequence, albedo, method
+    """The rows as docs/RESULTS.md's accuracy table (Markdown), in the order sequence, albedo, method
     of SEQUENCES, ALBEDOS and the order the methods first appear in."""
     methods = list(dict.fromkeys(r["method"] for r in rows))
     seq = {s: i for i, s in enumerate(SEQUENCES)}
@@ -217,7 +217,7 @@ def main(argv=None):
                          "on dynamic): what perfect normals would change")
     ap.add_argument("--json", metavar="FILE")
     ap.add_argument("--markdown", action="store_true",
-                    help="print the table in the README's Markdown form as well")
+                    help="print the table in docs/RESULTS.md's Markdown form as well")
     ap.add_argument("--from-json", metavar="FILE", nargs="+",
                     help="run nothing: print the Markdown table of the rows in these --json files")
     a = ap.parse_args(argv)

@@ -2,15 +2,14 @@
 
 Why: Open3D's RGB-D odometry sums its normal equations with parallel reductions whose order
 depends on how the work is split between threads. Two runs of the same frames then differ in the
-last bits of a pose (1e-8 to 3e-5 measured on this project's synthetic frames, 2 CPUs, Open3D
-0.20), and tracking, fusion and the light estimate amplify that over a sequence (0.0015 of
-dot-product mean between two runs of `light-switch`, 640x480). `OMP_NUM_THREADS=1` does not stop
-it; one CPU does, and with the recording's poses every stage is reproducible already.
+last bits of a pose, and tracking, fusion and the light estimate carry that over a sequence
+(docs/LIMITATIONS.md gives the sizes). `OMP_NUM_THREADS=1` does not stop it; one CPU does, and with
+the recording's poses every stage is reproducible already.
 
 The pin has to be in place before Open3D is loaded (its thread pool reads the CPU mask then), so
 it runs when `core` is first imported, which every entry point of this project does before Open3D:
-the CLI, the benchmarks and the tests. One CPU makes a run slower (the README's Reproducible runs
-section says by how much).
+the CLI, the benchmarks and the tests. One CPU makes a run slower (docs/LIMITATIONS.md says by how
+much).
 """
 
 from __future__ import annotations
