@@ -21,6 +21,7 @@ def _merge(parts: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.n
 
 
 def _box(sx, sy, sz, cx, cy, cz):
+    """core.scene.mesh.box in the catalogue's shorthand: size (sx, sy, sz), centre (cx, cy, cz)."""
     return box((sx, sy, sz), (cx, cy, cz))
 
 

@@ -11,11 +11,15 @@ import numpy as np
 import open3d as o3d
 
 from core.frames import Intrinsics, RGBDFrame
+from core.scene.mesh import box
 
 
-def _box_mesh(centre, size) -> o3d.geometry.TriangleMesh:
-    m = o3d.geometry.TriangleMesh.create_box(*size)
-    m.translate(np.asarray(centre, float) - np.asarray(size, float) / 2)
+def _box_mesh(centre, size, inside_out: bool = False) -> o3d.t.geometry.TriangleMesh:
+    """core.scene.mesh.box as an Open3D mesh; `inside_out` faces it inwards (a room's walls)."""
+    v, t = box(size, centre)
+    m = o3d.t.geometry.TriangleMesh()
+    m.vertex.positions = o3d.core.Tensor(v)
+    m.triangle.indices = o3d.core.Tensor(np.ascontiguousarray(t[:, ::-1] if inside_out else t))
     return m
 
 
@@ -28,13 +32,11 @@ class BoxRoom:
         self._build()
 
     def _build(self):
-        room = _box_mesh((0.0, 0.0, 0.9), (3.2, 2.4, 3.4))
-        tris = np.asarray(room.triangles)
-        room.triangles = o3d.utility.Vector3iVector(tris[:, ::-1].copy())  # inside-out
+        room = _box_mesh((0.0, 0.0, 0.9), (3.2, 2.4, 3.4), inside_out=True)
         meshes = [room] + [_box_mesh(b[:3], b[3:]) for b in self.boxes]
         self.scene = o3d.t.geometry.RaycastingScene()
         for m in meshes:
-            self.scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(m))
+            self.scene.add_triangles(m)
 
     def floor_y(self) -> float:
         """The floor plane is y = floor_y (world), its up normal (0, -1, 0)."""
