@@ -1,5 +1,6 @@
 # Two commands from a fresh clone: `make demo` and `make test`. Both do all the set-up.
-.PHONY: setup demo test lint bench
+# `make quick` is the development tier: every test not marked slow.
+.PHONY: setup demo test quick lint
 
 setup:
 	@bash scripts/setup.sh
@@ -9,6 +10,9 @@ demo: setup
 
 test: setup
 	.venv/bin/python -m pytest -q tests
+
+quick: setup
+	.venv/bin/python -m pytest -q -m "not slow" tests
 
 lint: setup
 	.venv/bin/ruff check core app tests benchmarks
