@@ -11,7 +11,9 @@ import pytest
 from core.config import ConfigError, LightConfig
 from core.light import sh as shm
 from core.light.albedo import AlbedoClusters, chromaticity
+from core.light.dark_prior import dark_gram
 from core.light.estimator import LightEstimate, LightEstimator
+from core.light.fit import cluster_balance, robust_weights
 from core.metrics import light as metrics
 from tests.support.observations import room_light, room_observations
 
@@ -396,15 +398,13 @@ def test_albedo_clusters_shading_invariant(rng):
 
 
 def test_asymmetric_huber_weights():
-    """_robust_weights: 1 inside each side's threshold, delta/|r| outside; the dark side (r < 0)
+    """robust_weights: 1 inside each side's threshold, delta/|r| outside; the dark side (r < 0)
     uses its own threshold; equal thresholds are the symmetric Huber."""
-    from core.light.estimator import _robust_weights
-
     r = np.array([-0.5, -0.15, -0.05, 0.0, 0.05, 0.15, 0.5])
-    w = _robust_weights(r, 0.1, 0.2)
+    w = robust_weights(r, 0.1, 0.2)
     np.testing.assert_allclose(w, [0.4, 1.0, 1.0, 1.0, 1.0, 0.1 / 0.15, 0.2], rtol=1e-12)
-    ws = _robust_weights(r, 0.1, 0.1)
-    np.testing.assert_allclose(ws, _robust_weights(-r, 0.1, 0.1), rtol=1e-12)
+    ws = robust_weights(r, 0.1, 0.1)
+    np.testing.assert_allclose(ws, robust_weights(-r, 0.1, 0.1), rtol=1e-12)
     assert np.all((w > 0) & (w <= 1))
 
 
@@ -645,18 +645,16 @@ def test_censored_rows_take_the_label_of_their_unclipped_rim():
 def test_cluster_balance_weights():
     """Weights max(n_k, floor m)^-beta, mean 1: clusters above the floor weigh the same in total,
     smaller ones in proportion to their samples; beta 0 gives ones."""
-    from core.light.estimator import _cluster_balance
-
     lab = np.repeat([0, 1, 2], [900, 90, 10])  # 90 %, 9 %, 1 % of 1000
-    w = _cluster_balance(lab, 1.0, 0.05)
+    w = cluster_balance(lab, 1.0, 0.05)
     assert abs(w.mean() - 1.0) < 1e-12
     tot = np.bincount(lab, weights=w)
     assert abs(tot[0] - tot[1]) < 1e-9 * tot[0]  # both above 5 %: equal votes
     assert abs(tot[2] / tot[1] - 10 / 50) < 1e-9  # 1 % weighted as if 5 %: 10 of 50 samples
-    assert np.all(_cluster_balance(lab, 0.0, 0.05) == 1.0)
-    half = np.bincount(lab, weights=_cluster_balance(lab, 0.5, 0.0))
+    assert np.all(cluster_balance(lab, 0.0, 0.05) == 1.0)
+    half = np.bincount(lab, weights=cluster_balance(lab, 0.5, 0.0))
     assert tot[0] / tot[1] < half[0] / half[1] < 10.0
-    assert len(_cluster_balance(np.zeros(0, np.int64), 1.0, 0.03)) == 0
+    assert len(cluster_balance(np.zeros(0, np.int64), 1.0, 0.03)) == 0
 
 
 @pytest.mark.parametrize("att,balanced_min,plain_max", [((0.7, 0.9, 1.0), 0.9, 0.85),
@@ -690,19 +688,17 @@ def test_cluster_balance_limits_a_large_biased_cluster(att, balanced_min, plain_
 
 
 def test_dark_gram_extremes():
-    from core.light.estimator import _dark_gram
-
-    G, frac = _dark_gram(np.zeros((16, 16)), 0.01)  # nothing observed: the whole sphere is dark
+    G, frac = dark_gram(np.zeros((16, 16)), 0.01)  # nothing observed: the whole sphere is dark
     assert frac == 1.0 and np.allclose(G, np.eye(16))
     # every direction observed alike (the basis is orthonormal, so Y(w)^T Y(w) is constant)
-    G, frac = _dark_gram(np.eye(9), 0.01)
+    G, frac = dark_gram(np.eye(9), 0.01)
     assert frac == 0.0 and np.allclose(G, 0.0)
     # only upward normals seen (a floor, up = +z): the dark part is below, never above
     from core.directions import fibonacci_sphere
 
     n = np.tile([0.0, 0.0, 1.0], (100, 1))
     T = shm.unoccluded_transfer(n)
-    G, frac = _dark_gram(T.T @ T, 0.05)
+    G, frac = dark_gram(T.T @ T, 0.05)
     assert 0.1 < frac < 0.6
     d = fibonacci_sphere(200).astype(np.float64)
     Y = shm.basis(d)
