@@ -6,7 +6,6 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from core.frames import linear_to_srgb8
 from core.light import envmap
 
 #: colour of the tracking-state line per state, RGB.
@@ -49,7 +48,6 @@ def hud(image: np.ndarray, res, method: str, fps: float | None = None, env_inset
 
 def env_inset(light, width=128, floor_normal=None) -> np.ndarray:
     """(width // 2, width, 3) uint8 sRGB equirectangular preview of the light, scaled so that its
-    99th percentile is white."""
+    99th percentile is white (`core.light.envmap.percentile_preview`)."""
     e = envmap.equirect(np.asarray(light.sh), width, width // 2, up=floor_normal)
-    m = float(np.percentile(e, 99)) or 1.0
-    return linear_to_srgb8(np.clip(e / m, 0, 1))
+    return envmap.percentile_preview(e, 99)

@@ -1,4 +1,4 @@
-"""Outputs: PNG (RGB order kept), MP4 via OpenCV, side-by-side and debug views (GPU-free)."""
+"""Outputs: MP4 via OpenCV, side-by-side and debug views (GPU-free)."""
 
 from __future__ import annotations
 
@@ -12,26 +12,11 @@ from app.render.outputs import (
     envmap_inset,
     mask_view,
     ratio_view,
-    read_png,
     sample_pattern_view,
     shading_view,
     side_by_side,
-    write_png,
 )
 from tests.fixtures_gl import Transfer
-
-
-def test_png_roundtrip_keeps_rgb(tmp_path, rng):
-    img = rng.integers(0, 256, (20, 30, 3), dtype=np.uint8)
-    img[0, 0] = (255, 0, 0)
-    p = write_png(tmp_path / "sub" / "a.png", img)
-    back = read_png(p)
-    assert (back == img).all()
-    assert tuple(cv2.imread(str(p))[0, 0]) == (0, 0, 255)  # stored as BGR on disk
-    with pytest.raises(ValueError, match="uint8"):
-        write_png(tmp_path / "b.png", img.astype(np.float32))
-    with pytest.raises(OSError):
-        read_png(tmp_path / "missing.png")
 
 
 def test_mp4_writes_all_frames(tmp_path):

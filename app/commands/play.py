@@ -13,11 +13,12 @@ from app.inputs import check_scene, load_cfg, open_source
 from app.lightfile import LightRecords, final_light
 from app.paths import PLAY_SCENE
 from app.pipeline import Pipeline
-from app.render.outputs import VideoWriter, side_by_side, write_png
+from app.render.outputs import VideoWriter, side_by_side
 from app.runs import frame_range, print_summary, progress_bar, summarise
 from app.window import run_window
 from core.config import Config
 from core.frames import keep_partial
+from core.images import write_png
 from core.scene.spec import load_scene_spec
 
 

@@ -1,4 +1,5 @@
-"""Image and video outputs: PNG, MP4 (OpenCV VideoWriter, mp4v), side-by-side and debug views.
+"""Video output (MP4, OpenCV VideoWriter, mp4v), side-by-side and debug views; PNG files are
+core.images'.
 
 All images are (H, W, 3) uint8 sRGB in RGB order (OpenCV's BGR is handled here); float inputs of
 the debug views are linear RGB.
@@ -12,30 +13,13 @@ import cv2
 import numpy as np
 
 from core.frames import check_shape, linear_to_srgb8
+from core.light.envmap import percentile_preview
 
 
 def _rgb8(name: str, img: np.ndarray) -> np.ndarray:
     img = np.asarray(img)
     check_shape(name, img, (None, None, 3), np.uint8)
     return img
-
-
-def write_png(path: str | Path, image: np.ndarray) -> Path:
-    """Write an (H, W, 3) uint8 RGB image as PNG (parent folders created). Returns the path."""
-    img = _rgb8("image", image)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), np.ascontiguousarray(img[..., ::-1])):
-        raise OSError(f"{path}: could not write PNG")
-    return path
-
-
-def read_png(path: str | Path) -> np.ndarray:
-    """(H, W, 3) uint8 RGB from a PNG / JPEG file."""
-    im = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if im is None:
-        raise OSError(f"{path}: cannot read image")
-    return np.ascontiguousarray(im[..., ::-1])
 
 
 class VideoWriter:
@@ -150,8 +134,7 @@ def envmap_inset(image: np.ndarray, envmap: np.ndarray, width_fraction: float = 
     env = np.asarray(envmap)
     check_shape("envmap", env, (None, None, 3))
     if env.dtype != np.uint8:
-        m = float(np.max(env)) if env.size else 1.0
-        env = linear_to_srgb8(np.maximum(env, 0) / (m if m > 0 else 1.0))
+        env = percentile_preview(env, 100)
     H, W = img.shape[:2]
     iw = max(4, int(W * width_fraction))
     ih = max(2, int(round(iw * env.shape[0] / env.shape[1])))

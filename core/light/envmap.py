@@ -1,5 +1,6 @@
 """Environment maps from SH light (docs/DESIGN.md section 2): equirectangular and cube maps, OpenEXR
-(float32 linear) and PNG (tone-mapped sRGB) output, and the env-map error metric.
+(float32 linear) and PNG (tone-mapped sRGB) output, the two sRGB previews of a map (`tonemap`, a
+Reinhard curve; `percentile_preview`, a linear scale to a percentile) and the env-map error metric.
 
 All maps are (H, W, 3) float32 linear radiance, the value of L(ω) = Σ_i l_i Y_i(ω) at each pixel's
 direction. Frame of a map ("env frame"): `up` (default -y of the world, or the floor normal when
@@ -20,10 +21,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import cv2
 import numpy as np
 import OpenEXR
 
+from core import images
 from core.frames import linear_to_srgb8
 from core.light import sh as shm
 from core.tolerances import TOL
@@ -122,14 +123,25 @@ def env_error(est: np.ndarray, ref: np.ndarray) -> float:
 
 
 def tonemap(img: np.ndarray, key: float = 0.5) -> np.ndarray:
-    """Linear radiance -> uint8 sRGB preview: negatives clipped, scaled so the mean maps to `key`,
-    Reinhard x / (1 + x) per channel, sRGB encoding."""
+    """Linear radiance (..., 3) -> uint8 sRGB preview with a Reinhard curve: non-finite values 0,
+    negatives clipped, scaled so the mean maps to `key`, x / (1 + x) per channel, sRGB encoding.
+    Every highlight keeps some contrast (the PNG files and the evaluation's plots)."""
     x = np.nan_to_num(np.asarray(img, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
     x = np.maximum(x, 0.0)
     m = x.mean()
     if m > 0:
         x = x * (key / m)
     return linear_to_srgb8(x / (1.0 + x))
+
+
+def percentile_preview(img: np.ndarray, q: float = 99.0) -> np.ndarray:
+    """Linear radiance (..., 3) -> uint8 sRGB preview scaled linearly so the q-th percentile (over
+    all pixels and channels; q = 100: the maximum) is white: brighter values clip, negatives are
+    black, and a percentile that is not positive leaves the scale at 1. Linear, so a small inset
+    shows where the light is brightest (the HUD's and the AR video's insets)."""
+    e = np.asarray(img)
+    m = float(np.percentile(e, q)) if e.size else 1.0
+    return linear_to_srgb8(np.clip(e / (m if m > 0 else 1.0), 0, 1))
 
 
 def write_exr(path: str | Path, img: np.ndarray) -> Path:
@@ -155,12 +167,8 @@ def read_exr(path: str | Path) -> np.ndarray:
 
 
 def write_png(path: str | Path, img: np.ndarray) -> Path:
-    """Tone-mapped sRGB PNG preview of a linear (H, W, 3) map."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), tonemap(img)[..., ::-1]):
-        raise OSError(f"write_png: could not write {path}")
-    return path
+    """PNG preview (`tonemap`) of a linear (H, W, 3) map (parent folders created)."""
+    return images.write_png(path, tonemap(img))
 
 
 def save_envmaps(
