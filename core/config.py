@@ -72,7 +72,7 @@ class ReconstructionConfig:
     #: voxel edge length, metres (2 m / 268 = 7.5 mm, the paper's working volume).
     voxel_size: float = 0.0075
     #: voxels per block edge (8: Open3D 0.20's raycast skips empty space a block at a time and
-    #: jumps over thin surface bands of 16^3 blocks: 32 % holes at 16, 4 % at 8, measured).
+    #: jumps over thin surface bands of 16^3 blocks, 32 % holes at 16 against 4 % at 8).
     block_resolution: int = 8
     #: hash-map capacity, blocks (bounds memory).
     block_count: int = 40000
@@ -92,8 +92,9 @@ class ReconstructionConfig:
     odometry: str = "point_to_plane"
     #: keyframes kept for global relocalisation (core.reconstruction.relocalise); 0 = off.
     relocalise_keyframes: int = 200
-    #: depth anchors against tracking drift (core.reconstruction.anchors): each well-tracked frame's pose moves
-    #: this fraction of the way to its pose tracked against the nearest anchor; 0 = off.
+    #: depth anchors against tracking drift (core.reconstruction.anchors): each well-tracked
+    #: frame's pose moves this fraction of the way to its pose tracked against the nearest
+    #: anchor; 0 = off.
     anchor_blend: float = 0.5
     #: anchors kept at most (one per 15 cm / 15 degrees of camera motion).
     anchors: int = 64
@@ -163,62 +164,39 @@ class LightConfig:
     #: ridge weight per band l = 0..3 (relative to the data term's trace).
     ridge: tuple[float, float, float, float] = (1e-4, 1e-3, 1e-2, 1e-1)
     #: weight (relative to the data term's trace) of the prior that the light is dark where no
-    #: observed surface can receive it (below the floor, behind the only wall in view): the
-    #: radiance there, which the data cannot see, is pulled to 0 instead of to whatever the
-    #: smallest coefficients give, which tilts the dominant direction (core.light.estimator._dark_gram).
-    #: 0 = off. Measured (bench_accuracy.py, tracked, 320x240, one albedo, 0 -> 0.1): 100 frames
-    #: RM / ART4 cam-move 0.977 / 0.976 -> 0.992 / 0.990, both-move 0.946 / 0.941 -> 0.984 /
-    #: 0.982, dynamic and handheld 0.974-0.979 -> 0.988-0.992; 30 frames within 0.01 except
-    #: light-switch with several albedos, ART4 0.968 -> 0.906 (its sky phase; with the whole
-    #: raycasts of 19bbfd4 0.973 -> 0.974).
+    #: observed surface can receive it (below the floor, behind the only wall in view): that
+    #: unseen radiance is pulled to 0 instead of filled by the smallest coefficients' ringing,
+    #: which tilts the dominant direction (core.light.dark_prior). 0 = off.
     dark_prior: float = 0.1
     #: a direction counts as unseen where its observability (the light-step matrix's response to
     #: light from it) is below this fraction of the best-observed direction's, fading to it.
     dark_coverage: float = 0.01
-    #: Huber threshold, relative residual, for samples brighter than predicted. 0.3 since
-    #: 2026-12-14, with huber_delta_dark 0.05 (measured there, below); 0.15 from 2026-12-13 and
-    #: 0.05 before, with 0.1 below. 0.05 was chosen against 0.1 on an estimator without the dark prior whose
-    #: raycasts had holes, and by then 82 % of the pipeline's samples lay beyond it (median
-    #: |residual| 0.13, MAD sigma 0.19: `static`, ART4, 320x240), so the fit was nearly an L1
-    #: fit. Measured (`bench_accuracy.py`, 320x240, tracked, one albedo, RM / ART4), 0.05 ->
-    #: 0.1 -> 0.15 -> 0.3: light-switch (30 frames) 0.937 / 0.935 -> 0.950 / 0.952 -> 0.955 /
-    #: 0.959 -> 0.954 / 0.960; both-move (100 frames, the light climbing into the far field the
-    #: 0.10 m rays miss) 0.984 / 0.982 -> 0.976 / 0.976 -> 0.971 / 0.971 -> 0.958 / 0.960, and
-    #: over its 300 frames ART4 0.960 -> 0.954 -> 0.949 (0.05 -> 0.1 -> 0.15). 0.3 is near the
-    #: textbook 1.345 sigma (about 0.26) and, with 0.1 below, costs the long run most.
+    #: Huber threshold for samples brighter than predicted, relative residual (0.3: near the
+    #: textbook 1.345 sigma of the pipeline's residuals, about 0.26).
     huber_delta: float = 0.3
-    #: Huber threshold for samples darker than predicted (asymmetric Huber; = huber_delta is the
-    #: symmetric one). The 0.10 m rays miss the far field's occlusion, which only darkens: a
-    #: sample well below its prediction is more likely shadowed by walls out of reach than a
-    #: sample above it is lit by something unmodelled, so the fit follows the least occluded
-    #: samples. 0.3 / 0.05 against 0.15 / 0.1 (bench_accuracy.py, 30 frames 320x240, tracked,
-    #: pinned, ART4): light-switch with one albedo 0.961 -> 0.973 and its switch off followed
-    #: against the distant light (floor error in the sky phase 0.25 -> 0.18-0.20), the other
-    #: one-albedo sequences 0.994-0.999 (0.996-0.999), their irradiance error 0.32-0.47 ->
-    #: 0.23-0.41; several albedos 0.963-0.989 (0.959-0.987); both-move over 100 frames, one
-    #: albedo 0.976 -> 0.988 (frame 99: 0.915 -> 0.967), several 0.970 -> 0.954. 0.3 / 0.07 and
-    #: 0.2 / 0.05 miss the switch off; 0.3 / 0.03 and 0.5 / 0.03 cost several albedos (0.942 /
-    #: 0.934 on both-move). 0.3 with 0.3 above: light-switch 0.946 / 0.946.
+    #: Huber threshold for samples darker than predicted, relative residual (asymmetric Huber;
+    #: = huber_delta is the symmetric one). Small because the 0.10 m rays miss the far field's
+    #: occlusion, which only darkens: a sample well below its prediction is more likely shadowed
+    #: by walls out of reach than one above it is lit by something unmodelled.
     huber_delta_dark: float = 0.05
-    #: IRLS iterations.
+    #: IRLS iterations per frame (reweighting passes after the first fit).
     irls_iterations: int = 3
-    #: exponential forgetting factor per frame (1 = never forget). The history holds about
-    #: f / (1 - f) frames: a light that moves is trailed by that many frames of its motion, a
-    #: still one flickers less the longer the memory (0.8: 0.4 times the lag of 0.9, 1.4 times its
-    #: flicker; README, the light's memory).
+    #: exponential forgetting factor of the history per frame (1 = never forget). The history
+    #: holds about f / (1 - f) frames: a moving light is trailed by that many frames of its
+    #: motion, a still one flickers less the longer the memory.
     forgetting: float = 0.8
-    #: output smoothing (core.light.smoothing.AdaptiveSmoother) after the fit: a new estimate within
-    #: smoothing_near (relative SH change) of the last output gets this weight, rising linearly
-    #: to 1 (passed through) at smoothing_far; 1 = off. A still light's frame-to-frame wander
-    #: stays below near, a moving light's estimate runs ahead of the output and gets more weight
-    #: the further it leads, a detected switch resets it. The fit never sees the smoothed light. Measured (`static`,
-    #: ART4, 320x240, frames 40-99, mean relative SH change per frame): 0.0054 -> 0.0027, the
-    #: forgetting 0.9 gives 0.0031; both-move over 300 frames ART4 0.9646 -> 0.9634 (README,
-    #: the light's memory).
+    #: output smoothing weight (core.light.smoothing.AdaptiveSmoother) of a new estimate that
+    #: stays within smoothing_near of the last output; 1 = off. The fit never sees the
+    #: smoothed light.
     smoothing: float = 0.2
+    #: relative SH change (Frobenius) from the last output up to which the smoothing weight
+    #: applies: a still light's frame-to-frame wander stays below it.
     smoothing_near: float = 0.02
+    #: relative SH change at which the weight has risen linearly to 1 (passed through): a moving
+    #: or switched light is not smoothed.
     smoothing_far: float = 0.05
-    #: linear-RGB values above this (any channel) are saturated and excluded.
+    #: linear-RGB values above this (any channel) are saturated: excluded, or lower bounds
+    #: with use_saturated.
     saturation: float = 0.95
     #: saturated samples enter the fit as lower bounds (each clipped channel at max(observed,
     #: predicted)) instead of being dropped: a window or a sunlit wall that clips is where the
@@ -237,12 +215,12 @@ class LightConfig:
     #: number of albedo clusters (1 = single albedo, no floor cluster either).
     albedo_clusters: int = 8
     #: the floor (once the caller gives it: LightEstimator.set_floor) gets an albedo cluster of
-    #: its own, apart from the same colour elsewhere: its free albedo absorbs the far-field
-    #: occlusion and interreflection the 10 cm rays do not model (walls out of view cutting the
-    #: floor's sky), which a shared albedo hands to the light's direction. Off by default: it
-    #: helps with perfect geometry but costs the whole pipeline (README, measured).
+    #: its own, whose free albedo absorbs the far-field occlusion and interreflection the 10 cm
+    #: rays do not model (walls out of view cutting the floor's sky). Off: it helps with perfect
+    #: geometry but costs the whole pipeline.
     floor_cluster: bool = False
-    #: minimum samples before an estimate is trusted (else neutral fallback, flagged).
+    #: minimum samples: of weighted history before an estimate is trusted (else the neutral
+    #: fallback, flagged), and of the frame for a new albedo cluster, a gain or a change test.
     min_samples: int = 64
     #: at most this many real samples per frame go to the estimator (an even stride over the
     #: sample list; 0 = all): 48 unknowns need thousands, not the 20k+ of a 640x480 ART4 frame.

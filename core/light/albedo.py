@@ -40,10 +40,6 @@ class AlbedoClusters:
         within `assign_factor * radius`, else "unclustered" (label -1). The default (infinity)
         labels every sample: the few samples at the tail of one albedo's chromaticity, where a
         warm key light and a cool fill move it with the normal, are the most informative ones.
-        Measured (synthetic sequences, ART4, 30 frames at 320x240, the recording's poses): factor
-        2 left 0.1 % (one albedo) to 1.4 % (several) of the samples unclustered, and dropping them
-        cost 0.005-0.055 of dot product on all 12 sequence x albedo pairs (e.g. static 0.904 ->
-        0.880, light-move 0.843 -> 0.819 with one albedo).
     min_fraction : a new centre needs this fraction of the frame's samples (and `min_count`).
     """
 
@@ -168,8 +164,9 @@ class WorldLabels:
     A cell is relabelled from its key colour each time it is seen until it has been seen labelled
     in `settle` frames; after that its label is kept (settle 0: never, labels come from each
     frame's colour). A settled cell keeps its label when another surface later takes its place
-    (an object moved away); `LightEstimator.reset` clears them. Sorted packed int64 keys (21 bits per axis)
-    with their labels and counts; lookups are binary searches, insertions one merge per frame.
+    (an object moved away); `LightEstimator.reset` clears them. Sorted packed int64 keys (21 bits
+    per axis) with their labels and counts; lookups are binary searches, insertions one merge per
+    frame.
     """
 
     def __init__(self, cell: float = 0.02, settle: int = 5):
@@ -230,21 +227,17 @@ class WorldLabels:
             self.seen = np.insert(self.seen, pos, np.ones(int(new.sum()), np.int32))
 
 
-
 class FloorCluster:
     """The floor as an albedo cluster of its own.
 
-    Once the caller gives the floor plane (`set`, e.g. core.reconstruction.floor.detect_floor's), floor samples
-    (normals within `angle_deg` of its normal, within `distance` metres of it) of the floor's
-    colour cluster (the one most of its samples had when first labelled) are labelled `label`
-    instead. The floor's own albedo then absorbs what the transfer cannot see and a shared albedo
-    would hand to the light's direction: the far-field occlusion of walls out of view or beyond the
-    rays (which cut the floor's sky more than anything else's) and interreflection. Measured on the
-    synthetic `light-switch` room, one albedo, perfect geometry with 0.10 m rays: dot 0.955 / sky
-    0.767 shared, 0.996 / 0.933 with the floor apart (the back wall apart instead: 0.964 / 0.841;
-    benchmarks/bench_transfer_model.py's setting). Through the whole pipeline, though, one albedo
-    lost a lot (`static` RM 0.982 -> 0.786, the floor's albedo settling 30 % below the rest), so
-    `light.floor_cluster` is off by default.
+    Once the caller gives the floor plane (`set`, e.g. core.reconstruction.floor.detect_floor's),
+    floor samples (normals within `angle_deg` of its normal, within `distance` metres of it) of
+    the floor's colour cluster (the one most of its samples had when first labelled) are labelled
+    `label` instead. The floor's own albedo then absorbs what the transfer cannot see and a shared
+    albedo would hand to the light's direction: the far-field occlusion of walls out of view or
+    beyond the rays (which cut the floor's sky more than anything else's) and interreflection.
+    It helps with perfect geometry but costs the whole pipeline (the floor's albedo settles below
+    the rest), so `light.floor_cluster` is off by default.
     """
 
     def __init__(self, label: int, angle_deg: float = 10.0, distance: float = 0.03):

@@ -19,13 +19,9 @@ light resets the smoother (the estimator calls `reset`). The fit itself never
 sees the smoothed light: its predictions, robust weights and change detection use the raw one,
 so the smoothing adds no lag to them.
 
-One Euro filters (Casiez et al., CHI 2012), whose cutoff rises with the filtered derivative's
-speed, were tried first on the same recorded estimates (`static` 100 frames, `both-move` 300,
-ART4, 320x240) and did worse: at the settled flicker of this smoother (0.0030 per frame, from
-0.0054) the One Euro filter cost `both-move` 0.005 of dot product (this one: 0.0015), and with a
-speed term that kept `both-move` within 0.001 it still flickered 0.0039-0.0042. A still light's
-estimate wanders rather than jitters, so its derivative does not average out, and its speed is
-only about three times smaller than that of a light moving at 1.2 degrees per frame.
+Not a One Euro filter (a cutoff rising with the derivative's speed): a still light's estimate
+wanders rather than jitters, so its derivative does not average out, and its speed is close to
+that of a slowly moving light.
 """
 
 from __future__ import annotations
