@@ -4,8 +4,10 @@ and what users take away from it.
 
 - `sh`: the SH basis and its constants (docs/DESIGN.md), dominant direction, rotation.
 - `estimator`: `LightEstimator` (one `.update(...)` per frame -> `LightEstimate`), with
-  `albedo` (per-cluster albedos) and `smoothing` (output smoothing that steps aside on change).
-- `envmap`: equirectangular and cube environment maps, EXR / PNG.
+  `fit` (robust least squares over SH with per-cluster albedo), `dark_prior` (light held dark
+  where nothing observed can receive it), `albedo` (albedo clusters) and `smoothing` (output
+  smoothing that steps aside on change).
+- `envmap`: equirectangular and cube environment maps, EXR / PNG, sRGB previews.
 - `export`: the first three bands for Unity and three.js.
 """
 
