@@ -1,5 +1,7 @@
 """Live RGB-D sensors as frame sources: the base class every backend subclasses, the one error type,
-and the per-sensor settings loader (config/sensors/<name>.toml).
+the settings every backend shares (`SensorSettings`: image size, frame rate and their checks) and
+the per-sensor settings loader (config/sensors/<name>.toml, read and type-checked by core.config's
+code).
 
 A live source yields the same `RGBDFrame`s as a recording (core.io.recordings): color (H, W, 3) uint8
 sRGB in RGB order, depth (H, W) float32 metres registered to the colour camera with 0 = invalid
@@ -18,7 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from core.config import CONFIG_DIR, ConfigError, _build, _read_toml  # shared TOML/type checking
+from core.config import CONFIG_DIR, _build, _read_toml  # shared TOML reading and type checking
+from core.config import _require as require  # shared key check: ConfigError naming the key
 from core.frames import Intrinsics, RGBDFrame, sanitize_depth
 from core.io.recordings import FrameSource
 from core.tolerances import TOL
@@ -51,6 +54,26 @@ class RawFrame:
     timestamp: float
     exposure: float | None = None
     meta: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class SensorSettings:
+    """The keys every backend's settings have (config/sensors/<name>.toml): the colour image size,
+    which registered depth shares, and the frame rate `fps`. A backend's settings are a frozen
+    subclass that adds its own keys and declares `fps` among them (an int or a float, as its
+    library takes it); its `validate(src)` runs `check_size` and `check_fps` with its own checks.
+    """
+
+    #: colour (and registered depth) image width, pixels.
+    width: int = 640
+    #: colour (and registered depth) image height, pixels.
+    height: int = 480
+
+    def check_size(self, src: str) -> None:
+        require(self.width > 0 and self.height > 0, src, "width/height", "must be > 0 pixels")
+
+    def check_fps(self, src: str) -> None:
+        require(self.fps > 0, src, "fps", f"must be > 0, got {self.fps}")
 
 
 class LiveSource(FrameSource):
@@ -205,12 +228,6 @@ def load_settings(
         s = _build(cls, dict(overrides), s, src)
     s.validate(src)
     return s
-
-
-def require(ok: bool, src: str, key: str, why: str) -> None:
-    """ConfigError naming the settings key when `ok` is False."""
-    if not ok:
-        raise ConfigError(f"{src}: key '{key}' {why}")
 
 
 def check_intrinsics(intr: Intrinsics, backend: str) -> Intrinsics:

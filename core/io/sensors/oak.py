@@ -31,6 +31,7 @@ from core.io.sensors.base import (
     LiveSource,
     RawFrame,
     SensorError,
+    SensorSettings,
     check_intrinsics,
     load_settings,
     require,
@@ -54,13 +55,9 @@ PRESETS = (
 
 
 @dataclass(frozen=True)
-class DepthAISettings:
+class DepthAISettings(SensorSettings):
     """config/sensors/depthai.toml."""
 
-    #: colour and aligned depth width, pixels.
-    width: int = 640
-    #: colour and aligned depth height, pixels.
-    height: int = 480
     #: frames per second (all cameras).
     fps: float = 30.0
     #: stereo (mono camera) resolution (width, height), pixels.
@@ -96,14 +93,14 @@ class DepthAISettings:
     device: str = ""
 
     def validate(self, src: str) -> None:
-        require(self.width > 0 and self.height > 0, src, "width/height", "must be > 0 pixels")
+        self.check_size(src)
         require(
             self.mono_width > 0 and self.mono_height > 0,
             src,
             "mono_width/mono_height",
             "must be > 0",
         )
-        require(self.fps > 0, src, "fps", f"must be > 0, got {self.fps}")
+        self.check_fps(src)
         require(
             self.preset in PRESETS,
             src,

@@ -31,6 +31,7 @@ from core.io.sensors.base import (
     LiveSource,
     RawFrame,
     SensorError,
+    SensorSettings,
     check_intrinsics,
     load_settings,
     require,
@@ -54,13 +55,9 @@ HINT = "check the USB cable, udev rules, and that libopenni2-0 is installed"
 
 
 @dataclass(frozen=True)
-class OpenNISettings:
+class OpenNISettings(SensorSettings):
     """config/sensors/openni.toml."""
 
-    #: colour and depth image width, pixels.
-    width: int = 640
-    #: colour and depth image height, pixels.
-    height: int = 480
     #: frames per second (both streams).
     fps: int = 30
     #: register depth to colour (IMAGE_REGISTRATION_DEPTH_TO_COLOR); required by the pipeline.
@@ -89,8 +86,8 @@ class OpenNISettings:
     library_dirs: str = ""
 
     def validate(self, src: str) -> None:
-        require(self.width > 0 and self.height > 0, src, "width/height", "must be > 0 pixels")
-        require(self.fps > 0, src, "fps", f"must be > 0, got {self.fps}")
+        self.check_size(src)
+        self.check_fps(src)
         require(self.warmup_frames >= 0, src, "warmup_frames", "must be >= 0")
         require(self.exposure >= 0, src, "exposure", "must be >= 0 (0 = keep the settled value)")
         require(self.gain >= 0, src, "gain", "must be >= 0 (0 = keep the settled value)")

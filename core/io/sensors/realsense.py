@@ -24,6 +24,7 @@ from core.io.sensors.base import (
     LiveSource,
     RawFrame,
     SensorError,
+    SensorSettings,
     check_intrinsics,
     load_settings,
     require,
@@ -35,13 +36,9 @@ COLOR_FORMATS = ("RS2_FORMAT_RGB8", "RS2_FORMAT_BGR8", "RS2_FORMAT_RGBA8", "RS2_
 
 
 @dataclass(frozen=True)
-class RealSenseSettings:
+class RealSenseSettings(SensorSettings):
     """config/sensors/realsense.toml."""
 
-    #: colour (and aligned depth) width, pixels.
-    width: int = 640
-    #: colour (and aligned depth) height, pixels.
-    height: int = 480
     #: depth stream size before alignment, pixels (0 = same as colour).
     depth_width: int = 640
     depth_height: int = 480
@@ -55,14 +52,14 @@ class RealSenseSettings:
     serial: str = ""
 
     def validate(self, src: str) -> None:
-        require(self.width > 0 and self.height > 0, src, "width/height", "must be > 0 pixels")
+        self.check_size(src)
         require(
             self.depth_width >= 0 and self.depth_height >= 0,
             src,
             "depth_width/depth_height",
             "must be >= 0",
         )
-        require(self.fps > 0, src, "fps", f"must be > 0, got {self.fps}")
+        self.check_fps(src)
         require(
             self.color_format in COLOR_FORMATS,
             src,
