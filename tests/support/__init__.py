@@ -1,2 +1,3 @@
-"""Generators used only by the tests: made-up light-estimator observations (`observations`) and a
-small analytic box room for the reconstruction (`box_room`)."""
+"""Generators and helpers used only by the tests: made-up light-estimator observations
+(`observations`), a small analytic box room for the reconstruction (`box_room`) and the sensor
+tests' no-device check and depth tolerance (`sensors`)."""

@@ -1,0 +1,164 @@
+"""The Intel RealSense backend through Open3D (core/io/sensors/realsense.py).
+
+Two kinds of test:
+- the real library with no device attached (this machine): it must fail within NO_DEVICE_MAX_S
+  with a one-line SensorError naming the backend, what it looked for and what to check;
+- the capture and conversion code against fake open3d RealSense classes (the same names at the
+  thinnest boundary), checking intrinsics, depth units, alignment, timestamps and channel order.
+"""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from core.io.sensors import SensorError, load_settings
+from core.io.sensors import realsense as rs_mod
+from tests.support.sensors import DEPTH_ATOL_M, _expect_no_device
+
+# =============================================================================================
+# Real library, no device (this machine)
+# =============================================================================================
+
+
+def test_realsense_no_device_real():
+    o3d = pytest.importorskip("open3d")
+    msg = _expect_no_device("realsense")
+    assert msg.startswith("realsense: ")
+    if rs_mod.realsense_support(o3d):
+        assert "no RealSense camera found" in msg and "enumerate_devices" in msg
+    else:
+        assert "built without RealSense" in msg
+
+
+# =============================================================================================
+# RealSense through Open3D, against fake open3d classes
+# =============================================================================================
+
+
+def make_fake_o3d(
+    n=10, w=8, h=6, devices=1, color_format="RGB8", depth_scale=1000.0, support=True, init_ok=True
+):
+    log: list = []
+
+    class Config:
+        def __init__(self, m):
+            self.map = dict(m)
+            log.append(("config", self.map))
+
+    class Image:
+        def __init__(self, a):
+            self.a = a
+
+        def as_tensor(self):
+            return SimpleNamespace(numpy=lambda: self.a)
+
+    class Sensor:
+        @staticmethod
+        def enumerate_devices():
+            return [SimpleNamespace(name="Intel RealSense D435", serial="123")] * devices
+
+        def __init__(self):
+            self.i, self.t = 0, 0
+
+        def init_sensor(self, cfg, index):
+            log.append(("init", index))
+            return init_ok
+
+        def start_capture(self, record):
+            log.append(("start", record))
+            return True
+
+        def get_metadata(self):
+            K = np.array([[610.0, 0, 3.5], [0, 611.0, 2.5], [0, 0, 1]])
+            return SimpleNamespace(
+                intrinsics=SimpleNamespace(intrinsic_matrix=K, width=w, height=h),
+                depth_scale=depth_scale,
+                color_format=color_format,
+            )
+
+        def capture_frame(self, wait, align):
+            log.append(("capture", wait, align))
+            if self.i >= n:
+                return SimpleNamespace(is_empty=lambda: True)
+            i, self.i = self.i, self.i + 1
+            self.t = 5_000_000 + i * 33_333
+            c = np.zeros((h, w, 3), np.uint8)
+            c[..., 0] = 220
+            c[..., 2] = i
+            d = np.full((h, w, 1), 800 + i, np.uint16)
+            return SimpleNamespace(color=Image(c), depth=Image(d), is_empty=lambda: False)
+
+        def get_timestamp(self):
+            return self.t
+
+        def stop_capture(self):
+            log.append(("stop",))
+
+    io = SimpleNamespace(RealSenseSensorConfig=Config)
+    if support:
+        io.RealSenseSensor = Sensor
+    return SimpleNamespace(t=SimpleNamespace(io=io), __version__="0.20.0", log=log)
+
+
+def test_realsense_aligned_capture_and_conversion():
+    o3d = make_fake_o3d()
+    s = load_settings(
+        rs_mod.RealSenseSettings,
+        "realsense",
+        {"width": 8, "height": 6, "depth_width": 0, "depth_height": 0},
+    )
+    src = rs_mod.RealSenseSensor(s, o3d=o3d)
+    cfg = next(e[1] for e in o3d.log if e[0] == "config")
+    assert cfg == {
+        "color_format": "RS2_FORMAT_RGB8",
+        "color_resolution": "8,6",
+        "depth_format": "RS2_FORMAT_Z16",
+        "depth_resolution": "8,6",
+        "fps": "30",
+    }
+    K = src.intrinsics
+    assert (K.fx, K.fy, K.cx, K.cy) == (610.0, 611.0, 3.5, 2.5)
+    f0, f1 = src.frames(count=2)
+    assert ("capture", True, True) in o3d.log  # wait, align depth to colour
+    np.testing.assert_allclose(f0.depth, 0.8, atol=DEPTH_ATOL_M)
+    np.testing.assert_allclose(f1.depth, 0.801, atol=DEPTH_ATOL_M)
+    assert f1.color[0, 0].tolist() == [220, 0, 1]
+    assert (f0.timestamp, f1.timestamp) == (pytest.approx(5.0), pytest.approx(5.033333))
+    assert f0.exposure is None and "not locked" in src.locks["exposure"]
+    src.close()
+    assert ("stop",) in o3d.log
+
+
+def test_realsense_bgr_and_depth_scale():
+    o3d = make_fake_o3d(color_format="BGR8", depth_scale=4000.0)
+    src = rs_mod.RealSenseSensor(
+        load_settings(rs_mod.RealSenseSettings, "realsense", {"width": 8, "height": 6}), o3d=o3d
+    )
+    f = src.read()
+    assert f.color[0, 0].tolist() == [0, 0, 220]  # BGR8 swapped to RGB
+    np.testing.assert_allclose(f.depth, 800 / 4000.0, atol=DEPTH_ATOL_M)
+    src.close()
+
+
+def test_realsense_errors():
+    s = load_settings(rs_mod.RealSenseSettings, "realsense", {"width": 8, "height": 6})
+    with pytest.raises(SensorError, match="built without RealSense support"):
+        rs_mod.RealSenseSensor(s, o3d=make_fake_o3d(support=False))
+    with pytest.raises(
+        SensorError, match=r"realsense: no RealSense camera found \(looked for cameras via open3d"
+    ):
+        rs_mod.RealSenseSensor(s, o3d=make_fake_o3d(devices=0))
+    with pytest.raises(SensorError, match="rejected 8x6@30"):
+        rs_mod.RealSenseSensor(s, o3d=make_fake_o3d(init_ok=False))
+    src = rs_mod.RealSenseSensor(s, o3d=make_fake_o3d(n=1))
+    src.read()
+    with pytest.raises(SensorError, match="timed out"):
+        src.read()
+    src.close()
+    with pytest.raises(SensorError, match="depth_scale"):
+        rs_mod.depth_from_image(np.zeros((2, 2), np.uint16), 0.0)
+    with pytest.raises(SensorError, match="unsupported colour format"):
+        rs_mod.color_from_image(np.zeros((2, 2, 3), np.uint8), "YUYV")
