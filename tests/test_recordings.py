@@ -1,5 +1,6 @@
-"""Recordings: native writer/reader round trip, crash safety (killed writer), TUM and Redwood
-readers on the shared data, and every kind of bad input named in issue 2."""
+"""Recordings: native writer/reader round trip, crash safety (killed writer), and every kind of bad
+input named in issue 2 (the reader the layouts share, on native recordings). TUM, Redwood and
+pose lines: tests/test_recording_tum.py, test_recording_redwood.py, test_recording_poses.py."""
 
 from __future__ import annotations
 
@@ -27,13 +28,9 @@ from core.io.recordings import (
     decode_depth,
     detect_format,
     open_recording,
-    pair_by_timestamp,
-    pose_to_tum,
-    poses_at,
-    read_open3d_log,
-    tum_to_poses,
 )
 from core.light.sh import directional_light
+from tests.support.recordings import _tum_copy
 
 ROOT = Path(__file__).resolve().parent.parent
 W, H = 32, 24
@@ -465,169 +462,3 @@ def test_light_json_bad(native):
     (path / "light.json").write_text('{"frames": {"0": [[1, 2, 3]]}}')
     with pytest.raises(FrameError, match=r"light.json: frame 0: expected 16"):
         open_recording(path)
-
-
-# ---------------------------------------------------------------------------------------------
-# poses
-# ---------------------------------------------------------------------------------------------
-
-
-def test_tum_pose_round_trip(rng):
-    from scipy.spatial.transform import Rotation
-
-    for _ in range(20):
-        T = np.eye(4)
-        T[:3, :3] = Rotation.random(random_state=int(rng.integers(1 << 30))).as_matrix()
-        T[:3, 3] = rng.normal(size=3)
-        np.testing.assert_allclose(tum_to_poses(np.array([pose_to_tum(T)]))[0], T, atol=1e-12)
-
-
-def test_poses_at_interpolates_and_matches():
-    from scipy.spatial.transform import Rotation
-
-    t = np.arange(10) * 0.01  # 100 Hz ground truth
-    T = np.tile(np.eye(4), (10, 1, 1))
-    T[:, :3, 3] = np.stack([t, 2 * t, 0 * t], 1)
-    T[:, :3, :3] = Rotation.from_rotvec(np.outer(t, [0, 0, 1.0])).as_matrix()
-    out = poses_at(t, T, np.array([0.03, 0.035, 0.0905, 0.1, 0.2, -0.5]))
-    np.testing.assert_array_equal(out[0], T[3])  # exact sample
-    np.testing.assert_allclose(out[1][:3, 3], [0.035, 0.07, 0], atol=1e-12)  # interpolated
-    np.testing.assert_allclose(
-        out[1][:3, :3], Rotation.from_rotvec([0, 0, 0.035]).as_matrix(), atol=1e-12
-    )
-    np.testing.assert_array_equal(out[2], T[9])  # 0.5 ms beyond the end: nearest
-    np.testing.assert_array_equal(out[3], T[9])  # 10 ms beyond: nearest within 20 ms
-    assert out[4] is None and out[5] is None
-
-
-def test_pair_by_timestamp_one_to_one(rng):
-    ta = np.sort(rng.uniform(0, 10, 200))
-    tb = np.sort(np.concatenate([ta[::2] + rng.uniform(-0.01, 0.01, 100), rng.uniform(0, 10, 40)]))
-    pairs = pair_by_timestamp(ta, tb)
-    a = [p[0] for p in pairs]
-    b = [p[1] for p in pairs]
-    assert len(set(a)) == len(a) and len(set(b)) == len(b)
-    assert all(abs(ta[i] - tb[j]) <= 0.02 for i, j in pairs)
-    assert len(pairs) >= 100  # every jittered partner is within 10 ms
-
-
-# ---------------------------------------------------------------------------------------------
-# TUM and Redwood
-# ---------------------------------------------------------------------------------------------
-
-
-def _tum_copy(shared: Path, dst: Path, intrinsics: bool = True, associations: bool = True) -> Path:
-    """A TUM folder in tmp whose images are symlinks to the shared data (nothing is copied)."""
-    src = shared / "real_room_tum"
-    dst.mkdir()
-    for d in ("rgb", "depth"):
-        os.symlink(src / d, dst / d)
-    for f in ("rgb.txt", "depth.txt") + (("associations.txt",) if associations else ()):
-        shutil.copy(src / f, dst / f)
-    if intrinsics:
-        shutil.copy(src / "intrinsics.json", dst / "intrinsics.json")
-    return dst
-
-
-def test_tum_real_room(shared_data):
-    src = shared_data / "real_room_tum"
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", RecordingWarning)
-        rec = open_recording(src)
-    assert rec.format == "tum" and len(rec) == 17 and not rec.has_poses and not rec.has_light
-    assert rec.intrinsics == Intrinsics(525.0, 525.0, 319.5, 239.5, 640, 480)
-    assert any("17 pairs; 1 colour and 1 depth images unpaired" in n for n in rec.notes)
-    assert np.all(np.diff(rec.timestamps) > 0) and rec.timestamps[0] > 1.6e9  # UNIX seconds
-    saw_saturated = False
-    for f in rec:
-        assert f.color.shape == (480, 640, 3) and f.color.dtype == np.uint8
-        assert f.depth.dtype == np.float32 and np.all(np.isfinite(f.depth)) and np.all(f.depth >= 0)
-        raw = cv2.imread(f.meta["depth_file"], cv2.IMREAD_UNCHANGED)
-        assert raw.dtype == np.uint16
-        if (raw == DEPTH_SATURATED).any():
-            saw_saturated = True
-            assert np.all(f.depth[raw == DEPTH_SATURATED] == 0)  # saturated -> invalid
-        assert np.all(f.depth[raw == 0] == 0)
-        ok = (raw > 0) & (raw != DEPTH_SATURATED)
-        np.testing.assert_allclose(
-            f.depth[ok & (f.depth > 0)], raw[ok & (f.depth > 0)] / 5000.0, rtol=1e-6
-        )
-        assert 0.3 < np.median(f.depth[f.depth > 0]) < 5.0  # plausible room distances
-        # the frame's timestamp is the colour image's (file name is the timestamp in this set)
-        assert f.timestamp == pytest.approx(float(Path(f.meta["color_file"]).stem), abs=1e-6)
-    assert saw_saturated
-
-
-def test_tum_nearest_pairing_and_groundtruth(shared_data, tmp_path):
-    d = _tum_copy(shared_data, tmp_path / "tum", associations=False)
-    rec = open_recording(d)
-    # the same 17 pairs as associations.txt (identical timestamps) and the same two left over
-    assert len(rec) == 17 and any("1 colour and 1 depth images unpaired" in n for n in rec.notes)
-    ref = open_recording(shared_data / "real_room_tum")
-    np.testing.assert_array_equal(rec.timestamps, ref.timestamps)
-    # a ground truth at 100 Hz covering part of the frames
-    t0, t1 = rec.timestamps[2], rec.timestamps[10]
-    gt_t = np.arange(t0, t1, 0.01)
-    lines = [f"{float(t)!r} {float(0.1 * (t - t0))!r} 0 0 0 0 0 1" for t in gt_t]
-    (d / "groundtruth.txt").write_text("# ts tx ty tz qx qy qz qw\n" + "\n".join(lines) + "\n")
-    rec = open_recording(d)
-    assert rec.has_poses
-    for i, f in enumerate(rec):
-        if 2 <= i < 10:
-            assert f.world_from_camera[0, 3] == pytest.approx(0.1 * (f.timestamp - t0), abs=1e-9)
-        elif i > 11 or i < 2:
-            assert f.world_from_camera is None
-
-
-def test_tum_association_column_order(shared_data, tmp_path):
-    d = _tum_copy(shared_data, tmp_path / "tum")
-    rows = [ln.split() for ln in (d / "associations.txt").read_text().splitlines() if ln.strip()]
-    # write rgb first (associate.py rgb.txt depth.txt order): the same frames come out
-    (d / "associations.txt").write_text(
-        "\n".join(f"{r[2]} {r[3]} {r[0]} {r[1]}" for r in rows) + "\n"
-    )
-    rec = open_recording(d)
-    ref = open_recording(shared_data / "real_room_tum")
-    assert [Path(f.meta["color_file"]).name for f in rec] == [
-        Path(f.meta["color_file"]).name for f in ref
-    ]
-
-
-def test_tum_depth_scale_override_warns(shared_data):
-    with pytest.warns(RecordingWarning, match=r"likely depth scale 1000 "):
-        rec = open_recording(shared_data / "real_room_tum", depth_scale=10.0)
-    assert rec.depth_scale == 10.0
-
-
-def test_redwood_sample(shared_data):
-    src = shared_data / "open3d_redwood_sample"
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", RecordingWarning)
-        rec = open_recording(src)
-    assert rec.format == "redwood" and len(rec) == 5 and rec.has_poses
-    assert rec.intrinsics == Intrinsics(525.0, 525.0, 319.5, 239.5, 640, 480)
-    np.testing.assert_allclose(rec.timestamps, np.arange(5) / 30.0)
-    assert any("i/30 s" in n for n in rec.notes)
-    log = read_open3d_log(src / "trajectory.log")
-    assert sorted(log) == [0, 1, 2, 3, 4]
-    for f in rec:
-        np.testing.assert_array_equal(f.world_from_camera, log[f.index])
-        R = f.world_from_camera[:3, :3]
-        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-6)
-        assert f.color.shape == (480, 640, 3)
-        v = f.depth[f.depth > 0]
-        assert v.size > 0.5 * f.depth.size and 0.5 < np.median(v) < 5.0
-        assert Path(f.meta["color_file"]).name == f"{f.index:05d}.jpg"
-
-
-def test_redwood_without_match_file(shared_data, tmp_path):
-    src = shared_data / "open3d_redwood_sample"
-    d = tmp_path / "rw"
-    d.mkdir()
-    for x in ("color", "depth"):
-        os.symlink(src / x, d / x)
-    with pytest.raises(FrameError, match=r"no intrinsics \(looked for camera_intrinsic.json"):
-        open_recording(d)
-    rec = open_recording(d, intrinsics=src / "camera_intrinsic.json")
-    assert len(rec) == 5 and not rec.has_poses
-    assert any("sorted file names" in n for n in rec.notes)
