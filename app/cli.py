@@ -34,7 +34,7 @@ EXAMPLES = {
     "  probeless estimate REC --method RM --poses recording --scene config/scenes/shop.toml",
     "eval": "examples:\n  probeless eval --quick --out out/eval-quick\n"
     "  probeless eval --out out/eval --frames 300\n  probeless eval --json --budget-ms 150\n"
-    "  probeless eval --out out/eval --from-cache --readme   # report again, nothing rerun",
+    "  probeless eval --out out/eval --from-cache --results   # report again, nothing rerun",
 }
 
 #: command name -> the module whose `run(args)` carries it out; imported when the command runs,
@@ -168,7 +168,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", type=argtypes.size, default=None, metavar="WxH", help="sequence size (default 640x480)")
     p.add_argument("--albedo", choices=("uniform", "varied", "both"), default=None,
                    help="albedo variants (default uniform, the paper's protocol)")
-    p.add_argument("--readme", action="store_true", help="write the tables into README.md")
+    p.add_argument("--results", action="store_true",
+                   help="write the tables into docs/RESULTS.md between its eval markers")
     p.add_argument("--from-cache", action="store_true",
                    help="run nothing: redo the report from the runs cached in DIR/cache")
     return ap

@@ -100,6 +100,17 @@ def test_good_numbers_parse():
     assert (a.budget_ms, a.size, a.frames) == (150.0, (320, 240), None)
 
 
+def test_eval_results_flag(capsys):
+    """`--results` writes the tables into docs/RESULTS.md; the old `--readme` is gone."""
+    from app.cli import build_parser
+
+    assert build_parser().parse_args(["eval", "--results"]).results
+    assert not build_parser().parse_args(["eval"]).results
+    with pytest.raises(SystemExit) as e:
+        build_parser().parse_args(["eval", "--readme"])
+    assert e.value.code == 2
+
+
 def test_track_report_counts_not_arrays():
     import numpy as np
 

@@ -327,8 +327,8 @@ def test_run_eval_bad_input(tmp_path):
         run_eval(tmp_path, methods=("RM", "NOPE"), quick=True, progress=False)
 
 
-def test_write_readme_between_markers(tmp_path):
-    from app.evaluation import README_BEGIN, README_END, run_eval, write_readme
+def test_write_results_between_markers(tmp_path):
+    from app.evaluation import RESULTS_BEGIN, RESULTS_END, run_eval, write_results
 
     res = run_eval(
         tmp_path / "e",
@@ -339,17 +339,17 @@ def test_write_readme_between_markers(tmp_path):
         auto=False,
         report=False,
     )
-    readme = tmp_path / "README.md"
-    readme.write_text(f"# x\n\nbefore\n{README_BEGIN}\nold table\n{README_END}\nafter\n")
-    write_readme(res, readme)
-    write_readme(res, readme)  # idempotent
-    t = readme.read_text()
+    results_md = tmp_path / "RESULTS.md"
+    results_md.write_text(f"# x\n\nbefore\n{RESULTS_BEGIN}\nold table\n{RESULTS_END}\nafter\n")
+    write_results(res, results_md)
+    write_results(res, results_md)  # idempotent
+    t = results_md.read_text()
     assert "old table" not in t and t.startswith("# x\n\nbefore\n") and t.endswith("after\n")
-    assert t.count("| ART4 |") == 3 and t.count(README_BEGIN) == 1
+    assert t.count("| ART4 |") == 3 and t.count(RESULTS_BEGIN) == 1
     assert "| light flicker | settled | image flicker |" in t  # 8 frames: settled is "-"
-    readme.write_text("no markers")
+    results_md.write_text("no markers")
     with pytest.raises(ValueError):
-        write_readme(res, readme)
+        write_results(res, results_md)
 
 
 def test_sweep_on_fakes(tmp_path):
@@ -409,7 +409,7 @@ def test_eval_quick_real(tmp_path):
     from app.evaluation import PRESET_ORDER, QUICK, main_eval
 
     args = SimpleNamespace(
-        out=str(tmp_path), quick=True, json=False, frames=None, budget_ms=None, readme=False
+        out=str(tmp_path), quick=True, json=False, frames=None, budget_ms=None, results=False
     )
     assert main_eval(args) == 0
     import json
@@ -424,7 +424,7 @@ def test_eval_quick_real(tmp_path):
 
 
 def test_probe_follow_only_for_synth_light():
-    from app.evaluation import _is_synth_light
+    from app.evaluation.summary import _is_synth_light
     from core.synth import sequences as synth
 
     true = np.stack([synth.light_sh("light-switch", f, 30, "varied") for f in range(30)])
