@@ -30,8 +30,8 @@ from core.config import METHODS, Config, MethodConfig, get_method, load_config, 
 from core.io.recordings import open_recording
 from core.metrics import light as M
 from core.scene.mesh import Material, VirtualMesh, VirtualScene, box
+from core.synth import ensure_sequence
 from core.synth import room as SS
-from core.synth.sequences import ensure_sequence
 
 #: where the watchdog writes the stuck frame's traceback.
 _WATCH = sys.stderr
