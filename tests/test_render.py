@@ -391,7 +391,7 @@ def test_present_draws_flipped_into_a_target(gl_ctx, renderer, box_case):
     renderer.present(fbo)
     img = np.frombuffer(fbo.read(components=3, alignment=1), np.uint8).reshape(H, W, 3)
     assert np.abs(img[::-1].astype(int) - out.astype(int)).max() <= 1  # window row 0 = bottom
-    renderer.fbo_output.use()  # never leave a released framebuffer bound (moderngl rebinds it)
+    renderer.images.fbo_output.use()  # never leave a released framebuffer bound (moderngl rebinds it)
     fbo.release()
     tex.release()
 
@@ -501,7 +501,7 @@ def test_upsampling_in_the_affected_region_only_gives_the_same_image(gl_ctx, box
 
 
 def test_affected_region_box():
-    from app.render.renderer import UPSAMPLE_RADIUS, affected_region
+    from app.render.region import UPSAMPLE_RADIUS, affected_region
 
     n, Hg, Wg = 4, 30, 40
     T = np.zeros((Hg, Wg, 16), np.float32)

@@ -32,13 +32,14 @@ def test_unknown_sampler_at_build_raises(gl_ctx):
 
 def test_sampler_units_set_once_at_build(gl_ctx):
     r = Renderer(gl_ctx, 32, 24)
+    P = r.programs
     units = {
-        r.p_upsample: {"u_grid_real": 0, "u_grid_full": 1, "u_grid_normal": 2,
-                       "u_dense_real": 3, "u_dense_full": 4, "u_virtual_geometry": 5,
-                       "u_real_depth": 6, "u_real_normal": 7},
-        r.p_virtual: {"u_real_depth": 0, "u_albedo_texture": 1, "u_shade_full": 2},
-        r.p_grid: {"u_T_real": 0, "u_T_full": 1, "u_grid_valid": 2, "u_virtual_geometry": 3,
-                   "u_real_depth": 4, "u_real_normal": 5},
+        P.upsample: {"u_grid_real": 0, "u_grid_full": 1, "u_grid_normal": 2,
+                     "u_dense_real": 3, "u_dense_full": 4, "u_virtual_geometry": 5,
+                     "u_real_depth": 6, "u_real_normal": 7},
+        P.composite_virtual: {"u_real_depth": 0, "u_albedo_texture": 1, "u_shade_full": 2},
+        P.shade_grid: {"u_T_real": 0, "u_T_full": 1, "u_grid_valid": 2, "u_virtual_geometry": 3,
+                       "u_real_depth": 4, "u_real_normal": 5},
     }
     for p, want in units.items():
         for name, unit in want.items():

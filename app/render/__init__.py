@@ -1,5 +1,6 @@
 """GL rendering (moderngl): contexts, shader preprocessing, programs, the deferred differential
-renderer, its numpy reference and image/video outputs. `core` never imports this package."""
+renderer (its passes, GL resources, mesh copies and affected region), its numpy reference and
+image/video outputs. `core` never imports this package."""
 
 from app.render.context import RenderContextError, create_context
 from app.render.renderer import GBuffer, Renderer, projection_matrix
