@@ -2,7 +2,9 @@
 twin of shaders/shade_grid, shade_dense, upsample, composite_real, composite_virtual, encode).
 
 Same inputs, same outputs as `Renderer.render`, plus the scene / camera that the renderer keeps
-from its gbuffer() call. Functions on full-resolution (H, W, ...) float32 arrays, linear RGB.
+from its gbuffer() call. Functions on full-resolution (H, W, ...) float32 arrays, linear RGB, one
+per step of `Renderer.render`: `shade_samples` (shade_grid + shade_dense), `upsample`,
+`composite_real`, `composite_virtual`, `encode`; `render_reference` runs them in that order.
 
 Maths (docs/DESIGN.md section 2):
   shading        S = sum_i T_i l_i per grid / dense sample (S_real from T_real, S_full from T_full)
@@ -26,20 +28,36 @@ from __future__ import annotations
 
 import numpy as np
 
+from app.render.region import UPSAMPLE_RADIUS
 from core.config import RenderConfig
 from core.frames import Intrinsics, linear_to_srgb8, srgb_to_linear
 from core.light import sh as shm
 from core.light.estimator import at_camera_gain
 from core.tolerances import TOL
 
-#: tent radius of the upsampling filter, grid cells (same value as the renderer's).
-UPSAMPLE_RADIUS = 1.5
 _LUM = np.array([0.2126, 0.7152, 0.0722], np.float32)
 
 
 def shade(T: np.ndarray, light_sh: np.ndarray) -> np.ndarray:
     """T : (..., 16) transfer, light_sh : (16, 3) -> (..., 3) float32 L.T (linear RGB)."""
     return (np.asarray(T, np.float32) @ np.asarray(light_sh, np.float32)).astype(np.float32)
+
+
+def shade_samples(transfer, light_sh: np.ndarray):
+    """L.T of the transfer's samples (shade_grid + shade_dense): grid S_real, S_full (Hg, Wg, 3)
+    float32 and valid (Hg, Wg) bool; the dense pixels (D, 2) (x, y), int64 when there are any,
+    and their S_real, S_full (D, 3) float32 (None when there are none)."""
+    gr = shade(transfer.grid_T_real, light_sh)
+    gf = shade(transfer.grid_T_full, light_sh)
+    valid = getattr(transfer, "grid_valid", None)
+    valid = np.ones(gr.shape[:2], bool) if valid is None else np.asarray(valid, bool)
+    dpx = getattr(transfer, "dense_pixels", None)
+    dr = df = None
+    if dpx is not None and len(dpx):
+        dpx = np.asarray(dpx, np.int64)
+        dr = shade(transfer.dense_T_real, light_sh)
+        df = shade(transfer.dense_T_full, light_sh)
+    return gr, gf, valid, dpx, dr, df
 
 
 def visible_surface(gbuffer, real_depth: np.ndarray, real_normals: np.ndarray):
@@ -122,10 +140,19 @@ def upsample(
     return S_real, S_full, known
 
 
-def composite(
-    camera_color: np.ndarray,
+def composite_real(camera_color: np.ndarray, S_real: np.ndarray, S_full: np.ndarray,
+                   known: np.ndarray) -> np.ndarray:
+    """Every pixel as a real one: (H, W, 3) float32 linear camera x ratio (module docstring)."""
+    eps = np.float32(TOL.ratio_denominator_min)
+    cam = srgb_to_linear(camera_color)
+    ok = known[..., None] & (S_real >= eps)
+    ratio = np.where(ok, np.maximum(S_full, 0) / np.maximum(S_real, eps), 1).astype(np.float32)
+    return cam * ratio
+
+
+def composite_virtual(
+    lin: np.ndarray,
     gbuffer,
-    S_real: np.ndarray,
     S_full: np.ndarray,
     known: np.ndarray,
     light,
@@ -133,49 +160,51 @@ def composite(
     world_from_camera: np.ndarray,
     scene,
     cfg: RenderConfig,
-) -> np.ndarray:
-    """Differential compositing + encoding (module docstring) -> (H, W, 3) uint8 sRGB."""
-    eps = np.float32(TOL.ratio_denominator_min)
-    cam = srgb_to_linear(camera_color)
-    ok = known[..., None] & (S_real >= eps)
-    ratio = np.where(ok, np.maximum(S_full, 0) / np.maximum(S_real, eps), 1).astype(np.float32)
-    lin = cam * ratio
+) -> None:
+    """The virtual pixels (gbuffer.mask) of the linear composite `lin` (H, W, 3) float32, in place:
+    albedo x shading + Blinn-Phong from the dominant light (module docstring)."""
     m = np.asarray(gbuffer.mask, bool)
-    if m.any():
-        nrm = gbuffer.normals[m].astype(np.float32)
-        s_unocc = np.maximum(shade(shm.unoccluded_transfer(nrm), light.sh), 0)
-        kn = known[m]
-        s = np.where(kn[:, None], np.maximum(S_full[m], 0), s_unocc)
-        lu = s_unocc @ _LUM
-        vis = np.where(kn & (lu >= eps), np.clip((s @ _LUM) / np.maximum(lu, eps), 0, 1), 1)
-        ys, xs = np.nonzero(m)
-        zz = gbuffer.depth[m].astype(np.float64)
-        pc = np.stack(
-            [(xs - intrinsics.cx) / intrinsics.fx * zz, (ys - intrinsics.cy) / intrinsics.fy * zz, zz],
-            -1,
-        )
-        wfc = np.asarray(world_from_camera, np.float64)
-        pw = pc @ wfc[:3, :3].T + wfc[:3, 3]
-        v = wfc[:3, 3] - pw
-        v /= np.maximum(np.linalg.norm(v, axis=1, keepdims=True), TOL.unit_norm_min)
-        ldir = np.asarray(light.dominant_direction, np.float64)
-        h = ldir + v
-        h /= np.maximum(np.linalg.norm(h, axis=1, keepdims=True), TOL.unit_norm_min)
-        nl = np.maximum(nrm @ ldir, 0)
-        nh = np.maximum(np.einsum("ij,ij->i", nrm, h), 0)
-        ids = gbuffer.material_id[m]
-        mats = [o.material for o in scene.objects]
-        ks = np.array([(0, 0, 0)] + [mt.specular for mt in mats], np.float64)[ids]
-        sp = np.array([1.0] + [mt.shininess for mt in mats], np.float64)[ids]
-        norm = (sp + 8) / (8 * np.pi)
-        spec = (
-            ks
-            * cfg.specular_scale
-            * np.asarray(light.dominant_color, np.float64)[None, :]
-            * (norm * nh**sp * nl * vis)[:, None]
-        )
-        lin[m] = (gbuffer.albedo[m] * s + spec).astype(np.float32)
-    return linear_to_srgb8(lin * np.float32(cfg.exposure))
+    if not m.any():
+        return
+    eps = np.float32(TOL.ratio_denominator_min)
+    nrm = gbuffer.normals[m].astype(np.float32)
+    s_unocc = np.maximum(shade(shm.unoccluded_transfer(nrm), light.sh), 0)
+    kn = known[m]
+    s = np.where(kn[:, None], np.maximum(S_full[m], 0), s_unocc)
+    lu = s_unocc @ _LUM
+    vis = np.where(kn & (lu >= eps), np.clip((s @ _LUM) / np.maximum(lu, eps), 0, 1), 1)
+    ys, xs = np.nonzero(m)
+    zz = gbuffer.depth[m].astype(np.float64)
+    pc = np.stack(
+        [(xs - intrinsics.cx) / intrinsics.fx * zz, (ys - intrinsics.cy) / intrinsics.fy * zz, zz],
+        -1,
+    )
+    wfc = np.asarray(world_from_camera, np.float64)
+    pw = pc @ wfc[:3, :3].T + wfc[:3, 3]
+    v = wfc[:3, 3] - pw
+    v /= np.maximum(np.linalg.norm(v, axis=1, keepdims=True), TOL.unit_norm_min)
+    ldir = np.asarray(light.dominant_direction, np.float64)
+    h = ldir + v
+    h /= np.maximum(np.linalg.norm(h, axis=1, keepdims=True), TOL.unit_norm_min)
+    nl = np.maximum(nrm @ ldir, 0)
+    nh = np.maximum(np.einsum("ij,ij->i", nrm, h), 0)
+    ids = gbuffer.material_id[m]
+    mats = [o.material for o in scene.objects]
+    ks = np.array([(0, 0, 0)] + [mt.specular for mt in mats], np.float64)[ids]
+    sp = np.array([1.0] + [mt.shininess for mt in mats], np.float64)[ids]
+    norm = (sp + 8) / (8 * np.pi)
+    spec = (
+        ks
+        * cfg.specular_scale
+        * np.asarray(light.dominant_color, np.float64)[None, :]
+        * (norm * nh**sp * nl * vis)[:, None]
+    )
+    lin[m] = (gbuffer.albedo[m] * s + spec).astype(np.float32)
+
+
+def encode(lin: np.ndarray, exposure: float) -> np.ndarray:
+    """Linear (H, W, 3) float32 -> (H, W, 3) uint8 sRGB of exposure x lin."""
+    return linear_to_srgb8(lin * np.float32(exposure))
 
 
 def render_reference(
@@ -197,30 +226,19 @@ def render_reference(
     sh = np.asarray(light.sh, np.float32)
     if transfer is None:  # no samples: shading unknown everywhere
         h, w = camera_color.shape[:2]
-        z3 = np.zeros((h, w, 3), np.float32)
+        S_real = S_full = np.zeros((h, w, 3), np.float32)
         known = np.zeros((h, w), bool)
-        out = composite(camera_color, gbuffer, z3, z3, known, light, intrinsics, world_from_camera,
-                        scene, cfg)
-        return (out, {"real": z3, "full": z3, "known": known}) if return_maps else out
-    gr = shade(transfer.grid_T_real, sh)
-    gf = shade(transfer.grid_T_full, sh)
-    valid = getattr(transfer, "grid_valid", None)
-    valid = np.ones(gr.shape[:2], bool) if valid is None else np.asarray(valid, bool)
-    dpx = getattr(transfer, "dense_pixels", None)
-    dr = df = None
-    if dpx is not None and len(dpx):
-        dpx = np.asarray(dpx, np.int64)
-        dr = shade(transfer.dense_T_real, sh)
-        df = shade(transfer.dense_T_full, sh)
-    real_depth = np.asarray(real_maps.depth, np.float32)
-    z, nw = visible_surface(gbuffer, real_depth, np.asarray(real_maps.normals, np.float32))
-    cfw = np.linalg.inv(np.asarray(world_from_camera, np.float64))
-    S_real, S_full, known = upsample(
-        gr, gf, valid, transfer.spacing, z, nw, intrinsics, cfw, cfg, dpx, dr, df
-    )
-    out = composite(
-        camera_color, gbuffer, S_real, S_full, known, light, intrinsics, world_from_camera, scene, cfg
-    )
+    else:
+        gr, gf, valid, dpx, dr, df = shade_samples(transfer, sh)
+        real_depth = np.asarray(real_maps.depth, np.float32)
+        z, nw = visible_surface(gbuffer, real_depth, np.asarray(real_maps.normals, np.float32))
+        cfw = np.linalg.inv(np.asarray(world_from_camera, np.float64))
+        S_real, S_full, known = upsample(
+            gr, gf, valid, transfer.spacing, z, nw, intrinsics, cfw, cfg, dpx, dr, df
+        )
+    lin = composite_real(camera_color, S_real, S_full, known)
+    composite_virtual(lin, gbuffer, S_full, known, light, intrinsics, world_from_camera, scene, cfg)
+    out = encode(lin, cfg.exposure)
     if return_maps:
         return out, {"real": S_real, "full": S_full, "known": known}
     return out
