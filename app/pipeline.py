@@ -1,8 +1,9 @@
 """The frame loop: read -> track -> integrate -> raycast -> G-buffer -> sample -> estimate -> render.
 
 `Pipeline.step` is the whole per-frame pipeline in one short function; everything else lives in
-the stages (core.reconstruction.reconstruction, core.transfer.sampler, core.light.estimator, app.render). Usable as a library from a
-user's own loop (see README, "Use it from your own code").
+the stages (core.reconstruction.reconstruction, core.transfer.sampler, core.light.estimator,
+app.render) and in app.placement (the floor and where the scene goes). Usable as a library from
+a user's own loop (see README, "Use it from your own code").
 """
 
 from __future__ import annotations
@@ -13,21 +14,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from app.placement import floor_for_light, place_scene
 from app.render import Renderer, create_context
 from core.config import Config, MethodConfig, get_method
 from core.frames import SRGB8_TO_LINEAR, Intrinsics, RGBDFrame
 from core.light.estimator import LightEstimator
-from core.reconstruction.floor import detect_floor
 from core.reconstruction.reconstruction import Reconstruction
 from core.scene.mesh import VirtualScene, raycast_virtual_buffers
-from core.scene.spec import (
-    SceneSpec,
-    build_scene,
-    default_spot,
-    floor_frame,
-    footprint_radius,
-    free_floor_spot,
-)
+from core.scene.spec import SceneSpec
 from core.transfer.sampler import RadianceTransferSampler, VirtualBuffers
 
 _SRGB_LUT = SRGB8_TO_LINEAR  # per-sample colour conversion without a full linear image
@@ -147,9 +141,12 @@ class Pipeline:
 
     # ---------------------------------------------------------------- stages
     def _visible_objects(self):
+        """The placed scene's visible objects ([] before placement); app/commands/play.py reads it too."""
         return self.scene.visible_objects() if self.scene is not None else []
 
     def _virtual_buffers(self, tr):
+        """The virtual content seen from this frame's pose: the GL G-buffer (kept in `_gbuffer` for
+        render()), or without a renderer the meshes' primary raycast. Returns VirtualBuffers."""
         h, w = self.intrinsics.height, self.intrinsics.width
         if self.renderer is not None:  # GL G-buffer (render() needs its latest gbuffer())
             self._gbuffer = self.renderer.gbuffer(self.scene or VirtualScene([]), self.intrinsics,
@@ -163,29 +160,9 @@ class Pipeline:
                                                tr.maps.depth)
         return VirtualBuffers(d, n, m, mid)
 
-    @staticmethod
-    def _model_points(tr, cap: int = 20000) -> np.ndarray:
-        """The model's valid raycast points, at most about `cap` by an even stride (floor RANSAC)."""
-        pts = tr.maps.points[tr.maps.valid]
-        return pts[:: len(pts) // cap] if len(pts) > cap else pts
-
-    def _light_floor(self, tr):
-        """Give the estimator the floor (an albedo cluster of its own, `light.floor_cluster`): the
-        scene's floor once placed, else core.reconstruction.floor.detect_floor on the model's points, tried every
-        frame for the first 30 frames, then every 10th."""
-        f = self.frame_count
-        if self.floor is None and f >= 30 and f % 10:
-            return
-        floor = self.floor
-        if floor is None:
-            pts = self._model_points(tr)
-            if len(pts) < 1000:
-                return
-            floor = detect_floor(pts, camera_centre=tr.world_from_camera[:3, 3])
-        if floor is not None:
-            self.estimator.set_floor(floor.normal, floor.offset)
-
     def _estimate(self, frame, tr, transfer, vbuf):
+        """The light estimate from this frame's real samples (`light_sample_indices`), the floor
+        handed over once it is found."""
         if self.estimator.use_floor and not self.estimator.has_floor and tr.state != "lost":
             self._light_floor(tr)
         idx = light_sample_indices(transfer, vbuf.mask, self.cfg.light.max_samples)
@@ -197,22 +174,20 @@ class Pipeline:
             transfer.normals[idx], tr.world_from_camera[:3, 3], exposure=frame.exposure,
             cluster_hint=hint, lost=tr.state == "lost")
 
+    def _light_floor(self, tr):
+        """Give the estimator the floor (an albedo cluster of its own, `light.floor_cluster`): the
+        placed scene's, else one found in the model (app.placement.floor_for_light)."""
+        floor = floor_for_light(tr.maps, tr.world_from_camera, self.frame_count, self.floor)
+        if floor is not None:
+            self.estimator.set_floor(floor.normal, floor.offset)
+
     def _place_scene_once(self, tr):
-        """Put the scene spec's pieces on the floor once the floor is seen."""
+        """Put the scene spec's pieces on the floor once the floor is seen (`.floor`, `.scene`)."""
         if self.scene is not None or self.scene_spec is None or tr.state == "lost":
             return
-        if self.frame_count < 2 and tr.maps.valid.mean() < 0.85:
-            return  # the model is still thin: wait a frame or two for free-space evidence
-        pts = self._model_points(tr)
-        floor = detect_floor(pts, camera_centre=tr.world_from_camera[:3, 3])
-        if floor is None:
-            return
-        self.floor = floor
-        spot = free_floor_spot(pts, floor.normal, floor.offset, tr.world_from_camera,
-                               footprint_radius(self.scene_spec))
-        if spot is None:
-            spot = default_spot(floor.normal, floor.offset, tr.world_from_camera)
-        self.scene = build_scene(self.scene_spec, floor_frame(floor.normal, spot, tr.world_from_camera))
+        placed = place_scene(self.scene_spec, tr.maps, tr.world_from_camera, self.frame_count)
+        if placed is not None:
+            self.floor, self.scene = placed
 
     # ---------------------------------------------------------------- control
     def set_method(self, method: str | MethodConfig) -> None:
