@@ -8,6 +8,7 @@ import pytest
 
 from core.directions import fibonacci_sphere
 from core.light import sh as shm
+from core.masks import dilate
 from core.metrics import light as M
 
 
@@ -91,7 +92,7 @@ def test_image_bad_input(img):
     with pytest.raises(ValueError):
         M.quality(img, img, np.ones((3, 3), bool))
     with pytest.raises(ValueError):
-        M.dilate(np.ones((4, 4), bool), -1)
+        dilate(np.ones((4, 4), bool), -1)
 
 
 # ---- FLIP

@@ -20,13 +20,13 @@ images. Every function is vectorised over pixels; loops run over frames at most.
 
 from __future__ import annotations
 
-import cv2
 import flip_evaluator
 import numpy as np
 
 from core.frames import check_shape
 from core.light import sh as shm
 from core.light.envmap import env_error, equirect
+from core.masks import dilate
 from core.tolerances import TOL
 
 #: FLIP visibility threshold. FLIP errors lie in [0, 1]; 0.1 is well above what 8-bit rounding and
@@ -89,17 +89,6 @@ def quality(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None) -> flo
     if n == 0:
         return 100.0
     return float(100.0 * (1.0 - d[mask].mean(dtype=np.float64) / 255.0))
-
-
-def dilate(mask: np.ndarray, radius: int) -> np.ndarray:
-    """(H, W) bool mask dilated by a (2r+1) square, r pixels -> (H, W) bool."""
-    mask = np.asarray(mask, dtype=bool)
-    if radius < 0:
-        raise ValueError(f"dilation radius must be >= 0, got {radius}")
-    if radius == 0:
-        return mask.copy()
-    k = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
-    return cv2.dilate(mask.astype(np.uint8), k).astype(bool)
 
 
 def differs(ar: np.ndarray, camera: np.ndarray, levels: int | None = None) -> np.ndarray:

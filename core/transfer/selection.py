@@ -16,10 +16,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
+from core import masks
 from core.frames import Intrinsics, check_shape
 from core.tolerances import TOL
 
@@ -45,13 +45,6 @@ def grid_pixels(height: int, width: int, n: int) -> tuple[np.ndarray, np.ndarray
     ys = np.minimum(np.arange(hg) * n + n // 2, height - 1).astype(np.int32)
     xs = np.minimum(np.arange(wg) * n + n // 2, width - 1).astype(np.int32)
     return ys, xs
-
-
-def _dilate(mask: np.ndarray, r: int) -> np.ndarray:
-    if r <= 0 or not mask.any():
-        return mask.copy()
-    k = np.ones((2 * r + 1, 2 * r + 1), np.uint8)
-    return cv2.dilate(mask.astype(np.uint8), k) > 0
 
 
 def virtual_edge_mask(depth: np.ndarray, normals: np.ndarray, mask: np.ndarray, dilate: int) -> np.ndarray:
@@ -93,7 +86,7 @@ def _edge_mask_full(depth: np.ndarray, normals: np.ndarray, m: np.ndarray, dilat
         e = (both & (dz | nc)) | (m[a] != m[b])
         edge[a] |= e
         edge[b] |= e
-    return _dilate(edge, dilate) & m
+    return masks.dilate(edge, dilate) & m
 
 
 def real_hit_mask(
@@ -143,7 +136,7 @@ def real_hit_mask(
     rp = real_points[v, u]
     hit &= ((rp - org) ** 2).sum(-1) <= np.float32(max_length * max_length)
     out[v[hit], u[hit]] = True
-    return _dilate(out, dilate)
+    return masks.dilate(out, dilate)
 
 
 @dataclass
