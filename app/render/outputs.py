@@ -15,6 +15,7 @@ from core.frames import check_shape, linear_to_srgb8
 
 
 def _rgb8(name: str, img: np.ndarray) -> np.ndarray:
+    """`img` as an array, checked to be (H, W, 3) uint8 (the error names it `name`)."""
     img = np.asarray(img)
     check_shape(name, img, (None, None, 3), np.uint8)
     return img
@@ -64,6 +65,7 @@ class VideoWriter:
         self.size = (int(size[0]), int(size[1]))
 
     def write(self, frame: np.ndarray) -> None:
+        """Append one (H, W, 3) uint8 RGB frame of the writer's size."""
         img = _rgb8("video frame", frame)
         if self._w is None:
             self._open((img.shape[1], img.shape[0]))
@@ -73,6 +75,7 @@ class VideoWriter:
         self.frames += 1
 
     def close(self) -> None:
+        """Finish the file (safe to call twice)."""
         if self._w is not None:
             self._w.release()
             self._w = None
