@@ -141,7 +141,8 @@ class Pipeline:
 
     # ---------------------------------------------------------------- stages
     def _visible_objects(self):
-        """The placed scene's visible objects ([] before placement); app/commands/play.py reads it too."""
+        """The placed scene's visible objects ([] before placement); app/commands/play.py reads
+        it too."""
         return self.scene.visible_objects() if self.scene is not None else []
 
     def _virtual_buffers(self, tr):

@@ -16,7 +16,8 @@ from core.scene.mesh import VirtualMesh, VirtualScene
 
 
 def mesh_key(mesh: VirtualMesh) -> tuple:
-    """What a GPU copy depends on: the arrays' identities and shapes (a new array = a new upload)."""
+    """What a GPU copy depends on: the arrays' identities and shapes (a new array, a new
+    upload)."""
     return (
         id(mesh.vertices),
         id(mesh.triangles),

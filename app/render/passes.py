@@ -16,7 +16,7 @@ class RendererPrograms:
     """The eight passes, attributes named by their shader file, in the order a frame runs them:
     gbuffer, shade_grid, shade_dense, upsample, composite_real, composite_virtual, encode, and
     present (into a window, on request).
-    `fullscreen` : {program name: vertex array} of the full-screen passes (after `build_fullscreen`).
+    `fullscreen` : {program name: vertex array} of the full-screen passes (`build_fullscreen`).
     """
 
     def __init__(self, ctx: moderngl.Context):
@@ -70,7 +70,9 @@ class RendererPrograms:
         """One buffer-less vertex array per full-screen pass (a triangle from gl_VertexID)."""
         self.fullscreen = {
             p.name: ctx.vertex_array(p.prog, [])
-            for p in (self.shade_grid, self.upsample, self.composite_real, self.encode, self.present)
+            for p in (
+                self.shade_grid, self.upsample, self.composite_real, self.encode, self.present
+            )
         }
 
     def draw_fullscreen(self, prog: Program) -> None:

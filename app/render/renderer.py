@@ -103,7 +103,8 @@ class _View:
     virtual_box: tuple[int, int, int, int] | None = None
 
     @classmethod
-    def of(cls, scene: VirtualScene | None, intrinsics: Intrinsics, world_from_camera: np.ndarray) -> _View:
+    def of(cls, scene: VirtualScene | None, intrinsics: Intrinsics,
+           world_from_camera: np.ndarray) -> _View:
         camera_from_world = np.linalg.inv(world_from_camera)
         objects = []
         if scene is not None:
@@ -132,7 +133,9 @@ def _msaa_samples(cfg: RenderConfig, ctx: moderngl.Context) -> int:
     """Samples per pixel of the compositing target (0 = no multisampling)."""
     samples = cfg.msaa if cfg.msaa > 1 else 0
     if samples > ctx.max_samples:
-        raise ValueError(f"render.msaa = {cfg.msaa} exceeds this GL's max samples ({ctx.max_samples})")
+        raise ValueError(
+            f"render.msaa = {cfg.msaa} exceeds this GL's max samples ({ctx.max_samples})"
+        )
     return samples
 
 
@@ -175,7 +178,7 @@ class Renderer:
         self.programs.build_fullscreen(ctx)
         self.programs.set_constants(self.cfg, self.width, self.height)
         self.images = ImageTargets(ctx, (self.width, self.height), self.samples)
-        self._grid: GridTargets | None = None  # made for the first grid shape, remade when it changes
+        self._grid: GridTargets | None = None  # made for a grid shape, remade when it changes
         self._dense = DenseSamples(ctx, self.programs.shade_dense)
         self._meshes = MeshCache(ctx, self.programs.meshes)
         self._view: _View | None = None  # the latest gbuffer() call's
@@ -371,7 +374,8 @@ class Renderer:
         check_shape("transfer.dense_T_full", tf, (D, 16))
         if px.min() < 0 or px[:, 0].max() >= self.width or px[:, 1].max() >= self.height:
             raise ValueError("transfer.dense_pixels: pixel outside the image")
-        self._dense.write(np.ascontiguousarray(np.concatenate([px.astype(np.float32), tr, tf], axis=1)))
+        data = np.ascontiguousarray(np.concatenate([px.astype(np.float32), tr, tf], axis=1))
+        self._dense.write(data)
         return D
 
     def _clear_shading(self) -> None:

@@ -26,7 +26,8 @@ def _nearest_texture(ctx: moderngl.Context, size: tuple[int, int], components: i
 class ImageTargets:
     """Full-resolution textures and framebuffers.
 
-    real_depth (1 x f4, metres), real_normal (3 x f4, world), camera (3 x f1, sRGB): per-frame inputs
+    real_depth (1 x f4, metres), real_normal (3 x f4, world), camera (3 x f1, sRGB): the inputs
+        of a frame
     geometry (world normal, camera z), albedo (linear albedo, material id): fbo_gbuffer's targets
     dense_real, dense_full (rgb = L.T, a = 1 at a dense sample): fbo_dense's targets
     up_real, up_full (rgb = L.T, a = known): fbo_up's targets, the upsampled shading maps
@@ -45,7 +46,9 @@ class ImageTargets:
         self.camera = tex(3, "f1")
         self.geometry = tex(4, "f4")
         self.albedo = tex(4, "f4")
-        self.fbo_gbuffer = ctx.framebuffer([self.geometry, self.albedo], ctx.depth_renderbuffer(size))
+        self.fbo_gbuffer = ctx.framebuffer(
+            [self.geometry, self.albedo], ctx.depth_renderbuffer(size)
+        )
         self.dense_real, self.dense_full = tex(4, "f4"), tex(4, "f4")
         self.fbo_dense = ctx.framebuffer([self.dense_real, self.dense_full])
         self.up_real, self.up_full = tex(4, "f4"), tex(4, "f4")
