@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from core.config import MethodConfig, get_method
-from core.metrics.light import pareto_front
+from core.metrics import pareto_front
 
 
 @dataclass(frozen=True)

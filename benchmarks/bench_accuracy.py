@@ -51,6 +51,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from app import args as argtypes  # noqa: E402
 from app.pipeline import Pipeline  # noqa: E402
 from core import determinism  # noqa: E402
+from core import metrics as M  # noqa: E402
 from core.config import (  # noqa: E402
     METHODS,
     get_method,
@@ -61,7 +62,6 @@ from core.config import (  # noqa: E402
 from core.io.recordings import open_recording  # noqa: E402
 from core.light import sh  # noqa: E402
 from core.light.envmap import env_error, equirect  # noqa: E402
-from core.metrics import light as M  # noqa: E402
 from core.synth import ALBEDOS, SEQUENCES, ensure_sequence, floor_plane, probe_light_sh  # noqa: E402
 
 

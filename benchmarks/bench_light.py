@@ -28,12 +28,12 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from app import args as argtypes  # noqa: E402
+from core import metrics as M  # noqa: E402
 from core.config import LightConfig, load_config  # noqa: E402
 from core.frames import backproject, srgb_to_linear  # noqa: E402
 from core.light import envmap as em  # noqa: E402
 from core.light import sh as shm  # noqa: E402
 from core.light.estimator import LightEstimator  # noqa: E402
-from core.metrics import light as M  # noqa: E402
 from core.synth import ALBEDOS, SEQUENCES  # noqa: E402
 
 

@@ -60,12 +60,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from app import args as argtypes  # noqa: E402
 from app.pipeline import Pipeline  # noqa: E402
+from core import metrics as M  # noqa: E402
 from core import synth as S  # noqa: E402
 from core.config import METHODS, get_method, load_config, parse_overrides, register_method  # noqa: E402
 from core.io.recordings import open_recording  # noqa: E402
 from core.light import sh  # noqa: E402
 from core.light.estimator import LightEstimator  # noqa: E402
-from core.metrics import light as M  # noqa: E402
 from core.synth import generator as SG  # noqa: E402
 from core.synth import render as SR  # noqa: E402
 from core.synth import room as SS  # noqa: E402

@@ -56,6 +56,12 @@ def check_shape(name: str, a: np.ndarray, shape: tuple, dtype=None) -> None:
         raise ValueError(f"{name}: expected dtype {np.dtype(dtype)}, got {a.dtype}")
 
 
+def check_same_shape(a: np.ndarray, b: np.ndarray, what: str = "arrays") -> None:
+    """Raise ValueError naming `what` when the two arrays' shapes differ."""
+    if a.shape != b.shape:
+        raise ValueError(f"{what} differ in shape: {a.shape} vs {b.shape}")
+
+
 @dataclass(frozen=True)
 class Intrinsics:
     """Pinhole intrinsics in pixels; (cx, cy) in the pixel-centre convention (cx = 319.5 is the

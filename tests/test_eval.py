@@ -439,8 +439,8 @@ def test_run_summary_scores_against_the_probe_too():
     """An estimate equal to the probe's light scores 1 against it (and less against the distant
     light where the walls change the direction); one equal to the distant light the reverse."""
     from app.evaluation import run_summary
+    from core import metrics as M
     from core import synth as synth
-    from core.metrics import light as M
 
     F = 30
     true = np.stack([synth.light_sh("light-switch", f, F, "uniform") for f in range(F)])
@@ -463,8 +463,8 @@ def test_run_summary_flicker_all_frames_and_settled():
     (core.metrics.light.settled_flicker): an estimate that drifts for 40 frames and then holds still
     flickers over all frames and not once settled."""
     from app.evaluation import run_summary
+    from core import metrics as M
     from core import synth as synth
-    from core.metrics import light as M
 
     F = 50
     true = np.stack([synth.light_sh("static", f, F, "uniform") for f in range(F)])

@@ -8,13 +8,13 @@ import time
 import numpy as np
 import pytest
 
+from core import metrics as metrics
 from core.config import ConfigError, LightConfig
 from core.light import sh as shm
 from core.light.albedo import AlbedoClusters, chromaticity
 from core.light.dark_prior import dark_gram
 from core.light.estimator import LightEstimate, LightEstimator
 from core.light.fit import cluster_balance, robust_weights
-from core.metrics import light as metrics
 from tests.support.observations import room_light, room_observations
 
 # a ceiling light up-right-front of the room plus ambient (up is -y)

@@ -6,10 +6,10 @@ import cv2
 import numpy as np
 import pytest
 
+from core import metrics as M
 from core.directions import fibonacci_sphere
 from core.light import sh as shm
 from core.masks import dilate
-from core.metrics import light as M
 
 
 @pytest.fixture

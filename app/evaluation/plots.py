@@ -15,8 +15,8 @@ import numpy as np
 
 from app.evaluation.spec import PAPER_MS
 from app.evaluation.summary import method_order
+from core import metrics as M
 from core.light.envmap import equirect, tonemap
-from core.metrics import light as M
 
 #: files only, no window: the evaluation runs headless.
 matplotlib.use("Agg")

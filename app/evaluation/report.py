@@ -19,8 +19,8 @@ from app.evaluation.plots import (
     plot_timelines,
 )
 from app.evaluation.summary import method_order
+from core import metrics as M
 from core.config import ROOT
-from core.metrics import light as M
 
 #: the markers between which `write_results` puts the tables.
 RESULTS_BEGIN = "<!-- eval:begin -->"

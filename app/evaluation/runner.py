@@ -26,9 +26,9 @@ from app.evaluation.spec import EVAL_SCENE, EVAL_VERSION, EvalSpec
 from app.jsonable import jsonable as _jsonable
 from app.pipeline import Pipeline
 from app.render import create_context
+from core import metrics as M
 from core.config import METHODS, Config, MethodConfig, get_method, load_config, register_method
 from core.io.recordings import open_recording
-from core.metrics import light as M
 from core.scene.mesh import Material, VirtualMesh, VirtualScene, box
 from core.synth import ensure_sequence
 from core.synth import room as SS

@@ -15,8 +15,8 @@ from app.auto_preset import FrontPoint
 from app.evaluation.spec import MOVING_CAMERA, PAPER_DOT, PAPER_MS, STATIC_CAMERA, EvalSpec
 from app.jsonable import jsonable as _jsonable
 from core import determinism
+from core import metrics as M
 from core.config import PRESET_ORDER, get_method
-from core.metrics import light as M
 from core.synth import floor_plane, light_sh, probe_light_sh
 
 

@@ -1,158 +1,28 @@
-"""Image and light metrics for the evaluation (the paper's section 5), pure numpy.
+"""Light metrics for the evaluation (the paper's section 5), pure numpy: how the estimated light
+differs from the truth.
 
-Data forms: AR / camera images are (H, W, 3) uint8 sRGB, masks (H, W) bool, SH light (16, 3)
-linear RGB (docs/DESIGN.md section 2), sequences of them stack a leading frame axis F. Image differences
-are in 8-bit levels (0..255) of the sRGB-encoded images, as the paper compares the displayed AR
-images. Every function is vectorised over pixels; loops run over frames at most.
+SH light is (16, 3) linear RGB (docs/DESIGN.md section 2); sequences of them stack a leading frame
+axis F. Loops run over frames at most.
 
-- `sad`, `msad`: sum of absolute differences per frame; median over frames (the paper's MSAD).
-- `quality`: 100 % x (1 - mean absolute difference / 255) over a mask (100 % = identical).
-- `region_mask`: the region affected by virtual content (dilated virtual pixels plus pixels where
-  either AR image differs from the camera image).
-- `flip_map`, `flip_stats`: NVIDIA FLIP (LDR) mean error and fraction of pixels above a threshold.
 - `dot_stats`: dominant-direction dot product against ground truth, mean and std.
 - `envmap`, `envmap_error`: docs/DESIGN.md section 2's environment-map error (core.light.envmap's).
-- `sh_relative_change`, `settled_flicker`, `image_change`: frame-to-frame flicker of the light
-  (all frames; from `FLICKER_SETTLED` on) and of the AR image.
+- `sh_relative_change`, `settled_flicker`: frame-to-frame flicker of the light (all frames;
+  from `FLICKER_SETTLED` on).
 - `light_switches`, `frames_to_follow`: how many frames the estimate needs after a switch to
   agree with the truth again; `frames_to_settle`: to reach its new level and stay there.
 """
 
 from __future__ import annotations
 
-import flip_evaluator
 import numpy as np
 
-from core.frames import check_shape
+from core.frames import check_same_shape, check_shape
 from core.light import sh as shm
 from core.light.envmap import env_error, equirect
-from core.masks import dilate
 from core.tolerances import TOL
 
-#: FLIP visibility threshold. FLIP errors lie in [0, 1]; 0.1 is well above what 8-bit rounding and
-#: +-2 levels of noise produce (tests/test_metrics.py checks: no pixel above it), while a visible
-#: shadow edge or shading change of ~10 levels in mid grey gives errors of 0.1..0.3. The fraction
-#: above it stands in for the paper's "probability of detection > 75 %" columns of HDR-VDP-2.
-FLIP_THRESHOLD = 0.1
 #: default environment-map size for the error (equirectangular, width = 2 x height), pixels.
 ENVMAP_SIZE = (64, 32)
-
-
-def _img(name: str, a: np.ndarray) -> np.ndarray:
-    a = np.asarray(a)
-    check_shape(name, a, (None, None, 3))
-    if a.dtype != np.uint8:
-        raise ValueError(f"{name} must be uint8 sRGB, got {a.dtype}")
-    return a
-
-
-def _same(a: np.ndarray, b: np.ndarray, what: str = "images") -> None:
-    if a.shape != b.shape:
-        raise ValueError(f"{what} differ in shape: {a.shape} vs {b.shape}")
-
-
-# --------------------------------------------------------------------------------------------
-# image differences
-
-
-def abs_diff(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a, b : (H, W, 3) uint8 -> (H, W, 3) int16 absolute differences, 8-bit levels."""
-    a, b = _img("a", a), _img("b", b)
-    _same(a, b)
-    return np.abs(a.astype(np.int16) - b.astype(np.int16))
-
-
-def sad(a: np.ndarray, b: np.ndarray) -> int:
-    """Sum of absolute differences over all pixels and channels, 8-bit levels (int)."""
-    return int(abs_diff(a, b).sum(dtype=np.int64))
-
-
-def msad(per_frame_sad: np.ndarray) -> float:
-    """Median over frames of per-frame SAD values (F,) -> float (the paper's MSAD)."""
-    v = np.asarray(per_frame_sad, dtype=np.float64)
-    if v.ndim != 1 or len(v) == 0:
-        raise ValueError(f"msad needs a non-empty (F,) array, got shape {v.shape}")
-    return float(np.median(v))
-
-
-def quality(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None) -> float:
-    """Normalised quality 100 % x (1 - mean |a - b| / 255) over `mask` (H, W) bool (None = all).
-
-    Returns 100.0 for identical images and for an empty mask (nothing affected, nothing wrong).
-    """
-    d = abs_diff(a, b)
-    if mask is None:
-        return float(100.0 * (1.0 - d.mean(dtype=np.float64) / 255.0))
-    mask = np.asarray(mask, dtype=bool)
-    check_shape("mask", mask, d.shape[:2])
-    n = int(mask.sum())
-    if n == 0:
-        return 100.0
-    return float(100.0 * (1.0 - d[mask].mean(dtype=np.float64) / 255.0))
-
-
-def differs(ar: np.ndarray, camera: np.ndarray, levels: int | None = None) -> np.ndarray:
-    """(H, W) bool: pixels where any channel of `ar` differs from `camera` by more than `levels`
-    8-bit levels (default TOL.eval_differs_levels)."""
-    levels = TOL.eval_differs_levels if levels is None else levels
-    return abs_diff(ar, camera).max(axis=2) > levels
-
-
-def region_mask(
-    virtual_mask: np.ndarray,
-    camera: np.ndarray,
-    ars: tuple[np.ndarray, ...] | list[np.ndarray],
-    radius: int | None = None,
-) -> np.ndarray:
-    """Region affected by virtual content: virtual pixels dilated by `radius` (default ~1/80 of the
-    width, at least 2 px) OR pixels where any of the AR images `ars` differs from the camera image.
-
-    virtual_mask : (H, W) bool; camera : (H, W, 3) uint8; ars : AR images (H, W, 3) uint8.
-    """
-    camera = _img("camera", camera)
-    vm = np.asarray(virtual_mask, dtype=bool)
-    check_shape("virtual_mask", vm, camera.shape[:2])
-    r = max(2, round(camera.shape[1] / 80)) if radius is None else radius
-    m = dilate(vm, r)
-    for a in ars:
-        m |= differs(a, camera)
-    return m
-
-
-# --------------------------------------------------------------------------------------------
-# perceptual: NVIDIA FLIP
-
-
-def flip_map(reference: np.ndarray, test: np.ndarray) -> np.ndarray:
-    """LDR FLIP error map (H, W) float32 in [0, 1] of uint8 sRGB images (default 67 px/degree)."""
-    reference, test = _img("reference", reference), _img("test", test)
-    _same(reference, test)
-    ref = reference.astype(np.float32) / 255.0
-    tst = test.astype(np.float32) / 255.0
-    err, _mean, _params = flip_evaluator.evaluate(ref, tst, "LDR", applyMagma=False)
-    return np.asarray(err, dtype=np.float32).reshape(reference.shape[:2])
-
-
-def flip_stats(
-    reference: np.ndarray,
-    test: np.ndarray,
-    mask: np.ndarray | None = None,
-    threshold: float = FLIP_THRESHOLD,
-) -> tuple[float, float]:
-    """(mean FLIP error, fraction of pixels with error > threshold) over `mask` (None = all).
-    An empty mask gives (0, 0)."""
-    e = flip_map(reference, test)
-    if mask is not None:
-        mask = np.asarray(mask, dtype=bool)
-        check_shape("mask", mask, e.shape)
-        e = e[mask]
-    if e.size == 0:
-        return 0.0, 0.0
-    return float(e.mean(dtype=np.float64)), float((e > threshold).mean())
-
-
-# --------------------------------------------------------------------------------------------
-# light
 
 
 def dominant_directions(sh_seq: np.ndarray) -> np.ndarray:
@@ -171,7 +41,7 @@ def dot_stats(est_dirs: np.ndarray, true_dirs: np.ndarray) -> tuple[float, float
     e = np.asarray(est_dirs, dtype=np.float64)
     t = np.asarray(true_dirs, dtype=np.float64)
     check_shape("est_dirs", e, (None, 3))
-    _same(e, t, "direction arrays")
+    check_same_shape(e, t, "direction arrays")
     if len(e) == 0:
         raise ValueError("dot_stats needs at least one frame")
     d = np.einsum("fi,fi->f", e, t)
@@ -204,7 +74,7 @@ def _per_frame(error, est_seq: np.ndarray, true_seq: np.ndarray, **kw) -> np.nda
     """(F, 16, 3) estimated and true lights -> (F,) `error(est, true, **kw)` of each frame."""
     est_seq, true_seq = np.asarray(est_seq), np.asarray(true_seq)
     check_shape("est_seq", est_seq, (None, 16, 3))
-    _same(est_seq, true_seq, "SH sequences")
+    check_same_shape(est_seq, true_seq, "SH sequences")
     return np.array([error(e, t, **kw) for e, t in zip(est_seq, true_seq, strict=True)])
 
 
@@ -309,19 +179,6 @@ def settled_flicker(sh_seq: np.ndarray, start: int = FLICKER_SETTLED) -> float:
     return float(np.mean(ch[start - 1:])) if len(ch) > start else float("nan")
 
 
-def image_change(prev: np.ndarray, cur: np.ndarray, mask: np.ndarray | None = None) -> float:
-    """Frame-to-frame change of the AR image: mean absolute difference in 8-bit levels over
-    `mask` (None = all pixels)."""
-    d = abs_diff(prev, cur)
-    if mask is not None:
-        mask = np.asarray(mask, dtype=bool)
-        check_shape("mask", mask, d.shape[:2])
-        if not mask.any():
-            return 0.0
-        d = d[mask]
-    return float(d.mean(dtype=np.float64))
-
-
 def sh_irradiance(sh_seq: np.ndarray, normal: np.ndarray) -> np.ndarray:
     """(F, 16, 3) SH lights -> (F,) luminance of the irradiance (albedo 1, / pi: docs/DESIGN.md's
     transfer) on an unoccluded surface facing `normal` (3,), normalised here; raises ValueError
@@ -378,7 +235,7 @@ def follow_terms(
     est_sh = np.asarray(est_sh, dtype=np.float64)
     true_sh = np.asarray(true_sh, dtype=np.float64)
     check_shape("est_sh", est_sh, (None, 16, 3))
-    _same(est_sh, true_sh, "SH sequences")
+    check_same_shape(est_sh, true_sh, "SH sequences")
     if up is None:
         ie, it = sh_intensity(est_sh), sh_intensity(true_sh)
     else:
@@ -480,16 +337,3 @@ def frames_to_settle(
     return out
 
 
-def pareto_front(times: np.ndarray, qualities: np.ndarray) -> np.ndarray:
-    """Indices of the Pareto-optimal points (lower time and higher quality are better), sorted
-    by time ascending; quality then strictly increases along the front. (P,), (P,) -> (Q,)."""
-    t = np.asarray(times, dtype=np.float64)
-    q = np.asarray(qualities, dtype=np.float64)
-    _same(t, q, "time and quality arrays")
-    order = np.lexsort((-q, t))  # by time, ties: best quality first
-    front, best = [], -np.inf
-    for i in order:
-        if q[i] > best:
-            front.append(int(i))
-            best = q[i]
-    return np.array(front, dtype=np.int64)
