@@ -1,5 +1,5 @@
 """What the sensor backends share (core/io/sensors/__init__.py, base.py) and recording
-(core/io/record.py): `open_sensor` ("auto", unknown names and options), the settings files, the
+(core/io/recorder.py): `open_sensor` ("auto", unknown names and options), the settings files, the
 LiveSource contract and record() against a synthetic live source; the real libraries with no device
 attached ("auto", the CLI's record command) must fail within NO_DEVICE_MAX_S with one line.
 """
@@ -14,7 +14,7 @@ import pytest
 
 from core.config import ConfigError
 from core.frames import Intrinsics
-from core.io.record import record
+from core.io.recorder import record
 from core.io.recordings import open_recording
 from core.io.sensors import BACKENDS, LiveSource, RawFrame, SensorError, load_settings, open_sensor
 from core.io.sensors import oak as dai_mod

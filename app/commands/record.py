@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from core.io.record import record
+from core.io.recorder import record
 from core.io.sensors import open_sensor
 
 

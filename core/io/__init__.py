@@ -1,5 +1,5 @@
 """Frames in and out: recorded sessions in the native, TUM RGB-D and Open3D/Redwood layouts
-(`recordings`), the native writer and `record` (any frame source to disk), and live sensors
+(`recordings`, with the native writer), `recorder.record` (any frame source to disk), and live sensors
 behind the same frame-source interface (`sensors`: OpenNI2, Luxonis OAK, RealSense).
 """
 
