@@ -28,10 +28,10 @@ from app.pipeline import light_sample_indices  # noqa: E402
 from core.config import PRESET_ORDER, VisibilityConfig, get_method, load_config  # noqa: E402
 from core.directions import fibonacci_sphere  # noqa: E402
 from core.frames import Intrinsics  # noqa: E402
+from core.geometry import look_at  # noqa: E402
 from core.light import sh  # noqa: E402
 from core.light.estimator import LightEstimator  # noqa: E402
 from core.scene.mesh import VirtualMesh, box  # noqa: E402
-from core.transfer.caches import _look_at  # noqa: E402
 from core.transfer.sampler import RadianceTransferSampler, VirtualBuffers, brute_force_transfer  # noqa: E402
 from core.transfer.visibility import VisibilityTester, offset_origins, primary_raycast  # noqa: E402
 
@@ -64,7 +64,7 @@ def scene():
 def pose_at(i: int) -> np.ndarray:
     a = 0.02 * i  # smooth arc around the virtual box
     eye = np.array([1.5 * np.sin(a) * 0.5, -0.1, 1.7 - 1.6 * np.cos(a)])
-    return _look_at(eye, np.array([0.0, 0.5, 1.8]), np.array([0.0, -1.0, 0.0]))
+    return look_at(eye, np.array([0.0, 0.5, 1.8]), np.array([0.0, -1.0, 0.0]))
 
 
 def frames(n, intr, mesh, vms):

@@ -15,9 +15,9 @@ import pytest
 from core.config import VisibilityConfig
 from core.directions import fibonacci_sphere
 from core.frames import Intrinsics
+from core.geometry import look_at
 from core.reconstruction.tsdf import TSDFView
 from core.scene.mesh import VirtualMesh, box
-from core.transfer.caches import _look_at
 from core.transfer.visibility import VisibilityTester, march_tsdf, offset_origins, primary_raycast
 
 VOXEL = 0.0075
@@ -60,7 +60,7 @@ def make_intr(w=160, h=120) -> Intrinsics:
 
 
 def make_pose(eye=(0.0, 0.0, 0.0), target=(0.0, 0.5, 1.7)) -> np.ndarray:
-    return _look_at(np.asarray(eye, float), np.asarray(target, float), np.array([0.0, -1.0, 0.0]))
+    return look_at(np.asarray(eye, float), np.asarray(target, float), np.array([0.0, -1.0, 0.0]))
 
 
 def make_maps(mesh, intr, pose):

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import open3d as o3d
 
+from core import geometry
 from core.directions import fibonacci_sphere
 from core.frames import Intrinsics, linear_to_srgb8
 from core.light import sh
@@ -168,12 +169,9 @@ def blocked_delta(
 
 @functools.lru_cache(maxsize=8)
 def _pixel_dirs(intr: Intrinsics) -> np.ndarray:
-    """(H*W, 3) float32 camera-frame ray directions (x, y, 1) through pixel centres."""
-    u = np.arange(intr.width, dtype=np.float64)
-    v = np.arange(intr.height, dtype=np.float64)
-    U, V = np.meshgrid(u, v)
-    d = np.stack([(U - intr.cx) / intr.fx, (V - intr.cy) / intr.fy, np.ones_like(U)], -1)
-    return np.ascontiguousarray(d.reshape(-1, 3), dtype=np.float32)
+    """(H*W, 3) float32 camera-frame ray directions (x, y, 1) through pixel centres (computed in
+    float64, rounded once)."""
+    return geometry.camera_rays(intr, np.float64).reshape(-1, 3).astype(np.float32)
 
 
 @functools.lru_cache(maxsize=8)
@@ -189,9 +187,7 @@ def camera_rays(intr: Intrinsics, world_from_camera: np.ndarray) -> np.ndarray:
     R = np.asarray(world_from_camera, np.float64)[:3, :3].astype(np.float32)
     rays = np.empty((len(d_cam), 6), np.float32)  # every element written below
     rays[:, :3] = np.asarray(world_from_camera, np.float64)[:3, 3].astype(np.float32)
-    # d_world = R d_cam, written per component (faster than a (N,3)@(3,3) matmul)
-    for i in range(3):
-        rays[:, 3 + i] = d_cam[:, 0] * R[i, 0] + d_cam[:, 1] * R[i, 1] + d_cam[:, 2] * R[i, 2]
+    rays[:, 3:] = geometry.rotate_reference(d_cam, R)  # d_world = R d_cam
     return rays
 
 

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from core.geometry import look_at
+
 #: frames per second of every synthetic sequence (timestamps are index / FPS).
 FPS = 30.0
 
@@ -75,6 +77,8 @@ TABLE_SIZE = (1.2, 0.7)
 TABLE_TOP_Z = (0.72, 0.76)
 LEG = 0.05
 
+#: up in the room frame (the cameras' look_at keeps their x axis level).
+ROOM_UP = (0.0, 0.0, 1.0)
 #: first camera pose (room frame): eye 1.4 m above the floor, looking down at the table.
 EYE0 = np.array([0.0, -1.0, 1.4])
 TARGET0 = np.array([0.0, 0.4, 0.70])
@@ -311,19 +315,7 @@ def drop_room_from_object(frame: int, frames: int) -> np.ndarray:
     return T
 
 
-def look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """(4, 4) room_from_camera with OpenCV camera axes (x right, y down, z towards target)."""
-    f = np.asarray(target, float) - np.asarray(eye, float)
-    f /= np.linalg.norm(f)
-    r = np.cross(f, up)
-    r /= np.linalg.norm(r)
-    d = np.cross(f, r)
-    T = np.eye(4)
-    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = r, d, f, eye
-    return T
-
-
-ROOM_FROM_CAMERA0 = look_at(EYE0, TARGET0)
+ROOM_FROM_CAMERA0 = look_at(EYE0, TARGET0, ROOM_UP)
 #: the world frame is the first camera's frame.
 WORLD_FROM_ROOM = np.linalg.inv(ROOM_FROM_CAMERA0)
 
@@ -349,7 +341,7 @@ def _arc(t: float, amp_deg: float = 25.0) -> np.ndarray:
     eye = TARGET0 + np.array([rad * np.cos(ang), rad * np.sin(ang), rel[2]])
     eye[2] += 0.1 * np.sin(2 * np.pi * t / 8.0)
     target = TARGET0 + np.array([0.10 * np.sin(2 * np.pi * t / 9.0), 0.0, 0.0])
-    return look_at(eye, target)
+    return look_at(eye, target, ROOM_UP)
 
 
 def room_from_camera(kind: str, t: float, seed: int) -> np.ndarray:

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from core.frames import Intrinsics
+from core.geometry import look_at
 from core.tolerances import TOL
 
 #: cells per block edge for the per-block world cache (Open3D block resolution default).
@@ -363,20 +364,6 @@ class WorldVisibilityCache:
         return n0 - self._n_flagged
 
 
-def _look_at(eye: np.ndarray, target: np.ndarray, up_hint: np.ndarray) -> np.ndarray:
-    """(4, 4) world_from_camera, OpenCV axes, camera z towards target."""
-    z = target - eye
-    z = z / np.linalg.norm(z)
-    x = np.cross(z, up_hint)
-    if np.linalg.norm(x) < 1e-6:
-        x = np.cross(z, np.array([1.0, 0.0, 0.0]))
-    x = x / np.linalg.norm(x)
-    y = np.cross(z, x)
-    T = np.eye(4)
-    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, eye
-    return T
-
-
 @dataclass
 class _ValidationCamera:
     intr: Intrinsics
@@ -412,7 +399,7 @@ class CacheValidator:
         s = self.overhead_size
         f = (s / 2.0) / np.tan(fov_half)
         intr = Intrinsics(f, f, (s - 1) / 2.0, (s - 1) / 2.0, s, s)
-        return _ValidationCamera(intr, _look_at(eye, c, np.array([0.0, 0.0, 1.0])))
+        return _ValidationCamera(intr, look_at(eye, c, np.array([0.0, 0.0, 1.0])))
 
     def validate(self, render, bounds: tuple[np.ndarray, np.ndarray] | None,
                  intr: Intrinsics, world_from_camera: np.ndarray) -> np.ndarray:

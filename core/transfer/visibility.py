@@ -21,6 +21,7 @@ import numpy as np
 import open3d as o3d
 import open3d.core as o3c
 
+from core import geometry
 from core.config import VisibilityConfig
 from core.frames import Intrinsics
 from core.tolerances import TOL
@@ -328,11 +329,9 @@ def camera_rays(intr: Intrinsics, world_from_camera: np.ndarray) -> tuple[np.nda
     """Per-pixel primary rays: (origins (H, W, 3), dirs (H, W, 3)) float32 world, dirs scaled so
     that t equals camera z (depth)."""
     h, w = intr.height, intr.width
-    u = np.arange(w, dtype=np.float32)[None, :]
-    v = np.arange(h, dtype=np.float32)[:, None]
-    x = np.broadcast_to((u - intr.cx) / intr.fx, (h, w))
-    y = np.broadcast_to((v - intr.cy) / intr.fy, (h, w))
-    dc = np.stack([x, y, np.ones((h, w), np.float32)], axis=-1)
+    # the camera rays in float32, or in float64 where the intrinsics hold numpy float64 values
+    # (as numpy promotes them: the validation cameras' focal length is one)
+    dc = geometry.camera_rays(intr, np.result_type(np.float32, intr.cx, intr.fx, intr.cy, intr.fy).type)
     T = np.asarray(world_from_camera, np.float64)
     dw = (dc @ T[:3, :3].T.astype(np.float32)).astype(np.float32)
     ow = np.broadcast_to(T[:3, 3].astype(np.float32), (h, w, 3))

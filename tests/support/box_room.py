@@ -11,6 +11,7 @@ import numpy as np
 import open3d as o3d
 
 from core.frames import Intrinsics, RGBDFrame
+from core.geometry import look_at
 
 
 def _box_mesh(centre, size) -> o3d.geometry.TriangleMesh:
@@ -65,16 +66,9 @@ class BoxRoom:
 
 
 def look_pose(eye, target=(0.0, 0.5, 1.5), down=(0.0, 1.0, 0.0)) -> np.ndarray:
-    """room_from_camera (4, 4) of a camera at `eye` looking at `target` (OpenCV axes, y down)."""
-    eye = np.asarray(eye, float)
-    z = np.asarray(target, float) - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(np.asarray(down, float), z)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    T = np.eye(4)
-    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, eye
-    return T
+    """room_from_camera (4, 4) of a camera at `eye` looking at `target` (OpenCV axes, y towards
+    `down`)."""
+    return look_at(np.asarray(eye, float), target, -np.asarray(down, float))
 
 
 def arc_path(
