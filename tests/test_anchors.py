@@ -1,5 +1,5 @@
 """core.reconstruction.anchors: pose blending and distance, the anchor set (spacing, nearest, capacity,
-persistence), and the drift they hold back in core.reconstruction.reconstruction."""
+persistence), and the drift they hold back in core.reconstruction.tracking."""
 
 from __future__ import annotations
 

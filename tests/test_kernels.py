@@ -63,12 +63,12 @@ def test_refine_kernel_matches_reference(monkeypatch):
     intr = Intrinsics(262.5, 262.5, 159.5, 119.5, 320, 240)
     frames, _ = sequence(BoxRoom(), arc_path(6), intr, noise=0.001, seed=3)
     rec = Reconstruction(ReconstructionConfig(block_count=8000, tracking_scale=1.0), intr)
-    fast = rec._refine
+    fast = rec.raycaster.refine_hits
     diffs, moved, flips = [], [], []
 
     def both(depth, valid, out, pose):
         a, n = fast(depth, valid, out, pose)
-        b = rec._refine_reference(depth, valid, out, pose)
+        b = rec.raycaster.refine_hits_reference(depth, valid, out, pose)
         # a step within float rounding of the 4-voxel limit may be taken by one and not the
         # other (seen once in a fresh clone: 0.02999997 m): such pixels differ by the step itself
         vs = rec.cfg.voxel_size
@@ -83,7 +83,7 @@ def test_refine_kernel_matches_reference(monkeypatch):
         moved.append(float(np.abs(a - depth)[valid].mean()))
         return a, n
 
-    monkeypatch.setattr(rec, "_refine", both)
+    monkeypatch.setattr(rec.raycaster, "refine_hits", both)
     for f in frames:
         rec.process(f)
     assert len(diffs) == len(frames)
@@ -154,9 +154,9 @@ def test_refine_kernel_normals_match_open3d_on_tilted_planes():
         got = []
         for steps in (0, 1):
             rec = Reconstruction(ReconstructionConfig(block_count=1500, tracking_scale=1.0), INTR_S)
-            rec.refine_steps = steps
+            rec.raycaster.refine_steps = steps
             rec.process(_plane_frame(n, 0.6), pose=np.eye(4))
-            got.append(rec._raycast_low(np.eye(4)))
+            got.append(rec.raycaster.raycast_low(np.eye(4)))
         (_, nk, _, vk), (_, no, _, vo) = got
         m = vk & vo & _interior(120, 160)
         assert m.mean() > 0.6

@@ -4,7 +4,7 @@ divisible by the range-map factor (80x60 with factor 8 hung within ~25 frames he
 import subprocess
 import sys
 
-from core.reconstruction.reconstruction import range_map_factor
+from core.reconstruction.raycast import range_map_factor
 from tests.conftest import ROOT
 
 SCRIPT = r"""

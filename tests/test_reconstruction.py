@@ -1,4 +1,4 @@
-"""core.reconstruction.reconstruction: sub-voxel raycast accuracy on known planes, tracking on a rendered room,
+"""core.reconstruction: sub-voxel raycast accuracy on known planes, tracking on a rendered room,
 given poses, bad frames, loss and recovery, weight cap (dynamic geometry), mesh, TSDF view,
 save/load, device errors, memory bound, track_recording and the trajectory metrics."""
 
@@ -6,16 +6,18 @@ from __future__ import annotations
 
 import dataclasses
 
-import cv2
 import numpy as np
 import pytest
 
-import core.reconstruction.reconstruction as cr
+import core.reconstruction.fusion as fusion
+import core.reconstruction.raycast as raycast
 from app.commands.track import track_recording
 from core.config import ConfigError, ReconstructionConfig
 from core.frames import FrameError, Intrinsics, RGBDFrame
 from core.metrics.trajectory import ate, rpe, umeyama
-from core.reconstruction.reconstruction import Reconstruction, ReconstructionError
+from core.reconstruction.device import ReconstructionError, default_device
+from core.reconstruction.raycast import Raycaster
+from core.reconstruction.reconstruction import Reconstruction
 from tests.support.box_room import BoxRoom, arc_path, look_pose, sequence
 
 VS = 0.0075
@@ -53,7 +55,7 @@ def _interior(h, w, b=10):
 # -- sub-voxel accuracy -----------------------------------------------------------------------------
 def _plane_errors(refine: bool, shift: float | None = None, monkeypatch=None):
     if shift is not None:
-        monkeypatch.setattr(cr, "INTEGRATE_PIXEL_SHIFT", shift)
+        monkeypatch.setattr(fusion, "INTEGRATE_PIXEL_SHIFT", shift)
     errs = {}
     for tilt in (0.0, 17.0, 35.0):
         for frac in (0.0, 0.25, 0.5, 0.75):
@@ -61,7 +63,7 @@ def _plane_errors(refine: bool, shift: float | None = None, monkeypatch=None):
             n = np.array([np.sin(a) * 0.8, np.sin(a) * 0.6, np.cos(a)])
             d = 0.6 + frac * VS
             rec = Reconstruction(_cfg(block_count=1500), INTR_S)
-            rec.refine = refine
+            rec.raycaster.refine = refine
             f = _plane_frame(n, d)
             r = rec.process(f, pose=np.eye(4))
             m = r.maps.valid & _interior(120, 160)
@@ -128,13 +130,13 @@ def room_seq():
 def _first_and_second_raycast(frame):
     rec = Reconstruction(_cfg(tracking_scale=0.5), INTR_M)
     first = rec.process(frame, pose=np.eye(4)).maps
-    second = rec._upsample(*rec._raycast_low(np.eye(4)), np.eye(4))
+    second = rec.raycaster.upsample(*rec.raycaster.raycast_low(np.eye(4)), np.eye(4))
     return first, second
 
 
 def test_first_raycast_of_a_model_is_complete(room_seq, monkeypatch):
     """Open3D 0.20's ray_cast sizes its range-map fragment buffer only after a call that needed
-    more; that call loses the fragments beyond it (Reconstruction._reserve_range_fragments).
+    more; that call loses the fragments beyond it (Raycaster.reserve_fragments).
     The first raycast of a new model, the worst case (the buffer starts at 133 fragments), must
     see as much as a second raycast of the same model, pixel for pixel."""
     frame = room_seq[0][0]
@@ -144,13 +146,13 @@ def test_first_raycast_of_a_model_is_complete(room_seq, monkeypatch):
     assert np.array_equal(first.depth, second.depth)
     # the defect is there without the reservation (so this test can fail): measured 25-30 % of
     # the pixels missing here, a different count from run to run
-    monkeypatch.setattr(Reconstruction, "_reserve_range_fragments", lambda self, *a: None)
+    monkeypatch.setattr(Raycaster, "reserve_fragments", lambda self, *a: None)
     first, second = _first_and_second_raycast(frame)
     assert first.valid.sum() < 0.9 * second.valid.sum()
 
 
 def test_range_fragment_buffer_is_sized_before_the_raycast(room_seq, capfd, tmp_path):
-    """Reconstruction._reserve_range_fragments makes a grid's first ray_cast a throwaway one
+    """Raycaster.reserve_fragments makes a grid's first ray_cast a throwaway one
     whose view makes Open3D allocate a fragment buffer for range_fragment_bound's worst case
     of the whole grid, so that no real ray_cast overflows it (an overflowing call loses part of
     its range map, and the throwaway calls that overflowed it on purpose could hang:
@@ -173,7 +175,7 @@ def test_range_fragment_buffer_is_sized_before_the_raycast(room_seq, capfd, tmp_
         rec.process(f, pose=f.world_from_camera)
     il = rec.intr_low
     path = str(tmp_path / "grid.npz")
-    rec.vbg.save(path)
+    rec.volume.vbg.save(path)
     views = []
     for i, f in enumerate(frames[:6]):
         P = f.world_from_camera.copy()
@@ -183,14 +185,14 @@ def test_range_fragment_buffer_is_sized_before_the_raycast(room_seq, capfd, tmp_
         d = float(np.median(f.depth[h // 2 - 4:h // 2 + 4, w // 2 - 4:w // 2 + 4]))
         Q[:3, 3] += P[:3, 2] * (d - 0.12 - 0.05 * i)  # 0.12-0.37 m short of what it looks at
         views.append(Q)
-    assert cr.range_buffer_capacity(16) == 133
-    assert cr.range_buffer_capacity(cr.range_buffer_view(10**5)) >= 10**5
+    assert raycast.range_buffer_capacity(16) == 133
+    assert raycast.range_buffer_capacity(raycast.range_buffer_view(10**5)) >= 10**5
     counted = []
 
     def real(keys, extr):
         capfd.readouterr()
-        d1 = rec._ray_cast(keys, extr, il.width, il.height, ["depth"])["depth"].numpy()
-        d2 = rec._ray_cast(keys, extr, il.width, il.height, ["depth"])["depth"].numpy()
+        d1 = rec.raycaster.ray_cast_blocks(keys, extr, il.width, il.height, ["depth"])["depth"].numpy()
+        d2 = rec.raycaster.ray_cast_blocks(keys, extr, il.width, il.height, ["depth"])["depth"].numpy()
         said = capfd.readouterr().out
         assert "full range map" not in said, said[-300:]
         assert (d1 > 0).sum() > 0 and np.array_equal(d1 > 0, d2 > 0)
@@ -198,36 +200,36 @@ def test_range_fragment_buffer_is_sized_before_the_raycast(room_seq, capfd, tmp_
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Warning)
     try:
         for P in views:
-            keys = rec._frustum_keys(P)
+            keys = rec.volume.frustum_keys(P)
             n = int(keys.shape[0])
             extr = o3c.Tensor(np.linalg.inv(P), o3c.float64)
             # a buffer of 133: a call that needs more says how many fragments it needed
-            rec.vbg = o3d.t.geometry.VoxelBlockGrid.load(path)
-            rec._one_block_ray_cast(16)  # its first call: a buffer of 133
+            rec.volume.vbg = o3d.t.geometry.VoxelBlockGrid.load(path)
+            rec.raycaster.one_block_ray_cast(16)  # its first call: a buffer of 133
             capfd.readouterr()
-            rec._ray_cast(keys, extr, il.width, il.height, ["depth"])
+            rec.raycaster.ray_cast_blocks(keys, extr, il.width, il.height, ["depth"])
             need = re.search(r"allocated 133 fragments but needed (\d+)", capfd.readouterr().out)
             if need:  # (a close-up may need fewer)
                 counted.append((n, int(need.group(1))))
-                assert counted[-1][1] <= cr.range_fragment_bound(n, il.width, il.height)
+                assert counted[-1][1] <= raycast.range_fragment_bound(n, il.width, il.height)
             # the reservation on a new grid: its first ray_cast sizes the buffer
-            rec.vbg = o3d.t.geometry.VoxelBlockGrid.load(path)
-            rec._reserve_range_fragments(n, il.width, il.height)
-            cap = rec._range_capacity
-            assert cap > cr.range_fragment_bound(rec.cfg.block_count, il.width, il.height)
+            rec.volume.vbg = o3d.t.geometry.VoxelBlockGrid.load(path)
+            rec.raycaster.reserve_fragments(n, il.width, il.height)
+            cap = rec.raycaster.fragment_capacity
+            assert cap > raycast.range_fragment_bound(rec.cfg.block_count, il.width, il.height)
             real(keys, extr)
             if P is views[0]:  # the buffer is as large as range_buffer_capacity says
                 capfd.readouterr()
-                rec._one_block_ray_cast(16, cap - 1)
+                rec.raycaster.one_block_ray_cast(16, cap - 1)
                 assert "full range map" not in capfd.readouterr().out
-                rec._one_block_ray_cast(16, cap + 5)
+                rec.raycaster.one_block_ray_cast(16, cap + 5)
                 assert f"allocated {cap} fragments but needed {cap + 5}" in capfd.readouterr().out
             # the growth path: a grid whose buffer is 133
-            rec.vbg = o3d.t.geometry.VoxelBlockGrid.load(path)
-            rec._one_block_ray_cast(16)  # its first call: a buffer of 133
-            rec._range_vbg, rec._range_capacity = rec.vbg, 133
-            rec._reserve_range_fragments(n, il.width, il.height)
-            assert rec._range_capacity > cr.range_fragment_bound(n, il.width, il.height)
+            rec.volume.vbg = o3d.t.geometry.VoxelBlockGrid.load(path)
+            rec.raycaster.one_block_ray_cast(16)  # its first call: a buffer of 133
+            rec.raycaster.fragment_grid, rec.raycaster.fragment_capacity = rec.volume.vbg, 133
+            rec.raycaster.reserve_fragments(n, il.width, il.height)
+            assert rec.raycaster.fragment_capacity > raycast.range_fragment_bound(n, il.width, il.height)
             real(keys, extr)
     finally:
         o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
@@ -373,12 +375,12 @@ def test_save_load_roundtrip(tmp_path, room_seq):
     rec.save(tmp_path / "rec")
     rec2 = Reconstruction.load(tmp_path / "rec", rec.cfg)
     np.testing.assert_array_equal(rec2.pose, rec.pose)
-    a = rec._raycast_low(rec.pose)[0]
-    b = rec2._raycast_low(rec2.pose)[0]
+    a = rec.raycaster.raycast_low(rec.pose)[0]
+    b = rec2.raycaster.raycast_low(rec2.pose)[0]
     # the reloaded hash map orders its blocks differently, and Open3D's raycast starts (and so its
     # hit before refinement) depend on that order: equal within a fraction of a millimetre, but
     # at a few silhouette pixels the ray stops at another surface (measured: 1-9 of 19,200 pixels
-    # up to 2.8 cm apart in about one run in eight, before and after 7a4b6d9)
+    # up to 2.8 cm apart in about one run in eight)
     np.testing.assert_array_equal(a > 0, b > 0)
     assert np.mean(np.abs(a - b) > 1e-3) < 1e-3
     assert np.mean(np.abs(a - b) > 1e-5) < 0.01
@@ -398,9 +400,9 @@ def test_device_choice_is_explicit():
     if not o3c.cuda.is_available():
         with pytest.raises(ReconstructionError, match="CUDA"):
             Reconstruction(_cfg(device="CUDA:0"), INTR_S)
-        assert cr.default_device() == "CPU:0"
+        assert default_device() == "CPU:0"
     else:  # pragma: no cover - only on CUDA builds
-        assert cr.default_device() == "CUDA:0"
+        assert default_device() == "CUDA:0"
     with pytest.raises(ConfigError, match="device"):
         Reconstruction(_cfg(device="TPU:0"), INTR_S)
 
@@ -538,18 +540,3 @@ def test_floor_of_the_reconstruction(room_seq):
     p_floor = world_from_room[:3, :3] @ np.array([0.0, BoxRoom().floor_y(), 0.0]) + world_from_room[:3, 3]
     assert abs(fl.normal @ p_floor - fl.offset) < 0.01
 
-
-def test_rotate_fast_path_agrees_with_reference(rng):
-    from core.reconstruction.reconstruction import rotate, rotate_reference
-
-    R = cv2.Rodrigues(np.array([0.3, -1.2, 0.7]))[0]
-    for shape in ((480, 640, 3), (1000, 3), (3,), (2, 5, 7, 3)):
-        for dt in (np.float32, np.float64):
-            v = rng.normal(size=shape).astype(dt)
-            got = rotate(v, R)
-            assert got.shape == v.shape and got.dtype == dt
-            np.testing.assert_allclose(got, v @ R.T.astype(dt), rtol=1e-5, atol=1e-5)
-            np.testing.assert_allclose(got, rotate_reference(v, R), rtol=1e-5, atol=1e-5)
-    v = rng.normal(size=(100, 3)).astype(np.float32)[::2]  # not contiguous
-    np.testing.assert_allclose(rotate(v, R), v @ R.T.astype(np.float32), rtol=1e-5, atol=1e-5)
-    assert rotate(np.zeros((0, 3), np.float32), R).shape == (0, 3)

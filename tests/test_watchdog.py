@@ -33,8 +33,8 @@ class Stuck:  # the grid, with a ray_cast that does not come back for a minute
         time.sleep(60)
 
 
-rec.vbg = Stuck(rec.vbg)
-rec._range_vbg, rec._range_capacity = rec.vbg, 10**9  # no resizing call: the real one sticks
+rec.volume.vbg = Stuck(rec.volume.vbg)
+rec.raycaster.fragment_grid, rec.raycaster.fragment_capacity = rec.volume.vbg, 10**9  # no resizing call: the real one sticks
 print("processing", flush=True)
 rec.process(frames[1])
 print("returned", flush=True)
@@ -57,5 +57,5 @@ def test_a_stuck_raycast_ends_the_process_with_its_stack():
     took = time.monotonic() - t0
     assert p.returncode == 1, (p.returncode, p.stderr[-2000:])
     assert "processing" in p.stdout and "returned" not in p.stdout
-    assert "Timeout (0:00:01)!" in p.stderr and "in _ray_cast" in p.stderr, p.stderr[-2000:]
+    assert "Timeout (0:00:01)!" in p.stderr and "in ray_cast_blocks" in p.stderr, p.stderr[-2000:]
     assert took < 45  # the stuck call sleeps 60 s: the timer ended it

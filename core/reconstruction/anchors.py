@@ -2,11 +2,10 @@
 
 Frame-to-model tracking (KinectFusion) fuses each frame at its tracked pose and tracks the next
 frame against the fused model. The model's raycast is slightly biased against the frames
-(Open3D's integration reads the nearest pixel, so steep surfaces are fused as pixel-wide steps;
-median +0.19 mm, p10 / p90 -3.4 / +6.3 mm, docs/NOTES.md), and each frame moves the camera by
-that bias; fusing at the moved pose moves the model by the bias over the weight cap. The loop has
-no fixed point, so the pose walks: 23 mm over 400 frames of a still camera, 194 mm over 3000
-frames of a camera going back and forth (benchmarks/bench_long.py).
+(Open3D's integration reads the nearest pixel, so steep surfaces are fused as pixel-wide steps),
+and each frame moves the camera by that bias; fusing at the moved pose moves the model by the
+bias over the weight cap. The loop has no fixed point, so the pose walks by centimetres over
+hundreds of frames (benchmarks/bench_long.py; docs/NOTES.md).
 
 An anchor is a frame's own low-resolution depth (and colour) with its tracked pose, kept while
 tracking is good, one every `min_translation` / `min_rotation` of camera motion (as keyframe-based

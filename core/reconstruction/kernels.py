@@ -3,14 +3,13 @@
 Each kernel here is the fast path of a numpy reference that stays in the codebase and is tested
 against it (tests/test_kernels.py):
 
-- `normals_from_points` <- `core.reconstruction.normals.normals_from_points_reference`: vertex-map normals, one
-  pass over the pixels instead of about 20 full-image numpy temporaries (640x480: 25 -> 4 ms
-  measured here).
+- `normals_from_points` <- `core.reconstruction.normals.normals_from_points_reference`: vertex-map
+  normals, one pass over the pixels instead of about 20 full-image numpy temporaries.
 - `points_from_depth` <- `points_from_depth_reference`: the raycast's world-space vertex map.
 - `cap_weights` <- `cap_weights_reference` (TSDF weight cap on the blocks a frame touched) and
   `unique_keys` (block keys packed to one integer) <- `np.unique(keys, axis=0)`.
-- `refine_hits` <- `Reconstruction._refine_reference`: the raycast's sub-voxel Newton step from
-  the 8 trilinear corners Open3D reports per hit (about 13-16 ms of numpy gathers at 320x240).
+- `refine_hits` <- `core.reconstruction.raycast.Raycaster.refine_hits_reference`: the raycast's
+  sub-voxel Newton step from the 8 trilinear corners Open3D reports per hit.
 
 The kernels are compiled on first use and cached on disk next to this file (`cache=True`), so
 only the first run on a machine pays the compilation (a few seconds).
@@ -224,7 +223,7 @@ def _refine_kernel(depth, valid, index, mask, tsdf, keys, rays, Rw, C, vs, res, 
 
 def refine_hits(depth, valid, index, mask, tsdf, keys, rays, Rw, C, voxel_size, block_resolution,
                 voxel_offset, trunc, min_slope, max_shift) -> tuple[np.ndarray, np.ndarray]:
-    """Compiled `Reconstruction._refine_reference`'s Newton step (refine_steps = 0), and the
+    """Compiled `Raycaster.refine_hits_reference`'s Newton step (refine_steps = 0), and the
     normal from the same trilinear TSDF gradient.
 
     depth, valid : (h, w) low-res raycast; index (h, w, 8) int64 and mask (h, w, 8) bool:

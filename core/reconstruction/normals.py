@@ -1,12 +1,11 @@
 """Surface normals from a vertex map (the KinectFusion way): functions on (H, W, 3) float32
 world points with an (H, W) bool validity mask.
 
-Open3D 0.20's VoxelBlockGrid.ray_cast "normal" output is the TSDF gradient at the hit voxel; on
-noisy depth at 7.5 mm voxels it measured a median 28 degrees off the true normal on the synthetic
-`static` sequence (dot 0.878, 5 % of pixels flipped), which wrecked the light estimate (dominant
-direction dot 0.81 instead of 0.99). Normals from neighbouring raycast points, one-sided on the
-side with the smaller jump so they do not straddle depth edges, measured dot 0.99 there; central
-where both sides are straight on (no selection bias, `_pick`).
+Open3D 0.20's VoxelBlockGrid.ray_cast "normal" output is the TSDF gradient at the hit voxel,
+far off the true normal on noisy depth, which spoils the light estimate (docs/NOTES.md). Normals
+from neighbouring raycast points are much closer: one-sided on the side with the smaller jump so
+they do not straddle depth edges, central where both sides are straight on (no selection bias,
+`_pick`).
 """
 
 from __future__ import annotations
@@ -37,9 +36,7 @@ def _pick(fwd: np.ndarray, bwd: np.ndarray, lim2: float) -> tuple[np.ndarray, np
 
     Why central: on noisy depth the shorter of the two one-sided differences is more often the
     one whose noise pulls its end towards the camera, so always picking it tilts the normals of
-    oblique planes towards the camera: measured on the synthetic `static` room (320x240, RM, the
-    recording's poses) the mean normal of the floor 5.5 degrees and of the back wall 3.1 degrees
-    off the true one; with central differences 2.3-2.6 and 0.5."""
+    oblique planes towards the camera (by degrees on the synthetic room; docs/NOTES.md)."""
     nf, nb = _sq(fwd), _sq(bwd)
     fb = _dot(fwd, bwd)
     cos2 = np.float32(np.cos(np.radians(STRAIGHT_DEG)) ** 2)

@@ -6,7 +6,7 @@ further than `min_translation` / `min_rotation` from every stored keyframe, up t
 keyframes (then the one nearest to another keyframe is replaced, so the set stays spread over
 the places seen). When tracking is lost and the camera is no longer near the last good view,
 `KeyframeDB.candidates` ranks the keyframes by how much their small image resembles the current
-frame's; the caller (core.reconstruction.reconstruction) raycasts the model from each candidate's pose and
+frame's; the caller (core.reconstruction.tracking) raycasts the model from each candidate's pose and
 tracks the frame against it from there, accepting the first that passes the odometry checks.
 
 Klein & Murray, "Parallel tracking and mapping for small AR workspaces" (ISMAR 2007) and

@@ -1,15 +1,12 @@
 """A stuck call ends the process with a traceback instead of hanging for ever.
 
-Open3D's `VoxelBlockGrid.ray_cast` sometimes never returned (README Known limitations,
-docs/NOTES.md: 7 of 27 runs of `bench_reconstruction.py --quick` on 2026-12-14, inside the calls
-that overflowed its range-map fragment buffer to make it grow; none of 56 since the buffer is
-sized at a grid's first ray_cast, Reconstruction._reserve_range_fragments). It holds the
-GIL while it runs (measured: a Python thread ticking every millisecond advanced 12 times over
-763 ms of ray_cast), so no Python-level watchdog can act, and
-a C++ loop cannot be interrupted. `guard(timeout)` arms Python's faulthandler timer, whose C
-thread needs no GIL: when the body has not finished after `timeout` seconds, faulthandler writes
-"Timeout (h:mm:ss)!" and every thread's Python stack (ending in the stuck call) to stderr and
-ends the process with status 1. Outputs already written stay; the rest are lost.
+Open3D's `VoxelBlockGrid.ray_cast` can fail to return (README Known limitations, docs/NOTES.md;
+core.reconstruction.raycast.Raycaster.reserve_fragments avoids the calls where it was seen). It
+holds the GIL while it runs, so no Python-level watchdog can act, and a C++ loop cannot be
+interrupted. `guard(timeout)` arms Python's faulthandler timer, whose C thread needs no GIL:
+when the body has not finished after `timeout` seconds, faulthandler writes "Timeout
+(h:mm:ss)!" and every thread's Python stack (ending in the stuck call) to stderr and ends the
+process with status 1. Outputs already written stay; the rest are lost.
 
 faulthandler has one such timer per process: a guard replaces any timer armed before it (pytest's
 `faulthandler_timeout`, not used here) and cancels it on leaving. Guards do not nest: the
