@@ -179,6 +179,24 @@ def brute_force_transfer(
     return Tr, Tf
 
 
+@dataclass
+class _RayState:
+    """One frame's per-ray state, direction-major (N directions x M samples) in the natural
+    direction order: `codes` (N, M) uint8 CODE_* bits of core.transfer.caches (resolved = the flag
+    is known, blocked real, blocked virtual); direction-major makes a subset's flags whole rows
+    (cheap fusion and fills). `cos` (N, M) float32 n . direction, `front` cos > 0; `flagged` (M,)
+    samples the world cache says are unoccluded (with their cell keys `wkeys`); `near_v` (M,)
+    samples within ray reach of a virtual box."""
+
+    s: Samples
+    cos: np.ndarray
+    front: np.ndarray
+    codes: np.ndarray
+    flagged: np.ndarray
+    wkeys: np.ndarray | None
+    near_v: np.ndarray
+
+
 class RadianceTransferSampler:
     """Stateful per-frame sampler (see module docstring).
 
@@ -236,19 +254,59 @@ class RadianceTransferSampler:
 
     def _process(self, frame_index, intrinsics, world_from_camera, real, virtual, real_mesh,
                  virtual_meshes, tsdf, real_mesh_version) -> TransferResult:
+        """The per-frame steps: scenes, selection (step 1), fusion from the other subsets' caches
+        (step 3), tracing of what is still unknown (step 2), SH projection, cache updates and the
+        validation cameras (section 3.3)."""
         t_all = time.perf_counter()
         ms: dict[str, float] = {}
         stats: dict[str, int] = {}
-        m = self.method
-        L = float(m.max_ray_length)
-        intr = intrinsics
         T_wc = np.asarray(world_from_camera, np.float64)
         check_shape("world_from_camera", T_wc, (4, 4))
-        h, w = intr.height, intr.width
         if virtual is None:
-            virtual = VirtualBuffers.empty(h, w)
+            virtual = VirtualBuffers.empty(intrinsics.height, intrinsics.width)
+        rebuilt = self._set_scenes(real_mesh, real_mesh_version, virtual_meshes, tsdf)
+        self._apply_pending_change(stats)
 
-        # scenes --------------------------------------------------------
+        t = time.perf_counter()
+        m = self.method
+        s: Samples = select_samples(m.spacing, m.adaptive, m.dense_dilate, intrinsics, T_wc, real,
+                                    virtual, self.dirs, float(m.max_ray_length))
+        ms["selection"] = (time.perf_counter() - t) * 1e3
+        st = self._ray_state(s, stats)
+
+        t = time.perf_counter()
+        cur = frame_index % self.k
+        self._fuse_caches(st, cur, stats)
+        ms["fusion"] = (time.perf_counter() - t) * 1e3
+
+        t = time.perf_counter()
+        rays = self._trace(st)
+        ms["trace"] = (time.perf_counter() - t) * 1e3
+
+        t = time.perf_counter()
+        T_real, T_full = self._project(st)
+        ms["projection"] = (time.perf_counter() - t) * 1e3
+
+        t = time.perf_counter()
+        self._update_caches(st, frame_index, cur, intrinsics, T_wc)
+        ms["cache"] = (time.perf_counter() - t) * 1e3
+
+        t = time.perf_counter()
+        if rebuilt:  # effective from the next frame
+            stats["changed_points"] = self._detect_change(intrinsics, T_wc, frame_index)
+        ms["validation"] = (time.perf_counter() - t) * 1e3
+
+        res = self._assemble(s, T_real, T_full, rays, intrinsics.height, intrinsics.width)
+        ms["total"] = (time.perf_counter() - t_all) * 1e3
+        res.ms = ms
+        res.stats = stats
+        self._last_frame = frame_index
+        return res
+
+    def _set_scenes(self, real_mesh, real_mesh_version, virtual_meshes, tsdf) -> bool:
+        """Hand the frame's real mesh, virtual meshes and TSDF to the visibility tester; a new set
+        of virtual meshes bumps the virtual version (the caches drop entries near the old and new
+        boxes). Returns whether the real scene was rebuilt."""
         rebuilt = self.tester.set_real_mesh(real_mesh, real_mesh_version)
         old_bounds = self.tester.virtual_bounds.copy()
         old_vid = id(self.tester._virt)
@@ -258,25 +316,28 @@ class RadianceTransferSampler:
             self._virtual_bounds = np.concatenate([old_bounds, self.tester.virtual_bounds])
         if tsdf is not None:
             self.tester.set_tsdf(tsdf)
-        # changes seen in an earlier frame take effect now
-        if self._pending_change is not None:
-            region, seen = self._pending_change
-            for c in self.caches:
-                # the change frame itself still used the old world flags: its entries go too
-                if c.frame <= seen:
-                    stats["cache_invalidated"] = stats.get("cache_invalidated", 0) + c.invalidate(region)
-            if self.world is not None:
-                stats["world_cleared"] = self.world.clear(region)
-            self._pending_change = None
+        return rebuilt
 
-        # 1. selection ---------------------------------------------------
-        t = time.perf_counter()
-        s: Samples = select_samples(m.spacing, m.adaptive, m.dense_dilate, intr, T_wc, real, virtual, self.dirs, L)
-        ms["selection"] = (time.perf_counter() - t) * 1e3
+    def _apply_pending_change(self, stats: dict) -> None:
+        """Scene changes the validation cameras saw in an earlier frame take effect now: cache
+        entries (of that frame and older) and world flags in the changed region go."""
+        if self._pending_change is None:
+            return
+        region, seen = self._pending_change
+        for c in self.caches:
+            # the change frame itself still used the old world flags: its entries go too
+            if c.frame <= seen:
+                stats["cache_invalidated"] = stats.get("cache_invalidated", 0) + c.invalidate(region)
+        if self.world is not None:
+            stats["world_cleared"] = self.world.clear(region)
+        self._pending_change = None
+
+    def _ray_state(self, s: Samples, stats: dict) -> _RayState:
+        """The frame's per-ray state before any tracing: which directions face each sample, no
+        flag known yet, the world cache's unoccluded samples and the samples within ray reach of
+        a virtual box."""
         M, N = len(s), len(self.dirs)
-        # per-ray state, direction-major (N, M) in the natural direction order: uint8 codes
-        # (CODE_* bits of core.transfer.caches: resolved = the flag is known, blocked real, blocked
-        # virtual). Direction-major makes a subset's flags whole rows (cheap fusion and fills).
+        L = float(self.method.max_ray_length)
         cos = self.dirs @ s.normals.T  # (N, M) float32
         front = cos > 0
         codes = np.zeros((N, M), np.uint8)
@@ -290,35 +351,42 @@ class RadianceTransferSampler:
         stats["samples"] = M
         stats["dense"] = len(s.dense_index)
         stats["world_flagged"] = int(flagged.sum())
+        return _RayState(s, cos, front, codes, flagged, wkeys, near_v)
 
-        # 3. fusion from the other caches --------------------------------
-        t = time.perf_counter()
-        cur = frame_index % self.k
+    def _fuse_caches(self, st: _RayState, cur: int, stats: dict) -> None:
+        """Step 3: the other subsets' image caches give their flags where they reproject onto the
+        current samples (depth test); a flag is kept only where its direction faces the surface."""
+        if not self.caches or not len(st.s):
+            return
+        M = len(st.s)
+        L = float(self.method.max_ray_length)
+        for ci, c in enumerate(self.caches):
+            if ci == cur or not c.filled:
+                continue
+            if c.virtual_version != self._virtual_version:
+                c.invalidate_near_boxes(np.concatenate([c.virtual_bounds, self._virtual_bounds]), L)
+                c.virtual_version = self._virtual_version
+            e = c.lookup(st.s.points, st.s.is_virtual, self.vis.cache_depth_threshold)
+            ok = e >= 0
+            n_acc = int(np.count_nonzero(ok))
+            if n_acc == 0:
+                continue
+            # the entries' codes of this subset (n_s, M) land as whole rows (subsets disjoint)
+            block = np.take(c.codes, np.where(ok, e, 0), axis=1)
+            if n_acc < M:
+                block *= ok
+            st.codes[c.subset] = block
+            stats[f"cache{ci}_accepted"] = n_acc
+        st.codes *= st.front
+
+    def _trace(self, st: _RayState) -> int:
+        """Step 2: trace every facing direction still unknown (the current subset and whatever
+        fusion rejected) against the real scene (not where the world cache says unoccluded) and,
+        near virtual boxes, the virtual one. Returns the rays traced."""
+        s, codes, flagged, front = st.s, st.codes, st.flagged, st.front
+        M = len(s)
+        L = float(self.method.max_ray_length)
         flat = codes.reshape(-1)
-        if self.caches and M:
-            for ci, c in enumerate(self.caches):
-                if ci == cur or not c.filled:
-                    continue
-                if c.virtual_version != self._virtual_version:
-                    c.invalidate_near_boxes(np.concatenate([c.virtual_bounds, self._virtual_bounds]), L)
-                    c.virtual_version = self._virtual_version
-                e = c.lookup(s.points, s.is_virtual, self.vis.cache_depth_threshold)
-                ok = e >= 0
-                n_acc = int(np.count_nonzero(ok))
-                if n_acc == 0:
-                    continue
-                # the entries' codes of this subset (n_s, M) land as whole rows (subsets disjoint)
-                block = np.take(c.codes, np.where(ok, e, 0), axis=1)
-                if n_acc < M:
-                    block *= ok
-                codes[c.subset] = block
-                stats[f"cache{ci}_accepted"] = n_acc
-            # a flag is only usable where the direction faces the current sample's surface
-            codes *= front
-        ms["fusion"] = (time.perf_counter() - t) * 1e3
-
-        # 2. + re-trace: the current subset and everything rejected ------
-        t = time.perf_counter()
         need = front & (codes == 0)
         org6 = np.zeros((M, 6), np.float32)
         org6[:, :3] = offset_origins(s.points, s.normals, self.voxel_size, self.vis)
@@ -330,8 +398,8 @@ class RadianceTransferSampler:
                 br = self.tester.test_packed(self._pack_rays(org6, idx, M), L, real=True)
                 flat[idx[br]] |= CODE_REAL
                 rays += len(idx)
-        if self.tester.has_virtual and near_v.any():
-            idx = np.flatnonzero(need & near_v)
+        if self.tester.has_virtual and st.near_v.any():
+            idx = np.flatnonzero(need & st.near_v)
             if len(idx):
                 bv = self.tester.test_packed(self._pack_rays(org6, idx, M), L, real=False)
                 flat[idx[bv]] |= CODE_VIRTUAL
@@ -339,11 +407,13 @@ class RadianceTransferSampler:
         codes |= front  # every facing direction is now known
         if flagged.any():  # closed form: no real occluder
             codes &= np.where(flagged, np.uint8(0xFF ^ CODE_REAL), np.uint8(0xFF))
-        ms["trace"] = (time.perf_counter() - t) * 1e3
+        return rays
 
-        # 5. projection ---------------------------------------------------
-        t = time.perf_counter()
-        cosp = np.maximum(cos, np.float32(0.0))
+    def _project(self, st: _RayState) -> tuple[np.ndarray, np.ndarray]:
+        """The SH transfer vectors (M, 16) float32 of the resolved flags: T_real (real occluders)
+        and T_full (real and virtual); the world cache's unoccluded samples get the closed form."""
+        s, codes, flagged, near_v = st.s, st.codes, st.flagged, st.near_v
+        cosp = np.maximum(st.cos, np.float32(0.0))
         # (16, N) x (N, M) products, transposed once (bool masks: np.where on a uint8 condition
         # is 15x slower than a multiply by a bool array)
         YwT = self._Yw.T
@@ -359,41 +429,37 @@ class RadianceTransferSampler:
             if not near_v.all():
                 vb_only &= near_v
             T_full -= (YwT @ (cosp * vb_only)).T
-        ms["projection"] = (time.perf_counter() - t) * 1e3
+        return T_real, T_full
 
-        # cache updates ---------------------------------------------------
-        t = time.perf_counter()
+    def _update_caches(self, st: _RayState, frame_index: int, cur: int, intr: Intrinsics,
+                       T_wc: np.ndarray) -> None:
+        """The current subset's image cache takes this frame's flags; the world cache learns each
+        real sample's blocked fraction (nothing to learn without a mesh)."""
+        s, codes = st.s, st.codes
         if self.caches:
             self.caches[cur].fill_codes(
                 frame_index, intr, T_wc, s.index_image, s.spacing, s.grid_index, s.depth, s.points,
                 s.is_virtual, codes[self.subsets[cur]], self._virtual_version, self.tester.virtual_bounds,
             )
-        if self.world is not None and self.tester.has_real:  # nothing to learn without a mesh
-            real_s = np.flatnonzero(~s.is_virtual & ~flagged)
+        if self.world is not None and self.tester.has_real:
+            real_s = np.flatnonzero(~s.is_virtual & ~st.flagged)
             # per sample: facing directions (all have the resolved bit) and blocked ones; uint16
             # column sums (vectorised along the samples)
-            acc_t = np.uint16 if N <= 32767 else np.uint32
-            nf = np.add.reduce(front, axis=0, dtype=acc_t)[real_s]
+            acc_t = np.uint16 if len(self.dirs) <= 32767 else np.uint32
+            nf = np.add.reduce(st.front, axis=0, dtype=acc_t)[real_s]
             nb = np.add.reduce(codes & CODE_REAL, axis=0, dtype=acc_t)[real_s] // CODE_REAL
             frac = nb.astype(np.float32) / np.maximum(nf, 1).astype(np.float32)
-            self.world.update_keys(wkeys[real_s], frac.astype(np.float32))
-        ms["cache"] = (time.perf_counter() - t) * 1e3
+            self.world.update_keys(st.wkeys[real_s], frac.astype(np.float32))
 
-        # validation cameras (effective from the next frame) --------------
-        t = time.perf_counter()
-        if rebuilt:
-            changed = self._validate(intr, T_wc)
-            if len(changed):
-                self._pending_change = (ChangeRegion.from_points(changed, L + self.voxel_size * 2), frame_index)
-            stats["changed_points"] = len(changed)
-        ms["validation"] = (time.perf_counter() - t) * 1e3
-
-        res = self._assemble(s, T_real, T_full, rays, h, w)
-        ms["total"] = (time.perf_counter() - t_all) * 1e3
-        res.ms = ms
-        res.stats = stats
-        self._last_frame = frame_index
-        return res
+    def _detect_change(self, intr: Intrinsics, T_wc: np.ndarray, frame_index: int) -> int:
+        """After the real scene was rebuilt: the validation cameras look for changed geometry; a
+        change invalidates the caches around it from the next frame on. Returns the changed
+        points."""
+        changed = self._validate(intr, T_wc)
+        if len(changed):
+            L = float(self.method.max_ray_length)
+            self._pending_change = (ChangeRegion.from_points(changed, L + self.voxel_size * 2), frame_index)
+        return len(changed)
 
     def _pack_rays(self, org6: np.ndarray, idx: np.ndarray, m: int) -> np.ndarray:
         """(R, 6) float32 rays for flat direction-major (direction * m + sample) indices idx (R,)
