@@ -235,3 +235,32 @@ def test_benchmarks_check_their_arguments(script, argv, option):
     assert p.returncode == 2, p.stderr
     last = p.stderr.strip().splitlines()[-1]
     assert f"argument {option}" in last and "Traceback" not in p.stderr, p.stderr
+
+
+def test_a_device_that_is_not_there_is_one_line(tmp_path):
+    import open3d.core as o3c
+
+    if o3c.cuda.is_available():  # pragma: no cover - only on CUDA builds
+        pytest.skip("this Open3D has CUDA: asking for it is not an error")
+    rc, out, err = _run("estimate", "recordings/sample", "--frames", "1", "--out",
+                        str(tmp_path / "l.json"), "--set", "reconstruction.device=CUDA:0")
+    assert rc == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "reconstruction.device" in lines[0] and "CUDA" in lines[0], err
+
+
+def test_live_reads_a_recording_with_the_given_intrinsics(monkeypatch, tmp_path):
+    import json
+    from dataclasses import replace
+
+    from app.commands import live
+    from core.io.recordings import open_recording
+
+    seen = {}
+    monkeypatch.setattr(live, "has_display", lambda: True)
+    monkeypatch.setattr(live, "run_window", lambda cfg, source, **kw: seen.update(intr=source.intrinsics))
+    rec = ROOT / "recordings" / "sample"
+    intr = replace(open_recording(rec).intrinsics, fx=300.0, fy=301.0)
+    (tmp_path / "intr.json").write_text(json.dumps(intr.to_open3d_json()))
+    assert main(["live", "--sensor", str(rec), "--intrinsics", str(tmp_path / "intr.json")]) == 0
+    assert (seen["intr"].fx, seen["intr"].fy) == (300.0, 301.0)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from app.display import has_display, no_display
-from app.inputs import load_cfg
+from app.inputs import load_cfg, open_source
 from app.paths import DEMO_SCENE, SAMPLE
 from app.window import run_window
 from core.config import Config
@@ -15,16 +15,17 @@ from core.io.sensors import BACKENDS, SensorError, open_sensor
 
 def run(args) -> int:
     cfg = load_cfg(args)
-    return run_live(cfg, sensor=args.sensor, scene=args.scene)
+    return run_live(cfg, sensor=args.sensor, scene=args.scene, args=args)
 
 
-def run_live(cfg: Config, sensor="auto", scene=None) -> int:
-    """Open the sensor (or a recording path) and run the window."""
+def run_live(cfg: Config, sensor="auto", scene=None, args=None) -> int:
+    """Open the sensor (or a recording path, read with the --intrinsics and --depth-scale of
+    `args` when given) and run the window."""
     if not has_display():
         raise no_display()
     p = Path(sensor)
     if sensor not in ("auto", *BACKENDS) and p.exists():
-        source = open_recording(p)
+        source = open_source(args, p) if args is not None else open_recording(p)
     else:
         try:
             source = open_sensor(sensor)

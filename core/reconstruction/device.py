@@ -8,11 +8,13 @@ import numpy as np
 import open3d as o3d
 import open3d.core as o3c
 
+from core.config import ConfigError
 from core.frames import Intrinsics
 
 
-class ReconstructionError(RuntimeError):
-    """A configuration the reconstruction cannot run with (e.g. CUDA asked for, not there)."""
+class ReconstructionError(ConfigError):
+    """A configuration the reconstruction cannot run with (e.g. CUDA asked for, not there): a
+    ConfigError, so the command line says it on one line like any other bad setting."""
 
 
 def resolve_device(name: str) -> o3c.Device:
