@@ -13,9 +13,7 @@ import sys
 
 from app import args as argtypes
 from app.errors import UserError, one_line
-from core.config import ConfigError
-from core.frames import FrameError
-from core.io.sensors import SensorError
+from core.errors import ConfigError, FrameError, SensorError
 
 EXAMPLES = {
     "demo": "examples:\n  probeless demo\n  probeless demo --out out/demo --frames 40 --headless",

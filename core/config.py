@@ -16,12 +16,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from core.errors import ConfigError
+
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG_DIR = ROOT / "config"
-
-
-class ConfigError(ValueError):
-    """Invalid configuration; the message names the key and the file."""
 
 
 @dataclass(frozen=True)

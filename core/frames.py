@@ -14,9 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-
-class FrameError(ValueError):
-    """Bad input data (file, frame, key named in the message)."""
+from core.errors import FrameError
 
 
 @contextlib.contextmanager

@@ -41,8 +41,10 @@ def gl_session_ctx():
 
 @pytest.fixture
 def gl_ctx(gl_session_ctx):
-    """The shared moderngl context, with GL error checks before and after the test."""
+    """The shared moderngl context, made current (a Pipeline made by an earlier test has its own
+    context, current since it was made), with GL error checks before and after the test."""
     ctx = gl_session_ctx
+    ctx.__enter__()
     err = ctx.error
     assert err == "GL_NO_ERROR", f"GL error left by an earlier test: {err}"
     yield ctx

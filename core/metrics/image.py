@@ -21,7 +21,7 @@ from core.masks import dilate
 from core.tolerances import TOL
 
 #: FLIP visibility threshold. FLIP errors lie in [0, 1]; 0.1 is well above what 8-bit rounding and
-#: +-2 levels of noise produce (tests/test_metrics.py checks: no pixel above it), while a visible
+#: +-2 levels of noise produce (tests/core/metrics/test_metrics.py checks: no pixel above it), while a visible
 #: shadow edge or shading change of ~10 levels in mid grey gives errors of 0.1..0.3. The fraction
 #: above it stands in for the paper's "probability of detection > 75 %" columns of HDR-VDP-2.
 FLIP_THRESHOLD = 0.1

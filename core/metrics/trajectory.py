@@ -2,7 +2,7 @@
 
 - ATE: absolute trajectory error, RMSE of the camera-centre differences after a rigid
   (rotation + translation, no scale) Umeyama alignment of the estimate to the ground truth, as
-  `evo_ape tum gt est --align` computes it (agreement tested in tests/test_reconstruction.py).
+  `evo_ape tum gt est --align` computes it (agreement tested in tests/core/reconstruction/test_reconstruction.py).
 - RPE: relative pose error over a frame delta, RMSE of the translation part of
   (gt_i^-1 gt_{i+d})^-1 (est_i^-1 est_{i+d}) (evo_rpe's translation_part, delta in frames) and the
   RMSE of its rotation angle (radians).

@@ -1,7 +1,7 @@
 """Compiled (numba) per-pixel kernels for the reconstruction's hot loops.
 
 Each kernel here is the fast path of a numpy reference that stays in the codebase and is tested
-against it (tests/test_kernels.py):
+against it (tests/core/reconstruction/test_kernels.py):
 
 - `normals_from_points` <- `core.reconstruction.normals.normals_from_points_reference`: vertex-map
   normals, one pass over the pixels instead of about 20 full-image numpy temporaries.

@@ -104,7 +104,7 @@ def range_fragment_bound(blocks: int, width: int, height: int) -> int:
     width x height view: each block's rectangle, clipped to the range map of
     (width // f) x (height // f) cells (f = range_map_factor), is split into fragments of
     RANGE_FRAGMENT x RANGE_FRAGMENT cells, so at most ceil(w/f / 16) x ceil(h/f / 16) of them
-    (6 at 320x240). tests/test_reconstruction.py checks it against Open3D's own count."""
+    (6 at 320x240). tests/core/reconstruction/test_reconstruction.py checks it against Open3D's own count."""
     f = range_map_factor(width, height)
     per_block = -(-(width // f) // RANGE_FRAGMENT) * -(-(height // f) // RANGE_FRAGMENT)
     return int(blocks) * per_block

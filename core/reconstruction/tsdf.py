@@ -2,7 +2,7 @@
 
 Data form: `TSDFView` holds B allocated blocks of R^3 voxels each.
 
-Voxel-centre convention (measured on Open3D 0.20, tested in tests/test_tsdf.py): voxel (x, y, z) of
+Voxel-centre convention (measured on Open3D 0.20, tested in tests/core/reconstruction/test_tsdf.py): voxel (x, y, z) of
 the block with integer key k = (kx, ky, kz) has its sample point ("centre") at world position
 
     ((k * R + (x, y, z)) + voxel_offset) * voxel_size,   voxel_offset = 0.0 for Open3D,

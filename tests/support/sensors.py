@@ -1,4 +1,4 @@
-"""Helpers shared by the sensor tests (tests/test_sensors_base.py, tests/test_sensor_*.py): the
+"""Helpers shared by the sensor tests (tests/core/io/test_sensors_base.py, tests/test_sensor_*.py): the
 check that a real library with no device attached fails fast with a one-line SensorError, and the
 tolerance of depth converted to metres."""
 

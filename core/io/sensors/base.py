@@ -22,6 +22,7 @@ import numpy as np
 
 from core.config import CONFIG_DIR, _build, _read_toml  # shared TOML reading and type checking
 from core.config import _require as require  # shared key check: ConfigError naming the key
+from core.errors import SensorError
 from core.frames import Intrinsics, RGBDFrame, sanitize_depth
 from core.io.recordings import FrameSource
 from core.tolerances import TOL
@@ -30,11 +31,6 @@ from core.tolerances import TOL
 MAX_CONSECUTIVE_DROPS = 30
 #: folder of the per-sensor settings files.
 SENSOR_CONFIG_DIR = CONFIG_DIR / "sensors"
-
-
-class SensorError(RuntimeError):
-    """A live sensor cannot be opened or stopped delivering frames. The message is one line that
-    names the backend, what was looked for, and what to check (the CLI prints it, exit status 2)."""
 
 
 @dataclass

@@ -146,7 +146,7 @@ def test_refine_kernel_normals_match_open3d_on_tilted_planes():
     requested on that path) face the camera and agree with Open3D's own normal output (the
     reference path, refine_steps > 0). Both are the projective TSDF's gradient, 4-8 degrees off
     a tilted plane's true normal (measured), which is why the maps use vertex-map normals."""
-    from tests.test_reconstruction import INTR_S, _interior, _plane_frame
+    from tests.core.reconstruction.test_reconstruction import INTR_S, _interior, _plane_frame
 
     for tilt in (0.0, 17.0, 35.0):
         a = np.radians(tilt)

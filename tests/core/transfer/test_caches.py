@@ -17,7 +17,13 @@ from core.transfer.caches import (
 from core.transfer.sampler import VirtualBuffers
 from core.transfer.selection import select_samples
 from core.transfer.visibility import primary_raycast
-from tests.test_visibility import make_intr, make_maps, make_pose, make_real_mesh, make_virtual
+from tests.core.transfer.test_visibility import (
+    make_intr,
+    make_maps,
+    make_pose,
+    make_real_mesh,
+    make_virtual,
+)
 
 L = 0.10
 

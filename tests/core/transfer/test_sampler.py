@@ -23,7 +23,13 @@ from core.transfer.sampler import (
     brute_force_transfer,
 )
 from core.transfer.visibility import VisibilityTester
-from tests.test_visibility import make_intr, make_maps, make_pose, make_real_mesh, make_virtual
+from tests.core.transfer.test_visibility import (
+    make_intr,
+    make_maps,
+    make_pose,
+    make_real_mesh,
+    make_virtual,
+)
 
 VOXEL = 0.0075
 VIS = VisibilityConfig()
@@ -216,7 +222,7 @@ def test_bad_input_defined_and_silent(name):
 
 
 def test_result_shapes_and_tsdf_backend():
-    from tests.test_visibility import FLOOR, REAL_BOX, make_tmesh, make_tsdf
+    from tests.core.transfer.test_visibility import FLOOR, REAL_BOX, make_tmesh, make_tsdf
 
     pose = make_pose()
     intr = make_intr(40, 30)

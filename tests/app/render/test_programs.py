@@ -10,6 +10,7 @@ from app.render import context as context_mod
 from app.render.context import RenderContextError, context_info, create_context
 from app.render.programs import Program, ShaderCompileError, UniformError
 from app.render.renderer import Renderer
+from tests.conftest import ROOT
 
 
 def test_unknown_uniform_raises(gl_ctx):
@@ -143,9 +144,8 @@ def test_window_context_path(tmp_path):
     import shutil
     import subprocess
     import sys
-    from pathlib import Path
 
-    root = Path(__file__).resolve().parent.parent
+    root = ROOT
     script = tmp_path / "win.py"
     script.write_text(_WINDOW_SCRIPT)
     cmd = [sys.executable, str(script)]

@@ -1,6 +1,6 @@
 """Recordings: native writer/reader round trip, crash safety (killed writer), and every kind of bad
-input named in issue 2 (the reader the layouts share, on native recordings). TUM, Redwood and
-pose lines: tests/test_recording_tum.py, test_recording_redwood.py, test_recording_poses.py."""
+input (the reader the layouts share, on native recordings). TUM, Redwood and
+pose lines: tests/core/io/test_recording_tum.py, test_recording_redwood.py, test_recording_poses.py."""
 
 from __future__ import annotations
 
@@ -30,9 +30,9 @@ from core.io.recordings import (
     open_recording,
 )
 from core.light.sh import directional_light
+from tests.conftest import ROOT
 from tests.support.recordings import _tum_copy
 
-ROOT = Path(__file__).resolve().parent.parent
 W, H = 32, 24
 K = Intrinsics(30.0, 30.0, (W - 1) / 2, (H - 1) / 2, W, H)
 

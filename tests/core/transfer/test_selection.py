@@ -10,7 +10,7 @@ import numpy as np
 from core.directions import fibonacci_sphere
 from core.transfer.sampler import VirtualBuffers
 from core.transfer.selection import grid_pixels, select_samples, virtual_edge_mask
-from tests.test_visibility import (
+from tests.core.transfer.test_visibility import (
     VIRT_BOX,
     make_intr,
     make_maps,

@@ -6,13 +6,11 @@ import os
 import subprocess
 import sys
 import warnings
-from pathlib import Path
 
 import pytest
 
 from core import determinism
-
-ROOT = Path(__file__).resolve().parent.parent
+from tests.conftest import ROOT
 
 # one tracked run in a fresh interpreter: prints the CPUs it may use and a hash of every frame's
 # pose and light (the light depends on the poses, the fusion and the sampler's geometry)
