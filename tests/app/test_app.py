@@ -28,6 +28,7 @@ def demo_out(tmp_path_factory):
     return out, summary
 
 
+@pytest.mark.slow
 def test_demo_writes_every_output(demo_out):
     out, summary = demo_out
     assert (out / "ar.mp4").stat().st_size > 1000
@@ -125,6 +126,7 @@ print(json.dumps(out))
 """
 
 
+@pytest.mark.slow
 def test_live_window_keys_and_screenshot(xvfb, tmp_path):
     """A real glfw window on Xvfb, in its own process (as users run it): renders frames from a
     recording, switches preset on a key press, and writes a screenshot that differs from the
@@ -218,6 +220,7 @@ def test_light_samples_one_per_tile():
     assert len(light_sample_indices(tr1, np.zeros((h, w), bool), 0)) == len(px) - 10
 
 
+@pytest.mark.slow
 def test_pipeline_gives_the_estimator_the_floor(synth_seq):
     """light.floor_cluster: the pipeline finds the floor on the model's points within the first
     frames and hands it to the estimator, whose floor samples then have a cluster of their own."""
@@ -243,6 +246,7 @@ def test_pipeline_gives_the_estimator_the_floor(synth_seq):
     assert not off.estimator.has_floor and r.light.diagnostics["floor_albedo"] is None
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_readme_library_example_runs(shared_data):
     """The README's "Use it from your own code" block, run as written on two frames of the

@@ -51,6 +51,7 @@ def test_process_grabber_reads_a_recording():
     assert len(got) + g.dropped == 12
 
 
+@pytest.mark.slow
 def test_process_grabber_drops_when_the_consumer_is_slow():
     make = functools.partial(open_recording, ROOT / "recordings" / "sample")
     g = ProcessGrabber(make, start=0, count=24, realtime=True)  # 30 fps from the timestamps

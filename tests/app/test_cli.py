@@ -24,6 +24,7 @@ def _run(*args):
     return p.returncode, p.stdout, p.stderr
 
 
+@pytest.mark.slow
 def test_missing_recording_is_one_line():
     rc, out, err = _run("play", "/nonexistent/rec", "--headless", "--out", "/tmp/x")
     assert rc == 2
@@ -31,6 +32,7 @@ def test_missing_recording_is_one_line():
     assert len(lines) == 1 and "/nonexistent/rec" in lines[0] and "TUM" in lines[0]
 
 
+@pytest.mark.slow
 def test_eval_from_an_empty_cache_is_one_line(tmp_path):
     rc, out, err = _run("eval", "--from-cache", "--out", str(tmp_path / "none"))
     assert rc == 2
@@ -38,6 +40,7 @@ def test_eval_from_an_empty_cache_is_one_line(tmp_path):
     assert len(lines) == 1 and "no cached run for static/uniform/RM" in lines[0], err
 
 
+@pytest.mark.slow
 def test_unknown_preset_lists_known(tmp_path):
     rc, out, err = _run("estimate", str(ROOT / "recordings" / "sample"), "--method", "FAST",
                         "--out", str(tmp_path / "l.json"))
@@ -46,18 +49,21 @@ def test_unknown_preset_lists_known(tmp_path):
     assert len(err.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_bad_config_key_names_it(tmp_path):
     rc, out, err = _run("estimate", str(ROOT / "recordings" / "sample"), "--set",
                         "light.bandz=3", "--out", str(tmp_path / "l.json"))
     assert rc == 2 and "bandz" in err and "command line" in err
 
 
+@pytest.mark.slow
 def test_unknown_scene_lists_known(tmp_path):
     rc, out, err = _run("play", str(ROOT / "recordings" / "sample"), "--scene", "castle",
                         "--headless", "--out", str(tmp_path))
     assert rc == 2 and "castle" in err and "shop" in err
 
 
+@pytest.mark.slow
 def test_synth_list_names_seven():
     rc, out, err = _run("synth", "--list")
     assert rc == 0
@@ -134,6 +140,7 @@ def test_track_report_counts_not_arrays():
     assert "trajectory" not in track_report(summary)
 
 
+@pytest.mark.slow
 def test_track_prints_a_summary(tmp_path):
     rc, out, err = _run("track", str(ROOT / "recordings" / "sample"), "--frames", "2",
                         "--out", str(tmp_path / "t.txt"))
@@ -144,6 +151,7 @@ def test_track_prints_a_summary(tmp_path):
     assert len((tmp_path / "t.txt").read_text().splitlines()) == 2
 
 
+@pytest.mark.slow
 def test_a_bad_frame_is_one_line_naming_what_was_kept(synth_seq, tmp_path):
     import shutil
 
@@ -167,6 +175,7 @@ def test_interrupt_and_error_lines_carry_the_notes():
     assert _with_notes(ValueError("frame 3: bad")) == "frame 3: bad"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("display", [None, ":86"])  # none set / set but nothing listens there
 def test_live_without_a_display_is_one_line(display):
     import os
@@ -187,6 +196,7 @@ def test_live_without_a_display_is_one_line(display):
         assert "DISPLAY and WAYLAND_DISPLAY are not set" in lines[0]
 
 
+@pytest.mark.slow
 def test_an_output_path_that_is_a_file_is_one_line(tmp_path):
     f = tmp_path / "a_file"
     f.write_text("x")
@@ -219,6 +229,7 @@ def test_name_lists_check_every_name():
         parse("static,foo")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("script,argv,option", [
     ("bench_accuracy.py", ["--frames", "0"], "--frames"),
     ("bench_accuracy.py", ["--methods", "RM,FAST"], "--methods"),
@@ -237,6 +248,7 @@ def test_benchmarks_check_their_arguments(script, argv, option):
     assert f"argument {option}" in last and "Traceback" not in p.stderr, p.stderr
 
 
+@pytest.mark.slow
 def test_a_device_that_is_not_there_is_one_line(tmp_path):
     import open3d.core as o3c
 

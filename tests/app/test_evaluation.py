@@ -271,6 +271,7 @@ def _check_report(out, res, methods, strict=True):
     assert "203.5" in text and "0.949" in text  # the paper's numbers beside ours
 
 
+@pytest.mark.slow
 def test_run_eval_on_fakes_writes_report_and_resumes(tmp_path):
     from app.evaluation import PRESET_ORDER, run_eval
 
@@ -327,6 +328,7 @@ def test_run_eval_bad_input(tmp_path):
         run_eval(tmp_path, methods=("RM", "NOPE"), quick=True, progress=False)
 
 
+@pytest.mark.slow
 def test_write_results_between_markers(tmp_path):
     from app.evaluation import RESULTS_BEGIN, RESULTS_END, run_eval, write_results
 
@@ -399,6 +401,7 @@ def _missing_modules():
     return [m for m in _REAL if importlib.util.find_spec(m) is None]
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(bool(_missing_modules()), reason=f"modules not built yet: {_missing_modules()}")
 @pytest.mark.timeout(420)
 def test_eval_quick_real(tmp_path):

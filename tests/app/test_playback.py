@@ -38,6 +38,7 @@ def test_in_first_camera_rotates_sh_and_direction_together():
     assert out["bands"] == 4 and rec["sh"] == l.tolist()  # the input record is left alone
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize("command", ["estimate", "play"])
 def test_recording_poses_in_another_world_give_the_same_json(synth_seq, tmp_path, command):
@@ -122,6 +123,7 @@ def cut_recording(synth_seq, tmp_path):
     return d
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_a_bad_frame_keeps_what_came_before(cut_recording, tmp_path):
     """estimate, track and play stop at the bad frame with an error naming it, and the frames
@@ -158,6 +160,7 @@ def test_a_bad_frame_keeps_what_came_before(cut_recording, tmp_path):
     assert n == 4 and (out / "last.png").is_file()
 
 
+@pytest.mark.slow
 def test_a_whole_run_is_marked_complete(synth_seq, tmp_path):
     js = tmp_path / "light.json"
     estimate_recording(open_recording(synth_seq("static", frames=6, size=(160, 120))),

@@ -71,6 +71,7 @@ def test_plot_accuracy_labels_rows_and_writes_a_png(tmp_path):
         pa.load_runs([str(old)])
 
 
+@pytest.mark.slow
 def test_run_one_on_light_switch_records_the_follow_terms(ba, tmp_path):
     # 160x120: at 80x60 REG8 draws fewer samples (about 40) than the estimator's min_samples, so
     # nearly every frame is the neutral fallback and whether anything is followed is chance

@@ -26,6 +26,7 @@ def test_rss_is_a_plausible_number(bl):
     assert 10 < bl.rss_mb() < 1e6
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_short_run_reports_every_window(bl, tmp_path):
     res = bl.main(["--frames", "24", "--every", "8", "--source-frames", "6", "--size", "160x120",

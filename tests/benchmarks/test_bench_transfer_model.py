@@ -54,6 +54,7 @@ def test_part_hints_are_separate_clusters(btm):
         btm._part_hints(1000)
 
 
+@pytest.mark.slow
 def test_replayed_pipeline_samples_reproduce_the_pipeline_and_swaps_change_it(btm):
     """The pipeline's own estimator inputs, replayed into a fresh estimator unchanged, give the
     pipeline's light to the bit; swapping in the true normals and transfer at each sample's

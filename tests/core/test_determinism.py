@@ -58,6 +58,7 @@ def test_pin_one_cpu_takes_the_lowest_cpu_and_warns_after_open3d(monkeypatch):
         assert determinism.pin_one_cpu() == 1
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="no CPU affinity here")
 def test_deterministic_runs_agree_bitwise(synth_seq):
     """Two processes track and estimate the same 12 frames; with the variable set they agree to

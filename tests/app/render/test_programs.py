@@ -137,6 +137,7 @@ print("window ok")
 """
 
 
+@pytest.mark.slow
 def test_window_context_path(tmp_path):
     """The same renderer in a glfw window's context (under Xvfb when there is no display);
     present() puts the image upright in the window."""

@@ -179,6 +179,7 @@ for i in range(100000):
 """
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kill_after", [3, 11, 26])
 def test_killed_writer_leaves_readable_recording(tmp_path, kill_after):
     """SIGKILL a writer mid-loop; every indexed frame must be whole and match what was written."""

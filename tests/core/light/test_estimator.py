@@ -282,6 +282,7 @@ def test_static_scene_no_flicker():
     assert np.min(d @ d.mean(0) / np.linalg.norm(d.mean(0))) > 0.995
 
 
+@pytest.mark.slow
 def test_circling_light_lags_by_the_memory():
     """A light circling the up axis at 3 degrees per frame: the history holds the light of about
     f / (1 - f) frames back, so the estimate's azimuth trails the truth by about 3 f / (1 - f)
@@ -526,6 +527,7 @@ def test_world_labels_agree_with_a_dict_reference(rng):
     assert k.dtype == np.int64 and len(np.unique(k)) == 2
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("albedo", ["uniform", "varied"])
 def test_gain_does_not_walk_when_the_model_misses_shadows(albedo):
     """A fixed exposure, but 30 % of the samples in shadows the transfer does not know (half as

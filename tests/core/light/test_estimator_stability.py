@@ -52,6 +52,7 @@ def test_few_samples_flagged(m):
     assert e.fallback == (m == 0)
 
 
+@pytest.mark.slow
 def test_million_samples():
     o = room_observations(1_000_000, LIGHT, "uniform", np.random.default_rng(1))
     t = time.perf_counter()
@@ -175,6 +176,7 @@ def test_rank_deficient_transfer(rng, kind):
         assert e.fallback or e.bands == 1
 
 
+@pytest.mark.slow
 def test_ten_thousand_frames_no_drift():
     """Small frames (64 samples), fast settings: the estimate stays on the truth, the memory and
     the accumulated sums stay bounded, no overflow, no drift of the gain."""

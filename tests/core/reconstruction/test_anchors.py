@@ -91,6 +91,7 @@ def _repeat(frame, intr, repeats: int, **kw):
 STILL_TOL = 0.0015
 
 
+@pytest.mark.slow
 def test_anchor_holds_a_still_camera(still_frame):
     frame, intr = still_frame
     off, infos, rec = _repeat(frame, intr, 40, anchor_blend=0.5)
@@ -117,6 +118,7 @@ def test_an_anchor_that_disagrees_is_not_blended_in(still_frame):
     assert np.linalg.norm(r.world_from_camera[:3, 3] - before[:3, 3]) < 0.01  # the model's pose kept
 
 
+@pytest.mark.slow
 def test_anchors_are_saved_and_loaded(still_frame, tmp_path):
     from core.reconstruction.reconstruction import Reconstruction
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from core.config import ReconstructionConfig
 from core.frames import Intrinsics, backproject
@@ -57,6 +58,7 @@ def test_normals_kernel_matches_reference(rng):
         assert not okf.any() and np.all(nf == 0)
 
 
+@pytest.mark.slow
 def test_refine_kernel_matches_reference(monkeypatch):
     """Every raycast of a tracked room sequence: the compiled Newton step gives the reference's
     refined depth, and it is not the identity (hits move by about a voxel)."""

@@ -4,6 +4,8 @@ divisible by the range-map factor (80x60 with factor 8 hung within ~25 frames he
 import subprocess
 import sys
 
+import pytest
+
 from core.reconstruction.raycast import range_map_factor
 from tests.conftest import ROOT
 
@@ -37,6 +39,7 @@ def test_range_map_factor_divides_both_sides():
         assert w % f == 0 and h % f == 0
 
 
+@pytest.mark.slow
 def test_many_small_raycasts_finish(synth_seq):
     seq = synth_seq("static", "uniform")  # 160x120 -> 80x60 raycasts (tracking_scale 0.5)
     p = subprocess.run([sys.executable, "-c", SCRIPT, str(seq)], cwd=ROOT, capture_output=True,

@@ -151,6 +151,7 @@ def test_first_raycast_of_a_model_is_complete(room_seq, monkeypatch):
     assert first.valid.sum() < 0.9 * second.valid.sum()
 
 
+@pytest.mark.slow
 def test_range_fragment_buffer_is_sized_before_the_raycast(room_seq, capfd, tmp_path):
     """Raycaster.reserve_fragments makes a grid's first ray_cast a throwaway one
     whose view makes Open3D allocate a fragment buffer for range_fragment_bound's worst case
@@ -236,6 +237,7 @@ def test_range_fragment_buffer_is_sized_before_the_raycast(room_seq, capfd, tmp_
     assert len(counted) >= 6, counted
 
 
+@pytest.mark.slow
 def test_tracking_room_ate_below_1cm(room_seq):
     frames, _ = room_seq
     rec = Reconstruction(_cfg(tracking_scale=0.5), INTR_M)
@@ -326,6 +328,7 @@ def _box_removed(cap: float, frames_after: int) -> float:
     return float(np.median(r.maps.depth[45:75, 55:105]))
 
 
+@pytest.mark.slow
 def test_weight_cap_lets_a_removed_object_vanish_within_a_few_frames():
     assert abs(_box_removed(cap=5.0, frames_after=6) - 1.0) < 2 * VS
     # without a cap the old box surface still dominates after the same number of frames
@@ -367,6 +370,7 @@ def test_mesh_refresh_and_tsdf_view_on_known_plane():
     assert np.median(s2[ok2]) == pytest.approx(VS / n[2], rel=0.15)
 
 
+@pytest.mark.slow
 def test_save_load_roundtrip(tmp_path, room_seq):
     frames, _ = room_seq
     rec = Reconstruction(_cfg(tracking_scale=0.5), INTR_M)
@@ -427,6 +431,7 @@ def test_wrong_frame_size_is_an_error():
 
 
 # -- recordings and trajectory metrics ------------------------------------------------------------------
+@pytest.mark.slow
 def test_track_recording_writes_tum_and_mesh(tmp_path, room_seq):
     from core.io.recordings import RecordingWriter, open_recording, read_tum_trajectory
 
@@ -486,6 +491,7 @@ def test_ate_rpe_against_evo(rng):
 
 
 # -- shared fixtures: synthetic sequences and real data ---------------------------------------------
+@pytest.mark.slow
 def test_synth_dynamic_sequence_tracks_and_shows_the_new_box(synth_seq):
     """core.synth.sequences's `dynamic` sequence (a box drops onto the table mid-sequence): ATE < 1 cm and
     the model seen from the last pose agrees with the last depth frame (the box is in it)."""
@@ -526,6 +532,7 @@ def test_real_room_never_crashes(shared_data):
     assert np.all(np.isfinite(res["poses"]))
 
 
+@pytest.mark.slow
 def test_floor_of_the_reconstruction(room_seq):
     """The fused room's floor (core.reconstruction.floor on the mesh) within 2 degrees and 1 cm of the truth."""
     frames, room_from_world = room_seq

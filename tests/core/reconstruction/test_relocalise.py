@@ -92,6 +92,7 @@ def _run(src, frames, keyframes: int):
     return rec, rec.process(frames[0])
 
 
+@pytest.mark.slow
 def test_global_relocalisation_after_a_jump_back(cam_move, tmp_path):
     src, frames = cam_move
     P0 = np.linalg.inv(frames[0].world_from_camera)  # tracking's world = the first camera

@@ -6,6 +6,8 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from core.reconstruction.watchdog import guard
 from tests.conftest import ROOT
 
@@ -50,6 +52,7 @@ def test_quick_guarded_calls_pass():
     time.sleep(0.05)  # a timer left armed would end this process at 5 s: none is
 
 
+@pytest.mark.slow
 def test_a_stuck_raycast_ends_the_process_with_its_stack():
     t0 = time.monotonic()
     p = subprocess.run([sys.executable, "-c", STUCK.replace("TIMEOUT", "1.0")], cwd=ROOT,

@@ -103,6 +103,7 @@ def _read_truth(path, index):
     return f, f.world_from_camera, f.light, src.intrinsics
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "name, albedo, index",
     [("both-move", "varied", 17), ("dynamic", "uniform", 29)],
