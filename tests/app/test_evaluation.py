@@ -250,13 +250,18 @@ def _check_report(out, res, methods, strict=True):
         assert (out / f).is_file() and (out / f).stat().st_size > 0, f
     pm = res["methods"]
     assert set(methods) <= set(pm)
+    if strict:
+        assert pm["RM"]["dot_static_mean"] == pytest.approx(1.0, abs=1e-9)
     assert pm["RM"]["msad"] == 0 and pm["RM"]["q_region"] == 100.0 and pm["RM"]["q_whole"] == 100.0
     for m in methods:
         assert 0 <= pm[m]["q_region"] <= 100 and 0 <= pm[m]["q_whole"] <= 100
         if strict:  # fakes: the errors are all inside the region
             assert pm[m]["q_region"] <= pm[m]["q_whole"] + 1e-9
         assert pm[m]["rays"] > 0
-        assert -1 <= pm[m]["dot_static_mean"] <= 1
+        if strict:  # fakes: RM's estimate is the scaled truth, the others lag it by k // 2 frames
+            assert pm[m]["dot_static_mean"] <= pm["RM"]["dot_static_mean"] + 1e-9
+        else:  # the real quick run: 0.98-0.998 here
+            assert pm[m]["dot_static_mean"] > 0.95
         assert np.isfinite(pm[m]["envmap_error"]) and pm[m]["envmap_error"] >= 0
         # the irradiance error ignores band 3, which the radiance-map error's floor is made of
         assert 0 <= pm[m]["irradiance_error"] < pm[m]["envmap_error"]
@@ -421,8 +426,9 @@ def test_eval_quick_real(tmp_path):
     _check_report(tmp_path, res, PRESET_ORDER, strict=False)
     assert len(res["runs"]) == len(QUICK.sequences) * len(QUICK.albedos) * (len(PRESET_ORDER) + 1)
     for s in res["runs"]:
-        assert -1 <= s["dot_mean"] <= 1
-        assert -1 <= s["dot_probe_mean"] <= 1  # core.synth.sequences's light: the probe truth exists
+        # every preset finds the light on the quick sequences (0.93-0.998 here, light-switch the
+        # lowest), against the distant light and against the probe above the table
+        assert s["dot_mean"] > 0.9 and s["dot_probe_mean"] > 0.9, s
     assert "frames_to_follow" in res["methods"]["RM"]
 
 

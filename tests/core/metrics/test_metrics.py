@@ -148,7 +148,8 @@ def test_dot_stats(rng):
     assert M.dot_stats(d, d) == pytest.approx((1.0, 0.0))
     assert M.dot_stats(d, -d) == pytest.approx((-1.0, 0.0))
     mean, std = M.dot_stats(d, np.roll(d, 1, axis=0))
-    assert -1 <= mean <= 1 and std > 0
+    dots = np.sum(d * np.roll(d, 1, axis=0), axis=1)
+    assert (mean, std) == pytest.approx((dots.mean(), dots.std()))
     with pytest.raises(ValueError):
         M.dot_stats(d, d[:5])
 
