@@ -195,7 +195,7 @@ class ImageCache:
         depth_threshold : metres (|z in cache camera - cached depth| must not exceed it).
         Returns (M,) int64 entry index or -1."""
         m = len(points)
-        if not self.filled or m == 0:
+        if not self.filled or m == 0 or len(self.depth) == 0:  # a frame without samples
             return np.full(m, -1, np.int64)
         u, v, z, ok = _project(points, self.camera_from_world, self.intr)
         e = self.index_image[v, u].astype(np.int64)

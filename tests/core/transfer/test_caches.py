@@ -49,6 +49,20 @@ def test_static_lookup_is_exact():
     assert np.array_equal(e, np.arange(len(s)))
 
 
+def test_a_cache_of_a_frame_without_samples_gives_no_entries():
+    """A frame without valid depth (a covered lens) fills its cache with nothing; the next frame's
+    lookups find no entry instead of indexing an empty cache."""
+    pose = make_pose()
+    _, s, intr, _ = _filled_cache(pose)
+    empty = ImageCache(np.arange(20, dtype=np.int32))
+    none_i = np.full((intr.height, intr.width), -1, np.int32)
+    empty.fill_codes(0, intr, pose, none_i, 4, np.full((15, 20), -1, np.int32),
+                     np.zeros(0, np.float32), np.zeros((0, 3), np.float32), np.zeros(0, bool),
+                     np.zeros((20, 0), np.uint8), 0, np.zeros((0, 2, 3), np.float32))
+    assert empty.filled
+    assert np.array_equal(empty.lookup(s.points, s.is_virtual, 0.02), np.full(len(s), -1))
+
+
 def test_depth_test_rejects_changed_surface_and_type():
     pose = make_pose()
     c, s, _, _ = _filled_cache(pose)
