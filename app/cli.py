@@ -8,11 +8,13 @@ or scene) end in one line saying what was wrong and what is accepted, exit statu
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import signal
 import sys
 
 from app import args as argtypes
-from app.errors import UserError, one_line
+from app.errors import Stopped, UserError, one_line
 from core.errors import ConfigError, FrameError, SensorError
 
 EXAMPLES = {
@@ -47,6 +49,10 @@ COMMANDS = {
     "estimate": "app.commands.estimate",
     "eval": "app.commands.eval",
 }
+
+#: signals that stop a run the way Ctrl-C does: what kill, docker stop, systemd and CI time-outs
+#: send, and what a closed terminal sends.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 #: errors that are the user's to fix, said in one line (OSError: a path that cannot be read or
 #: written: missing, a file where a folder goes, no permission, disk full).
@@ -179,15 +185,35 @@ def main(argv: list[str] | None = None) -> int:
     if not args.command:
         ap.print_help()
         return 0
+    with stop_signals_as_interrupts():
+        try:
+            command = importlib.import_module(COMMANDS[args.command])
+            return command.run(args) or 0
+        except USER_ERRORS as e:
+            print(f"probeless {args.command}: {one_line(e)}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt as e:
+            print(f"probeless {args.command}: {one_line(e, str(e) or 'interrupted')}", file=sys.stderr)
+            return 128 + getattr(e, "signum", signal.SIGINT)
+
+
+@contextlib.contextmanager
+def stop_signals_as_interrupts():
+    """While the body runs, SIGINT, SIGTERM and SIGHUP raise `Stopped` (a KeyboardInterrupt) in the
+    main thread, so every command keeps what it has done as it does for Ctrl-C. From the first
+    signal on the others are ignored: a second Ctrl-C cannot break the saving of the outputs. The
+    handlers the process had are restored afterwards."""
+    def stop(signum, frame):
+        for s in STOP_SIGNALS:
+            signal.signal(s, signal.SIG_IGN)
+        raise Stopped(signum)
+
+    before = {s: signal.signal(s, stop) for s in STOP_SIGNALS}
     try:
-        command = importlib.import_module(COMMANDS[args.command])
-        return command.run(args) or 0
-    except USER_ERRORS as e:
-        print(f"probeless {args.command}: {one_line(e)}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt as e:
-        print(f"probeless {args.command}: {one_line(e, 'interrupted')}", file=sys.stderr)
-        return 130
+        yield
+    finally:
+        for s, h in before.items():
+            signal.signal(s, h)
 
 
 if __name__ == "__main__":

@@ -2,9 +2,23 @@
 
 from __future__ import annotations
 
+import signal
+
 
 class UserError(Exception):
     """An error in what the user asked for; printed as one line, exit status 2."""
+
+
+class Stopped(KeyboardInterrupt):
+    """A run stopped by a signal (SIGINT, SIGTERM, SIGHUP): handled as Ctrl-C is, so the frames
+    done so far are kept. `signum` is the signal; the message says which."""
+
+    WORDS = {signal.SIGINT: "interrupted", signal.SIGTERM: "terminated (SIGTERM)",
+             signal.SIGHUP: "hung up (SIGHUP)"}
+
+    def __init__(self, signum: int):
+        self.signum = int(signum)
+        super().__init__(self.WORDS.get(self.signum, f"stopped by signal {self.signum}"))
 
 
 def one_line(e: BaseException, text: str | None = None) -> str:

@@ -20,7 +20,7 @@ from core.errors import FrameError
 @contextlib.contextmanager
 def keep_partial(save: Callable[[str], str | None], bar=None) -> Iterator[None]:
     """Around a per-frame loop whose outputs are written at the end: if the loop stops early (a
-    bad frame, any other error, Ctrl-C), `save(reason)` writes what was done so far and returns a
+    bad frame, any other error, Ctrl-C or a stop signal), `save(reason)` writes what was done so far and returns a
     phrase saying where it is (None: nothing to keep). The phrase is added to the exception as a
     note (the CLI prints it on the error's line) and the exception goes on unchanged. A failing
     `save` only adds a note saying so: the first error is the one reported. `bar` (a progress bar,
@@ -33,7 +33,10 @@ def keep_partial(save: Callable[[str], str | None], bar=None) -> Iterator[None]:
             if bar is not None:
                 bar.close()
     except (Exception, KeyboardInterrupt) as e:
-        reason = "interrupted" if isinstance(e, KeyboardInterrupt) else (str(e) or type(e).__name__)
+        if isinstance(e, KeyboardInterrupt):  # Ctrl-C, or a signal the CLI turns into one
+            reason = str(e) or "interrupted"
+        else:
+            reason = str(e) or type(e).__name__
         try:
             kept = save(reason)
         except Exception as e2:  # noqa: BLE001 - reported as a note, the first error goes on
