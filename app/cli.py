@@ -12,6 +12,7 @@ import contextlib
 import importlib
 import signal
 import sys
+import warnings
 
 from app import args as argtypes
 from app.errors import Stopped, UserError, one_line
@@ -185,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.command:
         ap.print_help()
         return 0
-    with stop_signals_as_interrupts():
+    with stop_signals_as_interrupts(), warnings_as_lines(args.command):
         try:
             command = importlib.import_module(COMMANDS[args.command])
             return command.run(args) or 0
@@ -195,6 +196,21 @@ def main(argv: list[str] | None = None) -> int:
         except KeyboardInterrupt as e:
             print(f"probeless {args.command}: {one_line(e, str(e) or 'interrupted')}", file=sys.stderr)
             return 128 + getattr(e, "signum", signal.SIGINT)
+
+
+@contextlib.contextmanager
+def warnings_as_lines(command: str):
+    """While the body runs, a warning is one line, `probeless COMMAND: warning: MESSAGE` (not
+    Python's source path and code line)."""
+    def show(message, category, filename, lineno, file=None, line=None):
+        print(f"probeless {command}: warning: {message}", file=file or sys.stderr)
+
+    before = warnings.showwarning
+    warnings.showwarning = show
+    try:
+        yield
+    finally:
+        warnings.showwarning = before
 
 
 @contextlib.contextmanager

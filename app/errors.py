@@ -9,6 +9,11 @@ class UserError(Exception):
     """An error in what the user asked for; printed as one line, exit status 2."""
 
 
+class RunWarning(UserWarning):
+    """A run that finished but whose result needs a word (e.g. no frame gave a light estimate);
+    the CLI prints it as one line."""
+
+
 class Stopped(KeyboardInterrupt):
     """A run stopped by a signal (SIGINT, SIGTERM, SIGHUP): handled as Ctrl-C is, so the frames
     done so far are kept. `signum` is the signal; the message says which."""

@@ -16,8 +16,7 @@ def load_cfg(args) -> Config:
     """The configuration: config/default.toml < --config FILE < --set KEY=VALUE < --method."""
     ov = parse_overrides(getattr(args, "set", []) or [])
     if getattr(args, "method", None):
-        get_method(args.method)  # raises ConfigError listing the known presets
-        ov["method"] = args.method
+        ov["method"] = get_method(args.method).name  # ConfigError listing the known presets
     return load_config(getattr(args, "config", None), ov)
 
 

@@ -4,11 +4,13 @@ line) and the environment maps and game-engine SH of the final light."""
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 
+from app.errors import RunWarning
 from app.jsonable import jsonable
 from core.light import envmap, sh
 from core.light import export as sh_export
@@ -54,8 +56,11 @@ def write_light_json(path, method: str, records: list[dict], extra: dict | None 
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
     doc = {"method": method, "world": "first camera frame", **(extra or {}), "frames": records}
-    tmp.write_text(json.dumps(doc))
-    tmp.replace(path)
+    try:
+        tmp.write_text(json.dumps(doc))
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)  # gone after the rename; a failed write leaves no stray copy
 
 
 def in_first_camera(record: dict, first_from_world: np.ndarray) -> dict:
@@ -92,13 +97,27 @@ class LightRecords:
     def write(self, path, method: str, stopped: str | None = None) -> None:
         """stopped : why the run ended before its last frame (None: it did not); the JSON says
         `"complete": false` and `"stopped": stopped` then."""
-        meta = {"poses": self.poses, "complete": stopped is None}
+        meta = {"poses": self.poses, "complete": stopped is None, "usable": self.usable}
+        if not self.usable:
+            meta["unusable"] = self.unusable_reason()
         if stopped is not None:
             meta["stopped"] = stopped
         if self.first_from_world is not None:
             meta["recording_world_from_first_camera"] = (
                 np.linalg.inv(self.first_from_world).round(9).tolist())
         write_light_json(path, method, self.frames, meta)
+
+    @property
+    def usable(self) -> bool:
+        """Whether any frame's light was estimated from its samples (not every frame lost or a
+        fallback): a run can be complete and still say nothing about the light."""
+        return any(not f["fallback"] for f in self.frames)
+
+    def unusable_reason(self) -> str:
+        """Why no frame gave an estimate, in words (for the JSON and the warning)."""
+        if self.frames and all(f["state"] == "lost" for f in self.frames[1:]) and len(self.frames) > 1:
+            return "every frame after the first was lost: the light is the fallback throughout"
+        return "no frame had enough usable samples: the light is the fallback throughout"
 
     def last(self, bands: int):
         """The last frame's light in the JSON's frame (sh, dominant_direction, bands), or None."""
@@ -113,6 +132,11 @@ class LightRecords:
         if v is None or self.first_from_world is None:
             return v
         return self.first_from_world[:3, :3] @ np.asarray(v, dtype=np.float64)
+
+
+def envmap_files(stem: str = "envmap") -> list[str]:
+    """The names `write_envmap` writes: equirect EXR and PNG, cube EXR and PNG, the engines' JSON."""
+    return [f"{stem}.exr", f"{stem}.png", f"{stem}_cube.exr", f"{stem}_cube.png", f"{stem}_engines.json"]
 
 
 def write_envmap(sh_coeffs, out_dir, floor_normal=None, stem="envmap") -> list[str]:
@@ -130,8 +154,7 @@ def write_envmap(sh_coeffs, out_dir, floor_normal=None, stem="envmap") -> list[s
     up = None if floor_normal is None else np.asarray(floor_normal, dtype=np.float64)
     img = envmap.equirect(l, 256, 128, up=up)
     cube = envmap.cube_strip(envmap.cube_map(l, 64, up=up))
-    files = [out_dir / f"{stem}.exr", out_dir / f"{stem}.png", out_dir / f"{stem}_cube.exr",
-             out_dir / f"{stem}_cube.png", out_dir / f"{stem}_engines.json"]
+    files = [out_dir / n for n in envmap_files(stem)]
     envmap.write_exr(files[0], img)
     envmap.write_png(files[1], img)
     envmap.write_exr(files[2], cube)
@@ -152,3 +175,11 @@ def final_light(records: LightRecords, res, pipe, envmap_dir, extra: dict):
         fl = records.to_first_camera(pipe.floor.normal if pipe.floor is not None else None)
         extra["envmap"] = ", ".join(write_envmap(last.sh, envmap_dir, fl))
     return last
+
+
+def warn_if_unusable(records: LightRecords, path) -> None:
+    """A RunWarning when no frame of a finished run gave a light estimate (the JSON says
+    "usable": false)."""
+    if records.frames and not records.usable:
+        warnings.warn(RunWarning(f"{records.unusable_reason()}; {path} says \"usable\": false"),
+                      stacklevel=2)

@@ -1,7 +1,12 @@
 """What the per-frame commands (`play`, `estimate`, `demo`, `live`, `track`) share: the frame range
-they run, their progress bar, and the summary they print."""
+they run, their progress bar, the summary they print, and their output paths (checked before the
+first frame, so that no work is lost to a path that cannot be written at the end)."""
 
 from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
@@ -21,6 +26,11 @@ def frame_range(source, start: int, count: int | None) -> int:
     if start < 0 or start >= n:
         raise UserError(f"--start {start} is outside the recording's {n} frames (0..{n - 1})")
     return n - start if count is None else max(0, min(count, n - start))
+
+
+def before_it(n: int) -> str:
+    """"the frame before it" / "the N frames before it": what a stopped run kept."""
+    return "the frame before it is" if n == 1 else f"the {n} frames before it are"
 
 
 def summarise(results_ms: list[dict], states: list[str], light=None, extra=None) -> dict:
@@ -52,3 +62,57 @@ def print_summary(summary: dict) -> None:
 
 def _fmt(v):
     return f"{v:.2f}" if isinstance(v, float) else str(v)
+
+
+def writable_file(path, what: str, example: str) -> Path:
+    """`path` as a file a run can write at its end: not a folder, its folder made and writable.
+    what : the option, e.g. "--out"; example : a file name to suggest when `path` is a folder.
+    A path that cannot be written is an OSError naming it (the CLI prints "PATH: reason")."""
+    p = Path(path)
+    if p.is_dir():
+        raise UserError(f"{what} {p} is a folder; give a file name, e.g. {p / example}")
+    if p.parent.exists() and not p.parent.is_dir():
+        raise UserError(f"{what} {p}: {p.parent} is a file, not a folder")
+    p.parent.mkdir(parents=True, exist_ok=True)
+    _probe(p.parent)
+    return p
+
+
+def writable_dir(path, what: str) -> Path:
+    """`path` as a folder a run writes into: made when missing, not a file, writable."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise UserError(f"{what} {p} is a file; give a folder")
+    p.mkdir(parents=True, exist_ok=True)
+    _probe(p)
+    return p
+
+
+def _probe(folder: Path) -> None:
+    """Create and remove a file in `folder`: whether it can be written, asked of the file system
+    itself (permissions, read-only mounts, a full disk)."""
+    try:
+        fd, name = tempfile.mkstemp(dir=folder, prefix=".probeless-write-test-")
+    except OSError as e:
+        raise OSError(e.errno, e.strerror, str(folder)) from None
+    os.close(fd)
+    os.unlink(name)
+
+
+def clear_earlier(folder, names=(), frames_dir: str | None = None) -> list[str]:
+    """A run owns the files it writes into `folder`: earlier copies of `names` and, in
+    `frames_dir`, the numbered frames (NNNNNN.png) are removed before its first frame, so that
+    another run's files never stand beside its own. Other files are not touched. Returns what was
+    removed (relative paths)."""
+    folder = Path(folder)
+    gone = []
+    for n in names:
+        f = folder / n
+        if f.is_file() or f.is_symlink():
+            f.unlink()
+            gone.append(n)
+    if frames_dir is not None and (folder / frames_dir).is_dir():
+        for f in sorted((folder / frames_dir).glob("[0-9][0-9][0-9][0-9][0-9][0-9].png")):
+            f.unlink()
+            gone.append(f"{frames_dir}/{f.name}")
+    return gone

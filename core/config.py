@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from core.errors import ConfigError
+from core.tolerances import TOL
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG_DIR = ROOT / "config"
@@ -101,7 +102,10 @@ class ReconstructionConfig:
     raycast_timeout_s: float = 60.0
 
     def validate(self, src: str) -> None:
-        _require(self.voxel_size > 0, src, "voxel_size", "must be > 0 metres")
+        _require(self.voxel_size >= TOL.voxel_size_min, src, "voxel_size",
+                 f"must be at least {TOL.voxel_size_min * 1e3:g} mm ({TOL.voxel_size_min:g} m), got "
+                 f"{self.voxel_size:g} m: a finer TSDF costs minutes a frame and no depth sensor "
+                 f"resolves it")
         _require(self.block_resolution >= 2, src, "block_resolution", "must be >= 2")
         _require(self.block_count >= 1, src, "block_count", "must be >= 1")
         _require(self.trunc_voxels > 0, src, "trunc_voxels", "must be > 0")
@@ -419,6 +423,8 @@ def _read_toml(path: Path) -> dict:
         raise ConfigError(f"{path}: config file not found") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML ({e})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text file (a TOML config is UTF-8 text)") from None
     except OSError as e:  # a folder, no permission, ...
         raise ConfigError(f"{path}: cannot read config file ({e.strerror})") from None
 
@@ -496,7 +502,9 @@ def load_config(
         cfg = _build(Config, data, cfg, src)
         cfg.validate(src)
         try:  # checked per layer so the error names the file that set it
-            get_method(cfg.method)
+            name = get_method(cfg.method).name
         except ConfigError as e:
             raise ConfigError(f"{src}: key 'method' {e}") from None
+        if name != cfg.method:  # "rm" -> "RM": outputs name the preset as the registry does
+            cfg = dataclasses.replace(cfg, method=name)
     return cfg

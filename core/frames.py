@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from core.errors import FrameError
+from core.tolerances import TOL
 
 
 @contextlib.contextmanager
@@ -84,6 +85,13 @@ class Intrinsics:
             raise FrameError(f"{source}: image size must be positive, got {self.width}x{self.height}")
         if self.fx <= 0 or self.fy <= 0:
             raise FrameError(f"{source}: focal lengths must be > 0, got fx={self.fx}, fy={self.fy}")
+        lo, hi = TOL.focal_min_per_side, TOL.focal_max_per_side
+        if not (lo <= self.fx / self.width <= hi and lo <= self.fy / self.height <= hi):
+            raise FrameError(
+                f"{source}: focal lengths fx={self.fx:g}, fy={self.fy:g} px are implausible for a "
+                f"{self.width}x{self.height} image (expected {lo:g} to {hi:g} times the image side, "
+                f"e.g. about {0.87 * self.width:.0f} for a 60-degree view); are they in pixels?"
+            )
         if not (-0.5 <= self.cx <= self.width - 0.5 and -0.5 <= self.cy <= self.height - 0.5):
             raise FrameError(
                 f"{source}: principal point ({self.cx}, {self.cy}) lies outside the "
@@ -133,6 +141,10 @@ class Intrinsics:
             raise FrameError(f"{path}: intrinsics file not found") from None
         except json.JSONDecodeError as e:
             raise FrameError(f"{path}: not valid JSON ({e})") from None
+        except UnicodeDecodeError:
+            raise FrameError(f"{path}: not a text file (intrinsics are Open3D JSON)") from None
+        except OSError as e:  # a folder, no permission, ...
+            raise FrameError(f"{path}: cannot read intrinsics file ({e.strerror})") from None
         return Intrinsics.from_open3d_json(d, str(path))
 
     def to_open3d(self):

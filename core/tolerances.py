@@ -15,6 +15,14 @@ class Tolerances:
     depth_max_valid: float = 20.0
     #: depth values below this are treated as invalid sensor readings, metres.
     depth_min_valid: float = 0.05
+    #: plausible focal lengths, in image widths (fx) and heights (fy): 0.05 is a 170-degree field
+    #: of view, 20 a 3-degree one. Outside, the intrinsics are a typo or the wrong unit, and every
+    #: frame would be lost or every ray degenerate.
+    focal_min_per_side: float = 0.05
+    focal_max_per_side: float = 20.0
+    #: smallest voxel the TSDF takes, metres: below a millimetre a room needs billions of voxels
+    #: (minutes a frame) and no depth sensor measures that finely.
+    voxel_size_min: float = 0.001
     #: relative tolerance for "matrix is a rigid transform" checks (float32 poses from files).
     rigid_rtol: float = 1e-4
     #: evaluation: an AR pixel "differs" from the camera pixel when any channel differs by more

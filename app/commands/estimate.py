@@ -4,9 +4,18 @@
 from __future__ import annotations
 
 from app.inputs import check_scene, load_cfg, open_source
-from app.lightfile import LightRecords, final_light
+from app.lightfile import LightRecords, envmap_files, final_light, warn_if_unusable
 from app.pipeline import Pipeline
-from app.runs import frame_range, print_summary, progress_bar, summarise
+from app.runs import (
+    before_it,
+    clear_earlier,
+    frame_range,
+    print_summary,
+    progress_bar,
+    summarise,
+    writable_dir,
+    writable_file,
+)
 from core.config import Config
 from core.frames import keep_partial
 from core.scene.spec import load_scene_spec
@@ -27,6 +36,9 @@ def estimate_recording(source, cfg: Config, out_json="light.json", poses="track"
     """Light estimation only (no renderer) over a frame source; the estimate JSON to out_json.
     Returns the run's summary (app.runs.summarise)."""
     n = frame_range(source, start, count)
+    writable_file(out_json, "--out", "light.json")
+    if envmap_dir:
+        clear_earlier(writable_dir(envmap_dir, "--envmap"), envmap_files())
     spec = load_scene_spec(scene) if scene else None
     pipe = Pipeline(cfg, source.intrinsics, spec, poses=poses, render=False)
     records, mss, states = LightRecords(poses), [], []
@@ -37,7 +49,7 @@ def estimate_recording(source, cfg: Config, out_json="light.json", poses="track"
         if not records.frames:
             return None
         records.write(out_json, cfg.method, stopped=reason)
-        return f"the {len(records.frames)} frames before it are in {out_json} (\"complete\": false)"
+        return f"{before_it(len(records.frames))} in {out_json} (\"complete\": false)"
 
     with keep_partial(save_partial, bar):
         for frame in source.frames(start=start, count=n):
@@ -49,6 +61,7 @@ def estimate_recording(source, cfg: Config, out_json="light.json", poses="track"
                 bar.update(1)
                 bar.set_postfix(state=res.state, bands=res.light.bands)
     records.write(out_json, cfg.method)
+    warn_if_unusable(records, out_json)
     extra = {"light_json": str(out_json)}
     last = final_light(records, res, pipe, envmap_dir, extra)
     return summarise(mss, states, last, extra)

@@ -3,6 +3,7 @@ headless (AR frames as MP4 and PNG, the estimate JSON, optionally the final ligh
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
@@ -10,11 +11,19 @@ import numpy as np
 
 from app.display import has_display
 from app.inputs import check_scene, load_cfg, open_source
-from app.lightfile import LightRecords, final_light
+from app.lightfile import LightRecords, envmap_files, final_light, warn_if_unusable
 from app.paths import PLAY_SCENE
 from app.pipeline import Pipeline
 from app.render.outputs import VideoWriter, side_by_side
-from app.runs import frame_range, print_summary, progress_bar, summarise
+from app.runs import (
+    before_it,
+    clear_earlier,
+    frame_range,
+    print_summary,
+    progress_bar,
+    summarise,
+    writable_dir,
+)
 from app.window import run_window
 from core.config import Config
 from core.frames import keep_partial
@@ -33,6 +42,10 @@ def run(args) -> int:
                    envmap_dir=args.envmap)
     print_summary(summary)
     return 0
+
+
+#: what play writes into its folder besides frames/NNNNNN.png (an earlier run's copies go first).
+PLAY_FILES = ("ar.mp4", "last.png", "light.json", "summary.json")
 
 
 class FrameSink:
@@ -70,6 +83,10 @@ def play(source, cfg: Config, scene=None, headless=True, out_dir=None, start=0, 
         return run_window(cfg, source, scene=scene, start=start, count=count, realtime=realtime,
                           poses=poses, loop=loop)
     n = frame_range(source, start, count)
+    out = writable_dir(out_dir, "--out")
+    clear_earlier(out, PLAY_FILES, frames_dir="frames")
+    if envmap_dir:
+        clear_earlier(writable_dir(envmap_dir, "--envmap"), envmap_files())
     spec = load_scene_spec(scene or PLAY_SCENE)
     pipe = Pipeline(cfg, source.intrinsics, spec, poses=poses, render=True)
     sink = FrameSink(out_dir, fps=_recorded_fps(source))
@@ -83,7 +100,7 @@ def play(source, cfg: Config, scene=None, headless=True, out_dir=None, start=0, 
             return None
         sink.close()  # the video ends at the last whole frame, last.png is that frame
         records.write(Path(out_dir) / "light.json", cfg.method, stopped=reason)
-        return (f"the {len(records.frames)} frames before it are in {out_dir} (ar.mp4, frames/, "
+        return (f"{before_it(len(records.frames))} in {out_dir} (ar.mp4, frames/, "
                 f"light.json with \"complete\": false)")
 
     with keep_partial(save_partial, bar):
@@ -98,12 +115,15 @@ def play(source, cfg: Config, scene=None, headless=True, out_dir=None, start=0, 
                 bar.set_postfix(state=res.state, ms=f"{res.ms['total']:.0f}")
     sink.close()
     records.write(Path(out_dir) / "light.json", cfg.method)
+    warn_if_unusable(records, Path(out_dir) / "light.json")
     wall = time.perf_counter() - t_start
     extra = {"out": str(out_dir), "wall_s": wall,
              "objects": ", ".join(o.name for o in pipe._visible_objects()) or "none (no floor found)"}
     last = final_light(records, res, pipe, envmap_dir, extra)
     pipe.close()
-    return summarise(mss, states, last, extra)
+    summary = summarise(mss, states, last, extra)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    return summary
 
 
 def _recorded_fps(source) -> float:

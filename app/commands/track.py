@@ -8,12 +8,16 @@ from pathlib import Path
 import numpy as np
 import open3d as o3d
 
+from app.errors import UserError
 from app.inputs import load_cfg, open_source
-from app.runs import print_summary, progress_bar
+from app.runs import before_it, print_summary, progress_bar, writable_file
 from core.config import ReconstructionConfig
 from core.frames import FrameError, keep_partial
 from core.io.recordings import pose_to_tum
 from core.reconstruction import Reconstruction
+
+#: file endings Open3D writes a triangle mesh as.
+MESH_FORMATS = (".ply", ".obj", ".stl", ".off", ".gltf", ".glb")
 
 
 def run(args) -> int:
@@ -45,6 +49,13 @@ def track_recording(
     "state_per_frame" list, "reasons" (failure reason or None per frame), "ok" (n,) bool (not
     lost), "memory_bytes", "blocks", "mesh_ms", "reconstruction" (the Reconstruction)}.
     """
+    if out_traj is not None:
+        writable_file(out_traj, "--out", "traj.txt")
+    if out_mesh is not None:
+        if Path(out_mesh).suffix.lower() not in MESH_FORMATS:
+            raise UserError(f"--mesh {out_mesh}: the file name must end in one of "
+                            f"{', '.join(MESH_FORMATS)} (the format Open3D writes)")
+        writable_file(out_mesh, "--mesh", "room.ply")
     rec = Reconstruction(cfg, source.intrinsics)
     n = len(source)
     stop = n if count is None else min(n, start + count)
@@ -70,7 +81,8 @@ def track_recording(
         t0 = time.perf_counter()
         mesh = rec.mesh()
         took = (time.perf_counter() - t0) * 1e3
-        o3d.t.io.write_triangle_mesh(str(out_mesh), mesh.cpu())
+        if not o3d.t.io.write_triangle_mesh(str(out_mesh), mesh.cpu()):
+            raise OSError(f"{out_mesh}: Open3D could not write the mesh")
         return took
 
     def save_partial(reason: str) -> str | None:
@@ -79,7 +91,7 @@ def track_recording(
         write_outputs()
         kept = [f"{out_traj} ({sum(ok)} poses)"] if out_traj is not None else []
         kept += [str(out_mesh)] if out_mesh is not None else []
-        return f"the {len(ts)} frames before it are in {' and '.join(kept)}"
+        return f"{before_it(len(ts))} in {' and '.join(kept)}"
 
     with keep_partial(save_partial, bar):
         for i in it:

@@ -64,6 +64,10 @@ def load_scene_spec(name: str | Path) -> SceneSpec:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML ({e})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text file (a scene is UTF-8 TOML)") from None
+    except OSError as e:  # a folder, no permission, ...
+        raise ConfigError(f"{path}: cannot read scene file ({e.strerror})") from None
     unknown = set(data) - {"object"}
     if unknown:
         raise ConfigError(f"{path}: unknown key '{sorted(unknown)[0]}' (expected [[object]] tables)")

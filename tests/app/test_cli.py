@@ -204,7 +204,7 @@ def test_an_output_path_that_is_a_file_is_one_line(tmp_path):
                         "--out", str(f))
     assert rc == 2
     lines = err.strip().splitlines()
-    assert lines[-1] == f"probeless play: {f / 'frames'}: not a directory", err
+    assert lines[-1] == f"probeless play: --out {f} is a file; give a folder", err
     assert "Traceback" not in err
 
 

@@ -180,3 +180,15 @@ def test_check_shape():
         check_shape("a", np.zeros((3, 4)), (None, 3))
     with pytest.raises(ValueError, match="expected numpy array"):
         check_shape("a", [1, 2], (2,))
+
+
+def test_intrinsics_with_implausible_focal_lengths_are_an_error_naming_them():
+    from core.frames import FrameError, Intrinsics
+
+    ok = Intrinsics(525.0, 525.0, 319.5, 239.5, 640, 480)
+    assert ok.validate("x") is ok
+    Intrinsics(0.05 * 640, 0.05 * 480, 319.5, 239.5, 640, 480).validate()  # 170-degree fish-eye
+    Intrinsics(20 * 640, 20 * 480, 319.5, 239.5, 640, 480).validate()  # 3-degree telephoto
+    for fx, fy in ((1e9, 525.0), (525.0, 1e-3), (0.04 * 640, 525.0), (525.0, 21 * 480)):
+        with pytest.raises(FrameError, match=r"meta\.json: focal lengths .* implausible"):
+            Intrinsics(fx, fy, 319.5, 239.5, 640, 480).validate("meta.json")

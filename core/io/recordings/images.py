@@ -37,10 +37,15 @@ def decode_depth(raw: np.ndarray, depth_scale: float) -> np.ndarray:
 
 
 def _read_bytes(path: Path, what: str, index: int) -> np.ndarray:
+    """The file's bytes; an unreadable or empty file (a write cut off before its first byte) is a
+    FrameError naming the frame and the file."""
     try:
-        return np.fromfile(path, dtype=np.uint8)
+        data = np.fromfile(path, dtype=np.uint8)
     except OSError as err:
         raise FrameError(f"frame {index}: cannot read {what} file {path} ({err})") from None
+    if data.size == 0:
+        raise FrameError(f"frame {index}: {what} file {path} is empty (0 bytes; cut off while written?)")
+    return data
 
 
 def _read_color_file(path: Path, index: int) -> np.ndarray:

@@ -31,6 +31,8 @@ def read_light_json(path: Path) -> dict[int, np.ndarray]:
         d = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as err:
         raise FrameError(f"{path}: cannot read light file ({err})") from None
+    except UnicodeDecodeError:
+        raise FrameError(f"{path}: not a text file (light.json is JSON)") from None
     if not isinstance(d, dict) or not isinstance(d.get("frames"), dict):
         raise FrameError(f"{path}: expected an object with a 'frames' object")
     out = {}
@@ -52,6 +54,8 @@ def read_native(path: Path, intrinsics=None, depth_scale: float | None = None) -
         meta = json.loads(meta_p.read_text())
     except json.JSONDecodeError as err:
         raise FrameError(f"{meta_p}: not valid JSON ({err})") from None
+    except UnicodeDecodeError:
+        raise FrameError(f"{meta_p}: not a text file (meta.json is JSON)") from None
     if not isinstance(meta, dict):
         raise FrameError(f"{meta_p}: expected a JSON object")
     if intrinsics is None:

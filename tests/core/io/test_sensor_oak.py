@@ -63,7 +63,7 @@ class FakeImg:
         return self.kelvin
 
 
-def make_fake_dai(n=50, w=8, h=6, devices=1, K=((500.0, 0, 3.5), (0, 501.0, 2.5), (0, 0, 1))):
+def make_fake_dai(n=50, w=8, h=6, devices=1, K=((7.0, 0, 3.5), (0, 7.5, 2.5), (0, 0, 1))):
     log: list = []
 
     class Output:
@@ -220,7 +220,7 @@ def test_depthai_pipeline_alignment_sync_and_intrinsics():
     assert log[0] == ("getAllAvailableDevices",)
     assert ("intrinsics", "CAM_A", 8, 6) in log  # calibration at the output size
     K = src.intrinsics
-    assert (K.fx, K.fy, K.cx, K.cy, K.width, K.height) == (500.0, 501.0, 3.5, 2.5, 8, 6)
+    assert (K.fx, K.fy, K.cx, K.cy, K.width, K.height) == (7.0, 7.5, 3.5, 2.5, 8, 6)
     assert ("requestOutput", "CAM_A", (8, 6), "NV12", 30.0) in log
     assert ("requestOutput", "CAM_B", (640, 400), None, 30.0) in log
     assert ("stereo.setDepthAlign", "CAM_A") in log and ("stereo.setOutputSize", 8, 6) in log

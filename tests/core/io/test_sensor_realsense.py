@@ -72,7 +72,7 @@ def make_fake_o3d(
             return True
 
         def get_metadata(self):
-            K = np.array([[610.0, 0, 3.5], [0, 611.0, 2.5], [0, 0, 1]])
+            K = np.array([[7.1, 0, 3.5], [0, 7.2, 2.5], [0, 0, 1]])
             return SimpleNamespace(
                 intrinsics=SimpleNamespace(intrinsic_matrix=K, width=w, height=h),
                 depth_scale=depth_scale,
@@ -120,7 +120,7 @@ def test_realsense_aligned_capture_and_conversion():
         "fps": "30",
     }
     K = src.intrinsics
-    assert (K.fx, K.fy, K.cx, K.cy) == (610.0, 611.0, 3.5, 2.5)
+    assert (K.fx, K.fy, K.cx, K.cy) == (7.1, 7.2, 3.5, 2.5)
     f0, f1 = src.frames(count=2)
     assert ("capture", True, True) in o3d.log  # wait, align depth to colour
     np.testing.assert_allclose(f0.depth, 0.8, atol=DEPTH_ATOL_M)
