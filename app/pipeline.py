@@ -16,8 +16,9 @@ import numpy as np
 
 from app.placement import floor_for_light, place_scene
 from app.render import Renderer, create_context
-from core.config import Config, MethodConfig, get_method
+from core.config import Config, MethodConfig, Schedule, get_method, get_schedule
 from core.frames import SRGB8_TO_LINEAR, Intrinsics, RGBDFrame
+from core.geometry import rotation_angle
 from core.light.estimator import LightEstimator
 from core.reconstruction.reconstruction import Reconstruction
 from core.scene.mesh import VirtualScene, raycast_virtual_buffers
@@ -27,6 +28,8 @@ from core.transfer.sampler import RadianceTransferSampler, VirtualBuffers
 _SRGB_LUT = SRGB8_TO_LINEAR  # per-sample colour conversion without a full linear image
 
 STAGES = ("read", "track", "integrate", "raycast", "gbuffer", "rt", "light", "render", "total")
+#: the stages a schedule runs on some frames only (core.config.Schedule)
+SCHEDULED = ("integrate", "rt", "light")
 
 
 @dataclass
@@ -44,6 +47,11 @@ class FrameResult:
     virtual_mask: np.ndarray
     maps: object = None
     ms: dict = field(default_factory=dict)
+    #: the scheduled stages that ran on this frame (a subset of SCHEDULED, in order)
+    ran: tuple = ()
+    #: how many frames old the model, the transfer and the light this frame used are (0 = made now;
+    #: -1 = none yet)
+    ages: dict = field(default_factory=dict)
 
 
 def light_sample_indices(transfer, virtual_mask: np.ndarray, cap: int) -> np.ndarray:
@@ -110,34 +118,77 @@ class Pipeline:
             self.renderer = Renderer(self.ctx, intrinsics.width, intrinsics.height, cfg.render)
             self.renderer.upsample_region = True  # the AR image only needs the affected region
         self._pending_method: MethodConfig | None = None
+        self.schedule: Schedule = get_schedule(cfg.schedule)
         self.frame_count = 0
+        self._forget_results()
 
     # ---------------------------------------------------------------- the loop
     def step(self, frame: RGBDFrame) -> FrameResult:
-        """Run the whole pipeline on one frame."""
+        """Run the pipeline on one frame: tracking, raycast, G-buffer and render always; fusion,
+        the sampler and the light estimator when the schedule says so (`FrameResult.ran`), the
+        sampler's last result reprojected to this pose and the last light kept otherwise."""
         t = _Timer()
         t0 = time.perf_counter()
         self._apply_pending_method()
+        fc = self.frame_count
         pose = frame.world_from_camera if self.poses == "recording" else None
-        tr = self.recon.process(frame, pose=pose)  # track, integrate, raycast
+        fuse = self.schedule.runs("integrate", fc)
+        tr = self.recon.process(frame, pose=pose, integrate=fuse)  # track, integrate, raycast
         t.ms.update({k: tr.ms.get(k, 0.0) for k in ("track", "integrate", "raycast", "mesh")})
+        ran = ["integrate"] if self.recon.last_integrated == self.recon.frames - 1 else []
         self._place_scene_once(tr)
         with t("gbuffer"):
             vbuf = self._virtual_buffers(tr)
         with t("rt"):
-            transfer = self.sampler.process(
-                self.frame_count, self.intrinsics, tr.world_from_camera, tr.maps, vbuf,
-                self.recon.mesh(), self._visible_objects(), tsdf=None)
+            if self._rt_due(fc, tr):
+                transfer = self.sampler.process(
+                    fc, self.intrinsics, tr.world_from_camera, tr.maps, vbuf,
+                    self.recon.mesh(), self._visible_objects(), tsdf=None)
+                self._transfer, self._transfer_pose, self._transfer_frame = transfer, tr.world_from_camera, fc
+                ran.append("rt")
+            else:
+                transfer = self.sampler.reuse(self.intrinsics, tr.world_from_camera, tr.maps, vbuf,
+                                              self._transfer)
         with t("light"):
-            light = self._estimate(frame, tr, transfer, vbuf)
+            if self._light is None or self.schedule.runs("light", fc):
+                self._light = self._estimate(frame, tr, transfer, vbuf)
+                self._light_frame = fc
+                ran.append("light")
+        light = self._light
         ar = None
         if self.renderer is not None:
             with t("render"):
                 ar = self.renderer.render(frame.color, self._gbuffer, transfer, light, tr.maps)
         t.ms["total"] = (time.perf_counter() - t0) * 1e3
         self.frame_count += 1
+        last_fused = self.recon.last_integrated
+        ages = {"model": self.recon.frames - 1 - last_fused if last_fused >= 0 else -1,
+                "transfer": fc - self._transfer_frame, "light": fc - self._light_frame}
         return FrameResult(frame.index, frame.timestamp, tr.state, tr.world_from_camera, light,
-                           transfer, frame.color, ar, vbuf.mask, tr.maps, t.ms)
+                           transfer, frame.color, ar, vbuf.mask, tr.maps, t.ms, tuple(ran), ages)
+
+    def _rt_due(self, fc: int, tr) -> bool:
+        """Whether the sampler runs on this frame: by its slot, without a result to reuse, when the
+        placed scene changed, or when the camera moved past the schedule's thresholds since."""
+        sig = self._scene_signature()
+        changed = sig != self._scene_sig
+        self._scene_sig = sig
+        if self._transfer is None or changed or self.schedule.runs("rt", fc):
+            return True
+        step = np.linalg.inv(self._transfer_pose) @ tr.world_from_camera
+        return bool(np.linalg.norm(step[:3, 3]) > self.schedule.move_m
+                    or np.degrees(rotation_angle(step[:3, :3])) > self.schedule.move_deg)
+
+    def _scene_signature(self) -> tuple:
+        """What the sampler's virtual scene depends on: the visible objects and their poses."""
+        return tuple((id(o), np.asarray(getattr(o, "world_from_object", np.eye(4))).tobytes())
+                     for o in self._visible_objects())
+
+    def _forget_results(self) -> None:
+        """No transfer and no light to reuse (a new sampler, a reset)."""
+        self._transfer = self._transfer_pose = self._light = None
+        self._transfer_frame = self._light_frame = -1
+        self._scene_sig = None
 
     # ---------------------------------------------------------------- stages
     def _visible_objects(self):
@@ -202,12 +253,14 @@ class Pipeline:
         self._pending_method = None
         self.sampler = RadianceTransferSampler(self.method, self.cfg.visibility,
                                                self.cfg.reconstruction.voxel_size)
+        self._forget_results()
 
     def reset(self) -> None:
         """Forget the reconstruction, caches and light history (the scene stays)."""
         self.recon.reset()
         self.sampler = RadianceTransferSampler(self.method, self.cfg.visibility,
                                                self.cfg.reconstruction.voxel_size)
+        self._forget_results()
         self.estimator = LightEstimator(self.cfg.light)
         self.frame_count = 0
 

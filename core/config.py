@@ -337,6 +337,8 @@ class Config:
 
     #: name of the method preset in `METHODS`.
     method: str = "ART4"
+    #: name of the frame schedule in `SCHEDULES`: which stages run on which frame.
+    schedule: str = "every-frame"
     reconstruction: ReconstructionConfig = field(default_factory=ReconstructionConfig)
     visibility: VisibilityConfig = field(default_factory=VisibilityConfig)
     light: LightConfig = field(default_factory=LightConfig)
@@ -461,6 +463,63 @@ def get_method(name: str | MethodConfig) -> MethodConfig:
     raise ConfigError(f"unknown method preset {name!r}; known: {', '.join(METHODS)}")
 
 
+@dataclass(frozen=True)
+class Schedule:
+    """Which stages of the frame loop run on which frame (app.pipeline).
+
+    Tracking, the model raycast (the tracking target and the real geometry the renderer needs), the
+    virtual G-buffer and the compositing run on every frame. Fusion, the radiance-transfer sampler
+    and the light estimator run on frame f when f mod `period` is in their slots; on other frames
+    the sampler's last result is reprojected to the current pose (RadianceTransferSampler.reuse)
+    and the last light is kept. Slots spread the heavy stages over frames so that no frame runs them
+    all. The sampler also runs when the virtual scene changed, when the camera moved more than
+    `move_m` metres or `move_deg` degrees since it last ran, and whenever it has no result yet.
+    Fusion runs on every one of the first `warmup` frames: tracking against a model made of one
+    or two frames loses centimetres that later fusion does not give back.
+    """
+
+    name: str
+    period: int = 1
+    integrate: tuple[int, ...] = (0,)
+    rt: tuple[int, ...] = (0,)
+    light: tuple[int, ...] = (0,)
+    move_m: float = math.inf
+    move_deg: float = math.inf
+    warmup: int = 10
+
+    def runs(self, stage: str, frame: int) -> bool:
+        """Whether `stage` (integrate, rt, light) is due on frame number `frame` by its slot."""
+        if stage == "integrate" and frame < self.warmup:
+            return True
+        return frame % self.period in getattr(self, stage)
+
+
+#: the named schedules; "every-frame" is the reference loop (every stage on every frame).
+SCHEDULES: dict[str, Schedule] = {
+    s.name: s for s in (
+        Schedule("every-frame"),
+        # rt + light on even frames, fusion on odd ones
+        Schedule("alternate", period=2, integrate=(1,), rt=(0,), light=(0,), move_m=0.10, move_deg=10.0),
+        # one heavy stage per frame: fusion, sampler, light
+        Schedule("stagger3", period=3, integrate=(0,), rt=(1,), light=(2,), move_m=0.10, move_deg=10.0),
+        # fusion every other frame, sampler and light once in six frames
+        Schedule("stagger6", period=6, integrate=(0, 3), rt=(1,), light=(4,), move_m=0.15, move_deg=15.0),
+    )
+}
+#: the schedule `live`, `play` and `demo` use unless told otherwise.
+DEFAULT_LIVE_SCHEDULE = "stagger3"
+
+
+def get_schedule(name: str | Schedule) -> Schedule:
+    """The schedule named `name` (case-insensitive), or `name` itself when already a Schedule."""
+    if isinstance(name, Schedule):
+        return name
+    for k, v in SCHEDULES.items():
+        if k.lower() == str(name).lower():
+            return v
+    raise ConfigError(f"unknown schedule {name!r}; known: {', '.join(SCHEDULES)}")
+
+
 def register_method(m: MethodConfig) -> None:
     m.validate(f"method {m.name}")
     METHODS[m.name] = m
@@ -507,4 +566,10 @@ def load_config(
             raise ConfigError(f"{src}: key 'method' {e}") from None
         if name != cfg.method:  # "rm" -> "RM": outputs name the preset as the registry does
             cfg = dataclasses.replace(cfg, method=name)
+        try:
+            sched = get_schedule(cfg.schedule).name
+        except ConfigError as e:
+            raise ConfigError(f"{src}: key 'schedule' {e}") from None
+        if sched != cfg.schedule:
+            cfg = dataclasses.replace(cfg, schedule=sched)
     return cfg

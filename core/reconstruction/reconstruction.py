@@ -106,6 +106,7 @@ class Reconstruction:
         """No frame processed, no mesh extracted."""
         self.frames = 0
         self.integrated = 0
+        self.last_integrated = -1  # the frame number (`frames`) last fused into the model
         self._mesh = None
         self._mesh_wanted = False
         self._mesh_frame = -1
@@ -138,8 +139,10 @@ class Reconstruction:
         return self.tracker.anchors
 
     # -- the frame --------------------------------------------------------------------------------
-    def process(self, frame: RGBDFrame, pose: np.ndarray | None = None) -> TrackResult:
-        """Track (or take `pose`, world_from_camera (4,4)), integrate (skipped when lost), raycast.
+    def process(self, frame: RGBDFrame, pose: np.ndarray | None = None,
+                integrate: bool = True) -> TrackResult:
+        """Track (or take `pose`, world_from_camera (4,4)), integrate (skipped when lost, or when
+        `integrate` is False: the frame's pose still becomes the last good one), raycast.
 
         Never raises on bad frame content (empty / garbage depth): such a frame is "lost" (or, as
         the very first frame, leaves the model empty with state "initial").
@@ -153,10 +156,12 @@ class Reconstruction:
 
         use = state != "lost" and enough
         if use:
-            t = time.perf_counter()
-            info.update(self.volume.integrate(depth, color, world_from_camera))
-            ms["integrate"] = _ms_since(t)
-            self.integrated += 1
+            if integrate or self.integrated == 0:
+                t = time.perf_counter()
+                info.update(self.volume.integrate(depth, color, world_from_camera))
+                ms["integrate"] = _ms_since(t)
+                self.integrated += 1
+                self.last_integrated = self.frames
             self.tracker.accept(world_from_camera, state, depth_low, color_low, self.frames,
                                 relocalised="relocalised_from" in info, tracked=pose is None)
         else:

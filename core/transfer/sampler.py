@@ -40,6 +40,7 @@ from core.transfer.caches import (
     ImageCache,
     WorldVisibilityCache,
 )
+from core.transfer.reproject import nearest_transfer
 from core.transfer.selection import Samples, grid_pixels, select_samples
 from core.transfer.visibility import VisibilityTester, offset_origins, primary_raycast
 
@@ -251,6 +252,36 @@ class RadianceTransferSampler:
         with single_thread_blas():
             return self._process(frame_index, intrinsics, world_from_camera, real, virtual, real_mesh,
                                  virtual_meshes, tsdf, real_mesh_version)
+
+    def reuse(self, intrinsics: Intrinsics, world_from_camera: np.ndarray, real,
+              virtual: VirtualBuffers | None, previous: TransferResult) -> TransferResult:
+        """The `previous` result at this pose, without tracing (core.transfer.reproject): the
+        samples this frame would have, each with the transfer of the nearest previous sample on
+        the same surface; samples the previous frame did not see are left out. The caches are not
+        touched. ms: selection, reuse, total; stats: reused, unknown."""
+        with single_thread_blas():
+            t_all = time.perf_counter()
+            T_wc = np.asarray(world_from_camera, np.float64)
+            check_shape("world_from_camera", T_wc, (4, 4))
+            if virtual is None:
+                virtual = VirtualBuffers.empty(intrinsics.height, intrinsics.width)
+            m = self.method
+            t = time.perf_counter()
+            s = select_samples(m.spacing, m.adaptive, m.dense_dilate, intrinsics, T_wc, real, virtual,
+                               self.dirs, float(m.max_ray_length))
+            ms = {"selection": (time.perf_counter() - t) * 1e3}
+            t = time.perf_counter()
+            # two sample spacings at the farthest sample's depth: the previous samples' density
+            far = float(s.depth.max()) if len(s.depth) else 0.0
+            reach = max(2.0 * m.spacing * far / min(intrinsics.fx, intrinsics.fy), 2.0 * self.voxel_size)
+            T_real, T_full, known = nearest_transfer(s.points, s.normals, s.is_virtual, previous, reach)
+            s = _drop_unknown(s, known)
+            ms["reuse"] = (time.perf_counter() - t) * 1e3
+            res = self._assemble(s, T_real[known], T_full[known], 0, intrinsics.height, intrinsics.width)
+            ms["total"] = (time.perf_counter() - t_all) * 1e3
+            res.ms = ms
+            res.stats = {"reused": int(known.sum()), "unknown": int((~known).sum())}
+            return res
 
     def _process(self, frame_index, intrinsics, world_from_camera, real, virtual, real_mesh,
                  virtual_meshes, tsdf, real_mesh_version) -> TransferResult:
@@ -508,6 +539,23 @@ class RadianceTransferSampler:
             dense_T_full=T_full[di] if len(di) else np.zeros((0, 16), np.float32),
             rays_traced=int(rays),
         )
+
+
+def _drop_unknown(s: Samples, known: np.ndarray) -> Samples:
+    """`s` without the samples where `known` is False (indices renumbered; cells and dense pixels
+    that pointed at them become -1 / are dropped)."""
+    if known.all():
+        return s
+    new = np.full(len(known) + 1, -1, np.int32)  # old index (or -1 -> last row) -> new index
+    new[:-1][known] = np.arange(int(known.sum()), dtype=np.int32)
+    di = new[s.dense_index]
+    dm = s.dense_mask.copy()
+    gone = s.pixels[s.dense_index[di < 0]]
+    dm[gone[:, 1], gone[:, 0]] = False
+    return Samples(pixels=s.pixels[known], is_virtual=s.is_virtual[known], points=s.points[known],
+                   normals=s.normals[known], depth=s.depth[known], index_image=new[s.index_image],
+                   grid_index=new[s.grid_index], dense_index=di[di >= 0], dense_mask=dm,
+                   spacing=s.spacing)
 
 
 __all__ = [

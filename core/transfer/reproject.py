@@ -1,0 +1,52 @@
+"""The last sampler result carried to a new camera pose: the two-rate frame loop's fast path.
+
+A transfer vector belongs to a surface point, not to a pixel: for a static scene it is the same
+whichever camera sees the point. So on a frame where the sampler does not run (app.pipeline's
+schedule), the samples are selected at the current pose exactly as the sampler would select them,
+and each takes the transfer of the nearest sample of the previous result on the same kind of surface
+(real or virtual) with a similar normal. A sample with no such neighbour within `max_distance`
+(surface the previous frame did not see) is unknown: left out of the grid and the dense set, so the
+renderer fills it from its neighbours. The reference is the sampler itself run at the current pose
+(tests/core/transfer/test_reproject.py compares the two).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+#: a reused neighbour's normal must agree with the sample's (cosine): keeps the two sides of an edge apart
+MIN_NORMAL_COS = 0.8
+#: neighbours considered per sample, nearest first (the raycast normals are noisy on a young model)
+NEIGHBOURS = 4
+
+
+def nearest_transfer(points: np.ndarray, normals: np.ndarray, is_virtual: np.ndarray, previous,
+                     max_distance: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For each sample (points, normals (M, 3) world, is_virtual (M,)), the transfer of the nearest
+    sample of `previous` (a TransferResult) of the same kind within `max_distance` metres whose normal
+    agrees (cosine >= MIN_NORMAL_COS; the nearest of NEIGHBOURS that does). Returns T_real, T_full (M, 16) float32 and known (M,) bool
+    (False: no such neighbour; its rows are zero)."""
+    m = len(points)
+    T_real = np.zeros((m, 16), np.float32)
+    T_full = np.zeros((m, 16), np.float32)
+    known = np.zeros(m, bool)
+    for kind in (False, True):
+        mine = np.flatnonzero(is_virtual == kind)
+        theirs = np.flatnonzero(np.asarray(previous.is_virtual, bool) == kind)
+        if len(mine) == 0 or len(theirs) == 0:
+            continue
+        tree = cKDTree(np.asarray(previous.points, np.float32)[theirs])
+        k = min(NEIGHBOURS, len(theirs))
+        dist, j = tree.query(points[mine], k=k, distance_upper_bound=max_distance)
+        dist, j = dist.reshape(len(mine), k), j.reshape(len(mine), k)
+        src = theirs[np.minimum(j, len(theirs) - 1)]
+        cos = (np.asarray(previous.normals, np.float32)[src] * normals[mine][:, None, :]).sum(-1)
+        ok = np.isfinite(dist) & (cos >= MIN_NORMAL_COS)
+        first = np.argmax(ok, axis=1)  # the nearest acceptable neighbour (query returns them sorted)
+        found = ok[np.arange(len(mine)), first]
+        pick = src[np.arange(len(mine)), first][found]
+        T_real[mine[found]] = np.asarray(previous.T_real, np.float32)[pick]
+        T_full[mine[found]] = np.asarray(previous.T_full, np.float32)[pick]
+        known[mine[found]] = True
+    return T_real, T_full, known
