@@ -78,6 +78,12 @@ def _add_method(p):
     p.add_argument("--method", metavar="M", help="method preset: RM REG4 REG8 ART1 ART4 ART8")
 
 
+def _add_schedule(p):
+    p.add_argument("--schedule", metavar="S",
+                   help="which stages run on which frame: every-frame alternate stagger3 stagger6 "
+                        "(default stagger3; docs/DESIGN.md)")
+
+
 def _add_range(p):
     p.add_argument("--start", type=argtypes.index, default=0, metavar="I", help="first frame index")
     p.add_argument("--frames", type=argtypes.count, default=None, metavar="N", help="number of frames")
@@ -98,6 +104,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="out/demo", metavar="DIR", help="output folder (headless)")
     p.add_argument("--headless", action="store_true", help="no window even with a display")
     _add_method(p)
+    _add_schedule(p)
     _add_range(p)
     _add_common(p, recording=False)
 
@@ -107,6 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="auto | openni | depthai | realsense | PATH to a recording")
     p.add_argument("--scene", metavar="S", help="scene TOML (config/scenes/*.toml)")
     _add_method(p)
+    _add_schedule(p)
     _add_common(p)
 
     p = sub.add_parser("play", help="recorded-session playback", epilog=EXAMPLES["play"],
@@ -114,6 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("recording", metavar="REC", help="recording folder (native, TUM or Redwood)")
     p.add_argument("--scene", metavar="S", help="scene TOML (default: one piece on the floor)")
     _add_method(p)
+    _add_schedule(p)
     p.add_argument("--headless", action="store_true", help="no window; write frames to --out")
     p.add_argument("--out", metavar="DIR", help="output folder for PNG/MP4 (headless)")
     p.add_argument("--envmap", metavar="DIR",

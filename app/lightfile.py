@@ -40,6 +40,8 @@ def light_record(res) -> dict:
         "fallback": bool(L.fallback),
         "gain": float(getattr(L, "gain", 1.0)),
         "ms": {k: round(float(v), 3) for k, v in res.ms.items()},
+        "ran": list(getattr(res, "ran", ())),
+        "ages": dict(getattr(res, "ages", {})),
         "diagnostics": json_safe({k: v for k, v in (getattr(L, "diagnostics", None) or {}).items()
                                   if k in DIAGNOSTIC_KEYS}),
     }

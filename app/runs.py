@@ -33,13 +33,26 @@ def before_it(n: int) -> str:
     return "the frame before it is" if n == 1 else f"the {n} frames before it are"
 
 
-def summarise(results_ms: list[dict], states: list[str], light=None, extra=None) -> dict:
-    """Median ms per stage, FPS, tracking states and the final light direction."""
+#: frames left out of the sustained FPS (shader compilation, the model's warm-up)
+SUSTAINED_FROM = 10
+
+
+def summarise(results_ms: list[dict], states: list[str], light=None, extra=None,
+              frame_ends: list[float] | None = None) -> dict:
+    """Median ms per stage, FPS, tracking states and the final light direction. frame_ends : the
+    time.perf_counter() at which each frame was done (read, processed and written): with more
+    than SUSTAINED_FROM + 1 of them, `sustained_fps` is the frames after frame SUSTAINED_FROM over
+    their wall time, and `frame_ms` the median and 90th percentile of the time between frames."""
     keys = sorted({k for m in results_ms for k in m})
     med = {k: float(np.median([m.get(k, 0.0) for m in results_ms])) for k in keys} if results_ms else {}
     out = {"frames": len(results_ms)}
     if "total" in med and med["total"] > 0:
         out["fps"] = 1000.0 / med["total"]
+    if frame_ends is not None and len(frame_ends) > SUSTAINED_FROM + 1:
+        t = np.asarray(frame_ends[SUSTAINED_FROM:], dtype=float)
+        out["sustained_fps"] = (len(t) - 1) / max(t[-1] - t[0], 1e-9)
+        dt = np.diff(t) * 1e3
+        out["frame_ms"] = {"p50": float(np.median(dt)), "p90": float(np.percentile(dt, 90))}
     out["median_ms"] = med
     out["states"] = {s: states.count(s) for s in sorted(set(states))}
     if light is not None:

@@ -309,7 +309,7 @@ def run_window(cfg: Config, source, scene=DEMO_SCENE, start=0, count=None, realt
                poses="track", loop=True) -> dict:
     """Run the window over a frame source until closed (or the frames end without loop)."""
     app = LiveApp(cfg, source, scene=scene or DEMO_SCENE, poses=poses)
-    mss, states = [], []
+    mss, states, ends = [], [], []
     try:
         if realtime and _has_len(source):
             # a recording at its recorded pace: the frame due now is read on demand, the ones
@@ -324,13 +324,15 @@ def run_window(cfg: Config, source, scene=DEMO_SCENE, start=0, count=None, realt
             app.frame(rgbd)
             mss.append(app.last.ms)
             states.append(app.last.state)
+            ends.append(time.perf_counter())
             if app.should_close():
                 break
     finally:
         app.close()
     return summarise(mss, states, app.last.light if app.last else None,
-                     {"screenshots": ", ".join(app.screenshots) or "none",
-                      "light_exports": ", ".join(app.exports) or "none"})
+                     {"schedule": cfg.schedule,
+                      "screenshots": ", ".join(app.screenshots) or "none",
+                      "light_exports": ", ".join(app.exports) or "none"}, frame_ends=ends)
 
 
 def _has_len(source) -> bool:

@@ -13,7 +13,7 @@ from app.display import has_display
 from app.inputs import check_scene, load_cfg, open_source
 from app.lightfile import LightRecords, envmap_files, final_light, warn_if_unusable
 from app.paths import PLAY_SCENE
-from app.pipeline import Pipeline
+from app.pipeline import SCHEDULED, Pipeline
 from app.render.outputs import VideoWriter, side_by_side
 from app.runs import (
     before_it,
@@ -90,7 +90,7 @@ def play(source, cfg: Config, scene=None, headless=True, out_dir=None, start=0, 
     spec = load_scene_spec(scene or PLAY_SCENE)
     pipe = Pipeline(cfg, source.intrinsics, spec, poses=poses, render=True)
     sink = FrameSink(out_dir, fps=_recorded_fps(source))
-    mss, states, records = [], [], LightRecords(poses)
+    mss, states, records, ends = [], [], LightRecords(poses), []
     res = None
     bar = progress_bar(n, "play") if progress else None
     t_start = time.perf_counter()
@@ -110,6 +110,7 @@ def play(source, cfg: Config, scene=None, headless=True, out_dir=None, start=0, 
             states.append(res.state)
             records.add(frame, res)
             sink.write(res, res.ar_image)
+            ends.append(time.perf_counter())
             if bar:
                 bar.update(1)
                 bar.set_postfix(state=res.state, ms=f"{res.ms['total']:.0f}")
@@ -117,11 +118,12 @@ def play(source, cfg: Config, scene=None, headless=True, out_dir=None, start=0, 
     records.write(Path(out_dir) / "light.json", cfg.method)
     warn_if_unusable(records, Path(out_dir) / "light.json")
     wall = time.perf_counter() - t_start
-    extra = {"out": str(out_dir), "wall_s": wall,
+    extra = {"out": str(out_dir), "wall_s": wall, "schedule": cfg.schedule,
+             "ran": {s: sum(s in r["ran"] for r in records.frames) for s in SCHEDULED},
              "objects": ", ".join(o.name for o in pipe._visible_objects()) or "none (no floor found)"}
     last = final_light(records, res, pipe, envmap_dir, extra)
     pipe.close()
-    summary = summarise(mss, states, last, extra)
+    summary = summarise(mss, states, last, extra, frame_ends=ends)
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
     return summary
 

@@ -199,3 +199,20 @@ def test_write_envmap_writes_maps_and_engine_exports(tmp_path):
     doc = json.loads((tmp_path / "nofloor" / "envmap_engines.json").read_text())
     assert doc["up"] == [0.0, -1.0, 0.0]
     assert np.allclose(doc["threejs_SphericalHarmonics3"], sh_export.to_threejs(l), atol=1e-6)
+
+
+@pytest.mark.slow
+def test_play_says_which_stages_ran_and_how_fast(synth_seq, tmp_path):
+    out = tmp_path / "play"
+    cfg = load_config(overrides={"method": "REG8", "schedule": "stagger3"})
+    s = play(open_recording(synth_seq("cam-move", frames=14, size=(160, 120))), cfg, out_dir=out,
+             progress=False)
+    doc = json.loads((out / "summary.json").read_text())
+    assert doc["schedule"] == "stagger3" and doc["frames"] == 14
+    assert doc["sustained_fps"] > 0 and doc["frame_ms"]["p90"] >= doc["frame_ms"]["p50"] > 0
+    frames = json.loads((out / "light.json").read_text())["frames"]
+    # warm-up: fusion on the first 10 frames; then one slot each (light on f mod 3 == 2)
+    assert [("integrate" in f["ran"]) for f in frames[10:]] == [i % 3 == 0 for i in range(10, 14)]
+    assert [f["ages"]["light"] for f in frames[:6]] == [0, 1, 0, 1, 2, 0]
+    assert doc["ran"]["light"] == sum("light" in f["ran"] for f in frames) == 5
+    assert s["ran"] == doc["ran"]
