@@ -8,7 +8,14 @@ import tomllib
 from pathlib import Path
 
 from app.errors import UserError
-from core.config import DEFAULT_LIVE_SCHEDULE, Config, get_method, get_schedule, load_config, parse_overrides
+from core.config import (
+    DEFAULT_LIVE_SCHEDULE,
+    Config,
+    get_method,
+    get_schedule,
+    load_config,
+    parse_overrides,
+)
 from core.frames import Intrinsics
 from core.io.recordings import FrameSource, open_recording
 from core.scene.spec import load_scene_spec
