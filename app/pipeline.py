@@ -23,6 +23,7 @@ from core.light.estimator import LightEstimator
 from core.reconstruction.reconstruction import Reconstruction
 from core.scene.mesh import VirtualScene, raycast_virtual_buffers
 from core.scene.spec import SceneSpec
+from core.threads import single_thread_blas
 from core.transfer.sampler import RadianceTransferSampler, VirtualBuffers
 
 _SRGB_LUT = SRGB8_TO_LINEAR  # per-sample colour conversion without a full linear image
@@ -47,7 +48,8 @@ class FrameResult:
     virtual_mask: np.ndarray
     maps: object = None
     ms: dict = field(default_factory=dict)
-    #: the scheduled stages that ran on this frame (a subset of SCHEDULED, in order)
+    #: the scheduled stages that ran on this frame (of SCHEDULED, in order; "mesh" after
+    #: "integrate" when the visibility mesh was refreshed)
     ran: tuple = ()
     #: how many frames old the model, the transfer and the light this frame used are (0 = made now;
     #: -1 = none yet)
@@ -126,14 +128,21 @@ class Pipeline:
     def step(self, frame: RGBDFrame) -> FrameResult:
         """Run the pipeline on one frame: tracking, raycast, G-buffer and render always; fusion,
         the sampler and the light estimator when the schedule says so (`FrameResult.ran`), the
-        sampler's last result reprojected to this pose and the last light kept otherwise."""
+        sampler's last result reprojected to this pose and the last light kept otherwise. numpy's
+        BLAS runs one thread meanwhile (core.threads)."""
+        with single_thread_blas():
+            return self._step(frame)
+
+    def _step(self, frame: RGBDFrame) -> FrameResult:
         t = _Timer()
         t0 = time.perf_counter()
         self._apply_pending_method()
         fc = self.frame_count
         pose = frame.world_from_camera if self.poses == "recording" else None
         fuse = self.schedule.runs("integrate", fc)
-        tr = self.recon.process(frame, pose=pose, integrate=fuse)  # track, integrate, raycast
+        version = self.recon.mesh_version
+        refresh = self.schedule.runs("mesh", fc)
+        tr = self.recon.process(frame, pose=pose, integrate=fuse, mesh=refresh)  # track, integrate, raycast
         t.ms.update({k: tr.ms.get(k, 0.0) for k in ("track", "integrate", "raycast", "mesh")})
         ran = ["integrate"] if self.recon.last_integrated == self.recon.frames - 1 else []
         self._place_scene_once(tr)
@@ -143,12 +152,14 @@ class Pipeline:
             if self._rt_due(fc, tr):
                 transfer = self.sampler.process(
                     fc, self.intrinsics, tr.world_from_camera, tr.maps, vbuf,
-                    self.recon.mesh(), self._visible_objects(), tsdf=None)
+                    self.recon.mesh(refresh), self._visible_objects(), tsdf=None)
                 self._transfer, self._transfer_pose, self._transfer_frame = transfer, tr.world_from_camera, fc
                 ran.append("rt")
             else:
                 transfer = self.sampler.reuse(self.intrinsics, tr.world_from_camera, tr.maps, vbuf,
                                               self._transfer)
+        if self.recon.mesh_version != version:
+            ran.insert(1 if ran[:1] == ["integrate"] else 0, "mesh")
         with t("light"):
             if self._light is None or self.schedule.runs("light", fc):
                 self._light = self._estimate(frame, tr, transfer, vbuf)

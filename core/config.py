@@ -475,7 +475,9 @@ class Schedule:
     all. The sampler also runs when the virtual scene changed, when the camera moved more than
     `move_m` metres or `move_deg` degrees since it last ran, and whenever it has no result yet.
     Fusion runs on every one of the first `warmup` frames: tracking against a model made of one
-    or two frames loses centimetres that later fusion does not give back.
+    or two frames loses centimetres that later fusion does not give back. The visibility mesh is
+    extracted (every `reconstruction.mesh_every` frames) only on its slots' frames, one without
+    another slow stage where the schedule has one.
     """
 
     name: str
@@ -483,12 +485,13 @@ class Schedule:
     integrate: tuple[int, ...] = (0,)
     rt: tuple[int, ...] = (0,)
     light: tuple[int, ...] = (0,)
+    mesh: tuple[int, ...] = (0,)
     move_m: float = math.inf
     move_deg: float = math.inf
     warmup: int = 10
 
     def runs(self, stage: str, frame: int) -> bool:
-        """Whether `stage` (integrate, rt, light) is due on frame number `frame` by its slot."""
+        """Whether `stage` (integrate, rt, light, mesh) is due on frame number `frame` by its slot."""
         if stage == "integrate" and frame < self.warmup:
             return True
         return frame % self.period in getattr(self, stage)
@@ -499,11 +502,14 @@ SCHEDULES: dict[str, Schedule] = {
     s.name: s for s in (
         Schedule("every-frame"),
         # rt + light on even frames, fusion on odd ones
-        Schedule("alternate", period=2, integrate=(1,), rt=(0,), light=(0,), move_m=0.10, move_deg=10.0),
-        # one heavy stage per frame: fusion, sampler, light
-        Schedule("stagger3", period=3, integrate=(0,), rt=(1,), light=(2,), move_m=0.10, move_deg=10.0),
-        # fusion every other frame, sampler and light once in six frames
-        Schedule("stagger6", period=6, integrate=(0, 3), rt=(1,), light=(4,), move_m=0.15, move_deg=15.0),
+        Schedule("alternate", period=2, integrate=(1,), rt=(0,), light=(0,), mesh=(1,), move_m=0.10,
+                 move_deg=10.0),
+        # one slow stage per frame: fusion, sampler, light (+ the mesh when due)
+        Schedule("stagger3", period=3, integrate=(0,), rt=(1,), light=(2,), mesh=(2,), move_m=0.10,
+                 move_deg=10.0),
+        # fusion on two frames in six, the sampler, the light and the mesh on one each
+        Schedule("stagger6", period=6, integrate=(0, 3), rt=(1,), light=(4,), mesh=(2, 5), move_m=0.15,
+                 move_deg=15.0),
     )
 }
 #: the schedule `live`, `play` and `demo` use unless told otherwise.

@@ -119,7 +119,7 @@ def play(source, cfg: Config, scene=None, headless=True, out_dir=None, start=0, 
     warn_if_unusable(records, Path(out_dir) / "light.json")
     wall = time.perf_counter() - t_start
     extra = {"out": str(out_dir), "wall_s": wall, "schedule": cfg.schedule,
-             "ran": {s: sum(s in r["ran"] for r in records.frames) for s in SCHEDULED},
+             "ran": {s: sum(s in r["ran"] for r in records.frames) for s in (*SCHEDULED, "mesh")},
              "objects": ", ".join(o.name for o in pipe._visible_objects()) or "none (no floor found)"}
     last = final_light(records, res, pipe, envmap_dir, extra)
     pipe.close()

@@ -140,9 +140,10 @@ class Reconstruction:
 
     # -- the frame --------------------------------------------------------------------------------
     def process(self, frame: RGBDFrame, pose: np.ndarray | None = None,
-                integrate: bool = True) -> TrackResult:
+                integrate: bool = True, mesh: bool = True) -> TrackResult:
         """Track (or take `pose`, world_from_camera (4,4)), integrate (skipped when lost, or when
-        `integrate` is False: the frame's pose still becomes the last good one), raycast.
+        `integrate` is False: the frame's pose still becomes the last good one), raycast, and
+        refresh the mesh when it is due (`mesh()`) and `mesh` allows it on this frame.
 
         Never raises on bad frame content (empty / garbage depth): such a frame is "lost" (or, as
         the very first frame, leaves the model empty with state "initial").
@@ -172,7 +173,7 @@ class Reconstruction:
         ms["raycast"] = _ms_since(t)
 
         self.frames += 1
-        if use and self._mesh_due():
+        if use and mesh and self._mesh_due():
             self._extract_mesh()
             ms["mesh"] = self.last_mesh_ms
         info["blocks"] = self.volume.blocks()
@@ -248,11 +249,12 @@ class Reconstruction:
         self.mesh_version += 1
         self.last_mesh_ms = (time.perf_counter() - t) * 1e3
 
-    def mesh(self) -> o3d.t.geometry.TriangleMesh:
+    def mesh(self, refresh: bool = True) -> o3d.t.geometry.TriangleMesh:
         """Triangle mesh of the model (world), refreshed every `mesh_every` processed frames from
-        the first call on (extraction time in `last_mesh_ms` and in `TrackResult.ms["mesh"]`)."""
+        the first call on (extraction time in `last_mesh_ms` and in `TrackResult.ms["mesh"]`);
+        with `refresh` False a due refresh waits (the first extraction does not)."""
         self._mesh_wanted = True
-        if self._mesh is None or self._mesh_due():
+        if self._mesh is None or refresh and self._mesh_due():
             self._extract_mesh()
         return self._mesh
 

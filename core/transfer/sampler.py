@@ -19,10 +19,6 @@ total (all of it: the `rt` stage of docs/DESIGN.md section 5).
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
-import glob
-import os
 import time
 from dataclasses import dataclass, field
 
@@ -32,6 +28,7 @@ from core.config import MethodConfig, VisibilityConfig, get_method
 from core.directions import fibonacci_sphere, interleaved_subsets
 from core.frames import Intrinsics, check_shape
 from core.light import sh
+from core.threads import single_thread_blas
 from core.transfer.caches import (
     CODE_REAL,
     CODE_VIRTUAL,
@@ -43,42 +40,6 @@ from core.transfer.caches import (
 from core.transfer.reproject import nearest_transfer
 from core.transfer.selection import Samples, grid_pixels, select_samples
 from core.transfer.visibility import VisibilityTester, offset_origins, primary_raycast
-
-
-def _openblas_local_setter():
-    """numpy's bundled OpenBLAS `openblas_set_num_threads_local` (per calling thread, returns the
-    previous value), or None when numpy uses another BLAS."""
-    try:
-        d = os.path.join(os.path.dirname(np.__file__), os.pardir, "numpy.libs")
-        for path in sorted(glob.glob(os.path.join(d, "*openblas*.so*"))):
-            lib = ctypes.CDLL(path)
-            fn = getattr(lib, "openblas_set_num_threads_local", None)
-            if fn is not None:
-                fn.argtypes = [ctypes.c_int]
-                fn.restype = ctypes.c_int
-                return fn
-    except OSError:
-        pass
-    return None
-
-
-_BLAS_LOCAL = _openblas_local_setter()
-
-
-@contextlib.contextmanager
-def single_thread_blas():
-    """Run the block with one BLAS thread in the calling thread (restored afterwards). The
-    sampler's matrix products are small ((M, 3) x (3, N), (M, N) x (N, 16)): threaded OpenBLAS
-    only adds wake-up cost, and on a loaded 2-core machine its spinning threads made a (18k, 3) x
-    (3, 81) product 13 ms instead of 0.4 ms. No effect without numpy's bundled OpenBLAS."""
-    if _BLAS_LOCAL is None:
-        yield
-        return
-    old = _BLAS_LOCAL(1)
-    try:
-        yield
-    finally:
-        _BLAS_LOCAL(max(int(old), 1))
 
 
 @dataclass

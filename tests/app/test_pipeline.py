@@ -41,15 +41,17 @@ def every(cam_move):
 
 @pytest.mark.slow
 def test_every_frame_runs_every_stage(every):
-    assert all(r.ran == SCHEDULED for r in every)
+    assert all(tuple(s for s in r.ran if s != "mesh") == SCHEDULED for r in every)
+    assert [i for i, r in enumerate(every) if "mesh" in r.ran] == [0, 10]  # the first, then mesh_every 10 later
     assert all(r.ages == {"model": 0, "transfer": 0, "light": 0} for r in every)
 
 
 @pytest.mark.slow
 def test_stagger3_spreads_the_stages_and_says_how_old_they_are(cam_move, every):
     pipe, got = _run(cam_move, "stagger3")
-    assert got[0].ran == SCHEDULED  # the first frame makes the model, the transfer and the light
-    last = {s: 0 for s in SCHEDULED}
+    # the first frame makes the model, its mesh, the transfer and the light
+    assert got[0].ran == ("integrate", "mesh", "rt", "light")
+    last = {s: 0 for s in (*SCHEDULED, "mesh")}
     for i, r in enumerate(got):
         for s in r.ran:
             last[s] = i
@@ -62,8 +64,10 @@ def test_stagger3_spreads_the_stages_and_says_how_old_they_are(cam_move, every):
     # the sampler ran by its slot, and besides only when the scene was placed or changed
     extra = [i for i, r in enumerate(got) if "rt" in r.ran and i % 3 != 1]
     assert len(extra) <= 2, extra
-    # after the warm-up no frame runs more than one, and frames without the sampler reuse its result
-    assert all(len(r.ran) <= 1 for r in got[SCHEDULES["stagger3"].warmup:])
+    # after the warm-up no frame runs more than one slow stage (the mesh with the light, the
+    # cheapest), and frames without the sampler reuse its result
+    assert all(len([s for s in r.ran if s != "mesh"]) <= 1 for r in got[SCHEDULES["stagger3"].warmup:])
+    assert [i for i, r in enumerate(got) if "mesh" in r.ran] == [0, 11]  # due at 10, on the light's slot
     reused = [r for r in got if "rt" not in r.ran]
     assert reused and all(r.transfer.rays_traced == 0 and "reused" in r.transfer.stats for r in reused)
     # close to the reference loop
