@@ -74,8 +74,8 @@ def use_true_normals(pipe: Pipeline) -> None:
 
     process = pipe.recon.process
 
-    def with_true_normals(frame, pose=None):
-        tr = process(frame, pose=pose)
+    def with_true_normals(frame, pose=None, **kw):
+        tr = process(frame, pose=pose, **kw)
         _, n, hit = surface_truth(pipe.intrinsics, frame.world_from_camera)
         v = tr.maps.valid & hit
         tr.maps.normals[v] = n[v]
