@@ -48,6 +48,7 @@ def hud(image: np.ndarray, res, method: str, fps: float | None = None, env_inset
 
 def env_inset(light, width=128, floor_normal=None) -> np.ndarray:
     """(width // 2, width, 3) uint8 sRGB equirectangular preview of the light, scaled so that its
-    99th percentile is white (`core.light.envmap.percentile_preview`)."""
-    e = envmap.equirect(np.asarray(light.sh), width, width // 2, up=floor_normal)
+    99th percentile is white (`core.light.envmap.percentile_preview`), of the non-negative map
+    (`core.light.envmap.radiance_equirect`)."""
+    e = envmap.radiance_equirect(np.asarray(light.sh), width, width // 2, up=floor_normal)
     return envmap.percentile_preview(e, 99)

@@ -146,14 +146,16 @@ def write_envmap(sh_coeffs, out_dir, floor_normal=None, stem="envmap") -> list[s
       core.light.envmap.CUBE_FACES order (+X, -X, +Y, -Y, +Z, -Z, OpenGL orientation);
     - `{stem}_engines.json`: the first three bands for game engines (core.light.export: Unity's
       SphericalHarmonicsL2 and its shader constants, three.js's SphericalHarmonics3).
-    EXR float32 linear radiance, PNG an sRGB preview. Up = floor_normal (world) when known, else
+    EXR float32 linear radiance, non-negative and ringing-free (core.light.envmap.radiance_sh: the
+    estimate smoothed by the heat kernel; the mean radiance is the estimate's), PNG an sRGB preview;
+    the engines' SH are the estimate itself (`core.light.export.export_json`). Up = floor_normal (world) when known, else
     -y of the world (docs/DESIGN.md), for the maps and the engines' +y alike."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     l = np.asarray(sh_coeffs, dtype=np.float64)
     up = None if floor_normal is None else np.asarray(floor_normal, dtype=np.float64)
-    img = envmap.equirect(l, 256, 128, up=up)
-    cube = envmap.cube_strip(envmap.cube_map(l, 64, up=up))
+    img = envmap.radiance_equirect(l, 256, 128, up=up)
+    cube = envmap.cube_strip(envmap.radiance_cube_map(l, 64, up=up))
     files = [out_dir / n for n in envmap_files(stem)]
     envmap.write_exr(files[0], img)
     envmap.write_png(files[1], img)

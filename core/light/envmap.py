@@ -3,7 +3,12 @@
 Reinhard curve; `percentile_preview`, a linear scale to a percentile) and the env-map error metric.
 
 All maps are (H, W, 3) float32 linear radiance, the value of L(ω) = Σ_i l_i Y_i(ω) at each pixel's
-direction. Frame of a map ("env frame"): `up` (default -y of the world, or the floor normal when
+direction. `equirect` and `cube_map` evaluate the SH they are given as it is (the error metric
+compares those). Maps for people and tools (`radiance_sh`, `save_envmaps`, app.lightfile, the HUD)
+first smooth the SH with the heat kernel (`core.light.sh.windowed`): at least
+`sh.RINGING_FREE_T`, so a single directional light gives no ringing, and more where the estimate
+itself would still go negative. Band 0 is untouched, so the map's mean radiance (its total power)
+stays the estimate's exactly; the shape is blurred. Frame of a map ("env frame"): `up` (default -y of the world, or the floor normal when
 known), `forward` = world +z made orthogonal to `up` (world x when +z is parallel to up), and
 `right` = forward × up (world +x for the default up).
 
@@ -19,12 +24,14 @@ faces load unchanged as a GL cube texture.
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import numpy as np
 import OpenEXR
 
 from core import images
+from core.directions import fibonacci_sphere
 from core.frames import linear_to_srgb8
 from core.light import sh as shm
 from core.tolerances import TOL
@@ -69,6 +76,57 @@ def equirect(sh: np.ndarray, width: int, height: int, up: np.ndarray | None = No
     return shm.evaluate(sh, equirect_directions(width, height, up).astype(np.float64)).astype(
         np.float32
     )
+
+
+#: directions on which `radiance_sh` checks non-negativity (spherical Fibonacci, about 1.6 degrees
+#: apart: the windowed SH varies far more slowly).
+_CHECK_DIRS = 16384
+
+
+def radiance_sh(sh: np.ndarray, bands: int = shm.N_BANDS) -> tuple[np.ndarray, float]:
+    """sh : (16, 3) estimate -> (windowed (16, 3), t): the SH for radiance maps, smoothed by the
+    smallest heat-kernel strength t >= sh.RINGING_FREE_T (bisection to 1e-4) at which every
+    channel is non-negative on _CHECK_DIRS directions. A channel whose mean (band 0) is negative
+    cannot be made non-negative: t stops at 20 (band 0 alone) and the writers clip it to 0."""
+    l = _check_sh(sh)
+    Y = _check_basis()
+
+    def ok(t):
+        return (Y @ shm.windowed(l, t, bands)).min() >= 0.0
+
+    lo = shm.RINGING_FREE_T
+    if ok(lo):
+        return shm.windowed(l, lo, bands), lo
+    hi = 20.0
+    if not ok(hi):
+        return shm.windowed(l, hi, bands), hi
+    while hi - lo > 1e-4:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if ok(mid) else (mid, hi)
+    return shm.windowed(l, hi, bands), hi
+
+
+@functools.cache
+def _check_basis() -> np.ndarray:
+    return shm.basis(fibonacci_sphere(_CHECK_DIRS).astype(np.float64))
+
+
+def radiance_equirect(sh: np.ndarray, width: int, height: int, up: np.ndarray | None = None,
+                      ) -> np.ndarray:
+    """The map for people and tools: `equirect` of `radiance_sh(sh)`, clipped at 0 (only a negative
+    band 0, or float rounding between check directions, has anything to clip)."""
+    return np.maximum(equirect(radiance_sh(sh)[0], width, height, up), 0.0)
+
+
+def radiance_cube_map(sh: np.ndarray, size: int, up: np.ndarray | None = None) -> np.ndarray:
+    """`cube_map` of `radiance_sh(sh)`, clipped at 0 (as `radiance_equirect`)."""
+    return np.maximum(cube_map(radiance_sh(sh)[0], size, up), 0.0)
+
+
+def negative_fraction(img: np.ndarray) -> float:
+    """Fraction of the pixels of an (..., 3) map with any channel below 0."""
+    a = np.asarray(img)
+    return float((a < 0).any(axis=-1).mean())
 
 
 def cube_directions(size: int, up: np.ndarray | None = None) -> np.ndarray:
@@ -180,10 +238,11 @@ def save_envmaps(
     up: np.ndarray | None = None,
 ) -> dict[str, Path]:
     """Write `{stem}_equirect.exr/.png` (width x width/2) and `{stem}_cube.exr/.png` (a 6-face
-    strip, CUBE_FACES order) to out_dir; returns the paths by key."""
+    strip, CUBE_FACES order) of the non-negative radiance (`radiance_sh`) to out_dir; returns the
+    paths by key."""
     out = Path(out_dir)
-    eq = equirect(sh, width, max(1, width // 2), up)
-    cb = cube_strip(cube_map(sh, cube_size, up))
+    eq = radiance_equirect(sh, width, max(1, width // 2), up)
+    cb = cube_strip(radiance_cube_map(sh, cube_size, up))
     return {
         "equirect_exr": write_exr(out / f"{stem}_equirect.exr", eq),
         "equirect_png": write_png(out / f"{stem}_equirect.png", eq),

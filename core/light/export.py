@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from core.directions import fibonacci_sphere
 from core.light import sh as shm
 
 BASIS_CONST = np.array(
@@ -162,10 +163,39 @@ def threejs_get_irradiance_at(coeffs: np.ndarray, normals: np.ndarray) -> np.nda
     return r
 
 
+def engine_sh(l: np.ndarray) -> tuple[np.ndarray, float]:
+    """(16, 3) estimate -> (SH for the engines, t): the estimate itself (t = 0) when the irradiance
+    its first three bands give, E(n) = Σ Â_l l_i Y_i(n), is non-negative for every normal (what
+    three.js's getIrradianceAt and Unity's ShadeSH9 return), else the estimate smoothed by the
+    smallest heat-kernel strength t (`core.light.sh.windowed`, bisection to 1e-4) that makes it so.
+    The maps (core.light.envmap.radiance_sh) are smoothed more: radiance rings where irradiance,
+    a clamped-cosine average, does not."""
+    l = np.asarray(l, dtype=np.float64)
+    if l.shape != (16, 3):
+        raise ValueError(f"light: expected (16, 3), got {l.shape}")
+    P = shm.unoccluded_transfer(fibonacci_sphere(4096).astype(np.float64))
+
+    def ok(t):
+        return (P @ shm.windowed(l, t, 3)).min() >= 0.0
+
+    if ok(0.0):
+        return l, 0.0
+    lo, hi = 0.0, 20.0
+    if not ok(hi):
+        return shm.windowed(l, hi, 3), hi
+    while hi - lo > 1e-4:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if ok(mid) else (mid, hi)
+    return shm.windowed(l, hi, 3), hi
+
+
 def export_json(l: np.ndarray, up: np.ndarray | None = None) -> dict:
-    """Both exports as plain lists (for light.json / AR apps)."""
+    """Both exports as plain lists (for light.json / AR apps), of `engine_sh(l)`; "sh_window_t" is
+    its t (0: the estimate unchanged)."""
+    l, t = engine_sh(l)
     u = to_unity(l, up)
     return {
+        "sh_window_t": t,
         "threejs_SphericalHarmonics3": to_threejs(l, up).tolist(),
         "unity_SphericalHarmonicsL2": u.tolist(),
         "unity_shader_constants": {k: v.tolist() for k, v in unity_shader_constants(u).items()},

@@ -121,3 +121,26 @@ def rotate(l: np.ndarray, R: np.ndarray, n_dirs: int = 2000) -> np.ndarray:
     Y = basis(d)
     sol, *_ = np.linalg.lstsq(Y, vals, rcond=None)
     return sol
+
+
+#: smallest heat-kernel strength t (`heat_window`) at which the 4-band SH of a single directional
+#: light is non-negative and falls monotonically with the angle from the light: every light that is
+#: the projection of a non-negative radiance then gives a non-negative, ringing-free map
+#: (tests/core/light/test_sh.py derives it again by bisection on the Legendre series).
+RINGING_FREE_T = 0.3188
+
+
+def heat_window(t: float, bands: int = N_BANDS) -> np.ndarray:
+    """(16,) float64 per-coefficient weights exp(-t l (l + 1)) of the heat kernel (a Gaussian on
+    the sphere) of strength t >= 0 (steradians, the diffusion time); coefficients of bands >= `bands`
+    get 0. Band 0 always keeps weight 1, so the mean radiance is unchanged."""
+    if not np.isfinite(t) or t < 0:
+        raise ValueError(f"heat_window: t must be finite and >= 0, got {t!r}")
+    band = BAND_OF
+    return np.where(band < bands, np.exp(-t * band * (band + 1)), 0.0)
+
+
+def windowed(l: np.ndarray, t: float, bands: int = N_BANDS) -> np.ndarray:
+    """(16, C) light -> (16, C) light smoothed by `heat_window(t, bands)`."""
+    l = np.asarray(l, dtype=np.float64)
+    return l * heat_window(t, bands)[:, None] if l.ndim == 2 else l * heat_window(t, bands)

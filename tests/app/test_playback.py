@@ -186,16 +186,19 @@ def test_write_envmap_writes_maps_and_engine_exports(tmp_path):
     assert names == ["envmap.exr", "envmap.png", "envmap_cube.exr", "envmap_cube.png",
                      "envmap_engines.json"]
     eq = envmap.read_exr(tmp_path / "envmap.exr")
-    assert eq.shape == (128, 256, 3) and np.allclose(eq, envmap.equirect(l, 256, 128, up=up), atol=1e-6)
+    assert eq.shape == (128, 256, 3) and np.allclose(eq, envmap.radiance_equirect(l, 256, 128, up=up), atol=1e-6)
+    assert eq.min() >= 0  # non-negative radiance (the plain SH of this light rings below 0)
+    assert envmap.equirect(l, 256, 128, up=up).min() < 0
     cube = envmap.read_exr(tmp_path / "envmap_cube.exr")
     assert cube.shape == (64, 6 * 64, 3)
-    assert np.allclose(cube, envmap.cube_strip(envmap.cube_map(l, 64, up=up)), atol=1e-6)
+    assert np.allclose(cube, envmap.cube_strip(envmap.radiance_cube_map(l, 64, up=up)), atol=1e-6)
     doc = json.loads((tmp_path / "envmap_engines.json").read_text())
     assert doc["world"] == "first camera frame" and np.allclose(doc["up"], up, atol=1e-6)
-    assert np.allclose(doc["threejs_SphericalHarmonics3"], sh_export.to_threejs(l, up), atol=1e-6)
-    assert np.allclose(doc["unity_SphericalHarmonicsL2"], sh_export.to_unity(l, up), atol=1e-6)
+    le = sh_export.engine_sh(l)[0]  # the estimate, or the least smoothing for positive irradiance
+    assert np.allclose(doc["threejs_SphericalHarmonics3"], sh_export.to_threejs(le, up), atol=1e-6)
+    assert np.allclose(doc["unity_SphericalHarmonicsL2"], sh_export.to_unity(le, up), atol=1e-6)
     # without a floor: up = -y of the world
     write_envmap(l, tmp_path / "nofloor")
     doc = json.loads((tmp_path / "nofloor" / "envmap_engines.json").read_text())
     assert doc["up"] == [0.0, -1.0, 0.0]
-    assert np.allclose(doc["threejs_SphericalHarmonics3"], sh_export.to_threejs(l), atol=1e-6)
+    assert np.allclose(doc["threejs_SphericalHarmonics3"], sh_export.to_threejs(le), atol=1e-6)

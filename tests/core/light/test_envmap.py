@@ -77,7 +77,7 @@ def test_exr_png_round_trip(tmp_path, rng):
     for p in paths.values():
         assert p.exists() and p.stat().st_size > 0
     img = em.read_exr(paths["equirect_exr"])
-    assert np.allclose(img, em.equirect(l, 64, 32), atol=EXR_ATOL)
+    assert np.allclose(img, em.radiance_equirect(l, 64, 32), atol=EXR_ATOL)
     import cv2
 
     png = cv2.imread(str(paths["cube_png"]))
@@ -106,3 +106,54 @@ def test_tonemap_handles_negative_and_nonfinite():
     out = em.tonemap(img)
     assert out.dtype == np.uint8 and out.shape == img.shape
     assert fibonacci_sphere(4).shape == (4, 3)
+
+
+def _ringing_light(rng):
+    """A light like the demo's: a bright ambient term plus strong bands 2-3, whose plain SH map goes
+    negative (the estimate is a least-squares fit, not the projection of a positive radiance)."""
+    l = 0.6 * rng.standard_normal((16, 3))
+    l[0] = 1.2
+    l[9:] *= 2.0
+    return l
+
+
+def test_radiance_maps_are_non_negative_and_keep_the_mean(rng):
+    l = _ringing_light(rng)
+    raw = em.equirect(l, 128, 64)
+    assert em.negative_fraction(raw) > 0.05  # the plain map rings below zero
+    lw, t = em.radiance_sh(l)
+    assert t > shm.RINGING_FREE_T  # this one needs more than the kernel's minimum
+    dense = shm.evaluate(lw, fibonacci_sphere(40000).astype(np.float64))
+    assert dense.min() >= -1e-4 * dense.max()  # non-negative between the checked directions too
+    assert np.allclose(lw[0], l[0])  # band 0: the mean radiance stays exact
+    eq = em.radiance_equirect(l, 128, 64)
+    cube = em.radiance_cube_map(l, 16)
+    assert eq.min() >= 0 and cube.min() >= 0 and em.negative_fraction(eq) == 0
+    w = np.sin(np.pi * (np.arange(64) + 0.5) / 64)[:, None, None]
+    mean = (eq * w).sum((0, 1)) / (w.sum() * 128)
+    assert np.allclose(mean, l[0] * 0.282095, rtol=2e-3)
+    # smallest t: a little less and some direction is negative
+    assert shm.evaluate(shm.windowed(l, t - 2e-3), fibonacci_sphere(16384)).min() < 0
+
+
+def test_radiance_map_of_a_directional_light_is_ringing_free():
+    d = np.array([0.0, -0.6, 0.8])
+    l = shm.directional_light(d, 3.0)
+    l[0] += 0.5
+    lw, t = em.radiance_sh(l)
+    assert t == shm.RINGING_FREE_T
+    dirs = em.equirect_directions(256, 128).reshape(-1, 3).astype(np.float64)
+    v = shm.evaluate(lw, dirs)[:, 0]
+    ang = np.arccos(np.clip(dirs @ d, -1, 1))
+    order = np.argsort(ang)
+    assert np.all(np.diff(v[order]) <= 1e-6)  # falls monotonically away from the light: no rebound
+    raw = shm.evaluate(l, dirs)[:, 0][order]
+    assert np.any(np.diff(raw) > 1e-3)  # the plain SH rebounds behind the light
+
+
+def test_negative_band0_is_clipped():
+    l = np.zeros((16, 3))
+    l[0] = [1.0, -0.5, 1.0]
+    lw, t = em.radiance_sh(l)
+    assert t == 20.0
+    assert em.radiance_equirect(l, 16, 8)[..., 1].max() == 0

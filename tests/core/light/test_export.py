@@ -86,3 +86,26 @@ def test_directional_light_lands_up_in_engines():
     assert s[0, 0] > s[1, 0]
     j = ex.export_json(l)
     assert len(j["threejs_SphericalHarmonics3"]) == 9 and len(j["unity_SphericalHarmonicsL2"]) == 3
+
+
+def test_engine_sh_is_the_estimate_when_its_irradiance_is_positive(rng):
+    """The engines get the unwindowed estimate whenever its irradiance is non-negative, though its
+    radiance may ring below zero; otherwise the least smoothing that makes the irradiance so."""
+    l = 0.6 * rng.standard_normal((16, 3))
+    l[0] = 2.0
+    w = _world_dirs()
+    assert (shm.evaluate(l, w) < 0).any()  # radiance negative somewhere
+    assert (np.pi * shm.unoccluded_transfer(w) @ l).min() > 0
+    le, t = ex.engine_sh(l)
+    assert t == 0.0 and np.array_equal(le, l)
+    assert ex.export_json(l)["sh_window_t"] == 0.0
+    bad = l.copy()
+    bad[1:4] = 8.0  # a strong directional term: irradiance negative behind it
+    P = shm.unoccluded_transfer(fibonacci_sphere(4096).astype(np.float64))
+    assert (P @ bad).min() < 0
+    le, t = ex.engine_sh(bad)
+    assert t > 0 and (P @ le).min() >= 0 and (P @ shm.windowed(bad, t - 2e-3, 3)).min() < 0
+    assert np.allclose(le[0], bad[0])
+    # what three.js then gets is non-negative irradiance by its own formula
+    irr = ex.threejs_get_irradiance_at(ex.to_threejs(le), w @ ex.engine_from_world().T)
+    assert irr.min() >= -1e-6
