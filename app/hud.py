@@ -13,7 +13,8 @@ HUD_STATES = {"tracking": (90, 220, 90), "recovered": (230, 200, 60), "lost": (2
               "initial": (200, 200, 200)}
 
 
-def hud(image: np.ndarray, res, method: str, fps: float | None = None, env_inset=None) -> np.ndarray:
+def hud(image: np.ndarray, res, method: str, fps: float | None = None, env_inset=None,
+        up=None) -> np.ndarray:
     """Draw the HUD (FPS, per-stage ms, tracking state, preset, bands, light direction, env-map
     inset) onto a copy of an (H, W, 3) uint8 RGB image."""
     img = np.ascontiguousarray(image).copy()
@@ -37,11 +38,10 @@ def hud(image: np.ndarray, res, method: str, fps: float | None = None, env_inset
         img[h - eh - 4 : h - 4, w - ew - 4 : w - 4] = env_inset
         d = np.asarray(res.light.dominant_direction, dtype=float)
         if np.linalg.norm(d) > 0:
-            # mark the dominant direction on the inset (equirect, up = -y)
-            lon = np.arctan2(d[0], d[2])
-            lat = np.arcsin(np.clip(-d[1], -1, 1))
-            px = int((lon / (2 * np.pi) + 0.5) * (ew - 1)) + w - ew - 4
-            py = int((0.5 - lat / np.pi) * (eh - 1)) + h - eh - 4
+            # mark the dominant direction on the inset (the equirect layout, `up` as the inset's)
+            col, row = envmap.equirect_uv(d, up)
+            px = int(col * ew) + w - ew - 4
+            py = min(int(row * eh), eh - 1) + h - eh - 4
             cv2.circle(img, (px, py), 4, (255, 255, 0), 1, cv2.LINE_AA)
     return img
 

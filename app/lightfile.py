@@ -143,9 +143,11 @@ def write_envmap(sh_coeffs, out_dir, floor_normal=None, stem="envmap") -> list[s
     """The final light for other tools, into out_dir (returns the paths):
     - `{stem}.exr` / `.png`: the environment map, equirectangular 256 x 128;
     - `{stem}_cube.exr` / `.png`: the cube map, 64 x 64 faces side by side in
-      core.light.envmap.CUBE_FACES order (+X, -X, +Y, -Y, +Z, -Z, OpenGL orientation);
+      core.light.envmap.CUBE_FACES order (+X, -X, +Y, -Y, +Z, -Z, for a three.js CubeTexture);
     - `{stem}_engines.json`: the first three bands for game engines (core.light.export: Unity's
       SphericalHarmonicsL2 and its shader constants, three.js's SphericalHarmonics3).
+    Both maps are laid out for the engines (core.light.envmap: the equirect as three.js and Unity
+    sample it) and name their frame in the EXR header (probeless:world/up/right/forward/layout).
     EXR float32 linear radiance, non-negative and ringing-free (core.light.envmap.radiance_sh: the
     estimate smoothed by the heat kernel; the mean radiance is the estimate's), PNG an sRGB preview;
     the engines' SH are the estimate itself (`core.light.export.export_json`). Up = floor_normal (world) when known, else
@@ -157,9 +159,9 @@ def write_envmap(sh_coeffs, out_dir, floor_normal=None, stem="envmap") -> list[s
     img = envmap.radiance_equirect(l, 256, 128, up=up)
     cube = envmap.cube_strip(envmap.radiance_cube_map(l, 64, up=up))
     files = [out_dir / n for n in envmap_files(stem)]
-    envmap.write_exr(files[0], img)
+    envmap.write_exr(files[0], img, envmap.frame_attributes(envmap.EQUIRECT_LAYOUT, up))
     envmap.write_png(files[1], img)
-    envmap.write_exr(files[2], cube)
+    envmap.write_exr(files[2], cube, envmap.frame_attributes(envmap.CUBE_LAYOUT, up))
     envmap.write_png(files[3], cube)
     doc = {"world": "first camera frame",
            "up": (up if up is not None else np.array([0.0, -1.0, 0.0])).tolist(),

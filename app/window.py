@@ -268,7 +268,8 @@ class LiveApp:
         elif view == "mask":
             img = outputs.mask_view(res.camera_image, res.virtual_mask, color=(255, 0, 255))
         fl = self.pipe.floor.normal if self.pipe.floor is not None else None
-        return hud(img, res, f"{self.pipe.method.name} [{view}]", self.fps, env_inset(res.light, 128, fl))
+        return hud(img, res, f"{self.pipe.method.name} [{view}]", self.fps, env_inset(res.light, 128, fl),
+                   up=fl)
 
     def frame(self, rgbd) -> None:
         t0 = time.perf_counter()

@@ -8,18 +8,32 @@ compares those). Maps for people and tools (`radiance_sh`, `save_envmaps`, app.l
 first smooth the SH with the heat kernel (`core.light.sh.windowed`): at least
 `sh.RINGING_FREE_T`, so a single directional light gives no ringing, and more where the estimate
 itself would still go negative. Band 0 is untouched, so the map's mean radiance (its total power)
-stays the estimate's exactly; the shape is blurred. Frame of a map ("env frame"): `up` (default -y of the world, or the floor normal when
-known), `forward` = world +z made orthogonal to `up` (world x when +z is parallel to up), and
-`right` = forward × up (world +x for the default up).
+stays the estimate's exactly; the shape is blurred.
 
-Equirectangular layout: row 0 looks at the zenith (up), the last row at the nadir; the centre column
-looks `forward`, columns increase towards `right`; pixel (row i, col j) has polar angle
-θ = π (i + 0.5) / H from up and azimuth φ = 2π (j + 0.5) / W - π.
+Frame of a map ("env frame", `env_frame`): the engines' y-up frame of core.light.export
+(`engine_from_world(up, "right")`): `up` (default -y of the world, or the floor normal when known),
+`right` = world +x made orthogonal to up (three.js and Unity +x), `forward` = up × right (three.js
+-z, Unity +z: where a default engine camera looks; world +z for the default up).
 
-Cube map: six (N, N, 3) faces in the order +X, -X, +Y, -Y, +Z, -Z of the right-handed y-up frame
-X = right, Y = up, Z = -forward (the OpenGL / three.js orientation: a viewer at the centre looks
-down -Z = forward); each face follows the OpenGL cube-map texel convention (row 0 = t = 0), so the
-faces load unchanged as a GL cube texture.
+Equirectangular layout, the one three.js (`equirectUv`: u = atan(z, x) / 2π + 0.5,
+v = asin(y) / π + 0.5, EXRLoader putting the file's first row at v = 1) and Unity (Skybox/Panoramic
+`ToRadialCoords`: u = 0.5 - atan2(z, x) / 2π, v = 1 - acos(y) / π, the file's first row at v = 1)
+both sample: row 0 looks at the zenith (up), the last row at the nadir; the centre column looks
+`right` (engine +x), the column at W/4 `forward`, the column at 3W/4 back; pixel (row i, col j) has
+polar angle θ = π (i + 0.5) / H from up and azimuth φ = 2π (j + 0.5) / W - π, the direction
+sin θ cos φ right + cos θ up - sin θ sin φ forward. One file serves both engines (Unity's z is
+three.js's -z, and its formula's u runs the other way).
+
+Cube map: six (N, N, 3) faces in the order +X, -X, +Y, -Y, +Z, -Z of OpenGL's cube-map texel
+convention (row 0 = t = 0), for a three.js `CubeTexture` (flipY false): three.js samples a
+non-render-target cube texture at (-x, y, z) of its direction (WebGLMaterials' envMapRotation
+premultiplied by diag(-1, 1, 1)), so the face texel with GL direction (X, Y, Z) holds the radiance
+from -X right + Y up - Z forward. (Unity's cubemaps are not mirrored and would need the faces of
+-right; import the equirectangular map there, Texture Shape Cube, Mapping Latitude-Longitude.)
+
+The EXR files carry the frame in their header (`frame_attributes`): `probeless:world` (what the
+world is), `probeless:up`, `probeless:right`, `probeless:forward` (v3f, world coordinates) and
+`probeless:layout` (the layout in words).
 """
 
 from __future__ import annotations
@@ -34,6 +48,7 @@ from core import images
 from core.directions import fibonacci_sphere
 from core.frames import linear_to_srgb8
 from core.light import sh as shm
+from core.light.export import engine_from_world
 from core.tolerances import TOL
 
 DEFAULT_UP = np.array([0.0, -1.0, 0.0])
@@ -42,19 +57,14 @@ CUBE_FACES = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
 
 def env_frame(up: np.ndarray | None = None) -> np.ndarray:
     """(3, 3) float64 rows (right, up, forward) in world coordinates for the given up vector
-    (default -y of the world). Raises ValueError for a zero or non-finite up."""
-    u = DEFAULT_UP if up is None else np.asarray(up, dtype=np.float64).reshape(3)
-    n = np.linalg.norm(u)
-    if not np.isfinite(n) or n < TOL.unit_norm_min:
-        raise ValueError(f"env_frame: up must be a finite non-zero vector, got {up!r}")
-    u = u / n
-    f = np.array([0.0, 0.0, 1.0])
-    f = f - u * (f @ u)
-    if np.linalg.norm(f) < 1e-3:
-        f = np.array([1.0, 0.0, 0.0]) - u * u[0]
-    f /= np.linalg.norm(f)
-    r = np.cross(f, u)
-    return np.stack([r, u, f])
+    (default -y of the world): the engines' frame (core.light.export.engine_from_world, right-handed:
+    forward = -z). Raises ValueError for a zero or non-finite up."""
+    if up is not None:
+        n = np.linalg.norm(np.asarray(up, dtype=np.float64))
+        if not np.isfinite(n) or n < TOL.unit_norm_min:
+            raise ValueError(f"env_frame: up must be a finite non-zero vector, got {up!r}")
+    M = engine_from_world(up, "right")
+    return np.stack([M[0], M[1], -M[2]])
 
 
 def equirect_directions(width: int, height: int, up: np.ndarray | None = None) -> np.ndarray:
@@ -66,8 +76,19 @@ def equirect_directions(width: int, height: int, up: np.ndarray | None = None) -
     phi = 2.0 * np.pi * (np.arange(width) + 0.5) / width - np.pi
     st, ct = np.sin(theta)[:, None, None], np.cos(theta)[:, None, None]
     sp, cp = np.sin(phi)[None, :, None], np.cos(phi)[None, :, None]
-    d = st * (cp * f + sp * r) + ct * u
+    d = st * (cp * r - sp * f) + ct * u
     return d.astype(np.float32)
+
+
+def equirect_uv(dirs: np.ndarray, up: np.ndarray | None = None) -> np.ndarray:
+    """(..., 3) world directions -> (..., 2) float64 (column, row) in [0, 1) x [0, 1] of the
+    equirectangular layout (multiply by (W, H) for pixels): the inverse of `equirect_directions`."""
+    r, u, f = env_frame(up)
+    d = np.asarray(dirs, dtype=np.float64)
+    d = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    phi = np.arctan2(-(d @ f), d @ r)
+    theta = np.arccos(np.clip(d @ u, -1.0, 1.0))
+    return np.stack([(phi + np.pi) / (2 * np.pi) % 1.0, theta / np.pi], axis=-1)
 
 
 def equirect(sh: np.ndarray, width: int, height: int, up: np.ndarray | None = None) -> np.ndarray:
@@ -131,11 +152,12 @@ def negative_fraction(img: np.ndarray) -> float:
 
 def cube_directions(size: int, up: np.ndarray | None = None) -> np.ndarray:
     """(6, N, N, 3) float32 world unit directions of the cube-map texel centres (faces in
-    CUBE_FACES order, OpenGL orientation)."""
+    CUBE_FACES order, OpenGL texel convention, three.js's x mirror: X = -right, Y = up,
+    Z = -forward)."""
     if size < 1:
         raise ValueError(f"cube map: size must be >= 1, got {size}")
     r, u, f = env_frame(up)
-    X, Y, Z = r, u, -f
+    X, Y, Z = -r, u, -f
     c = (np.arange(size) + 0.5) / size * 2.0 - 1.0
     tc, sc = np.meshgrid(c, c, indexing="ij")  # row -> t, column -> s
     sc, tc = sc[..., None], tc[..., None]
@@ -202,14 +224,39 @@ def percentile_preview(img: np.ndarray, q: float = 99.0) -> np.ndarray:
     return linear_to_srgb8(np.clip(e / (m if m > 0 else 1.0), 0, 1))
 
 
-def write_exr(path: str | Path, img: np.ndarray) -> Path:
-    """Write (H, W, 3) linear float32 RGB to OpenEXR (OpenEXR 3.x `OpenEXR.File` API, ZIP)."""
+#: the world of the maps' SH (docs/DESIGN.md), written into the EXR header.
+WORLD = "first camera frame: OpenCV axes (x right, y down, z forward), metres"
+EQUIRECT_LAYOUT = ("equirectangular for three.js equirectUv and Unity Skybox/Panoramic: row 0 = up, "
+                   "centre column = right, column W/4 = forward, 3W/4 = back")
+CUBE_LAYOUT = ("cube strip +X -X +Y -Y +Z -Z, OpenGL texel convention, for a three.js CubeTexture: "
+               "X = -right, Y = up, Z = -forward (three.js samples cube textures at (-x, y, z))")
+
+
+def frame_attributes(layout: str, up: np.ndarray | None = None) -> dict:
+    """The EXR header attributes naming a map's frame: probeless:world, :up, :right, :forward
+    (float32 (3,) -> v3f, world coordinates) and :layout (str)."""
+    r, u, f = env_frame(up)
+    return {"probeless:world": WORLD, "probeless:layout": layout,
+            "probeless:up": u.astype(np.float32), "probeless:right": r.astype(np.float32),
+            "probeless:forward": f.astype(np.float32)}
+
+
+def read_exr_header(path: str | Path) -> dict:
+    """The header attributes of an EXR file (OpenEXR's dict; v3f as float32 (3,))."""
+    with OpenEXR.File(str(path)) as f:
+        return dict(f.header())
+
+
+def write_exr(path: str | Path, img: np.ndarray, attributes: dict | None = None) -> Path:
+    """Write (H, W, 3) linear float32 RGB to OpenEXR (OpenEXR 3.x `OpenEXR.File` API, ZIP), with
+    extra header attributes (str, float, float32 (3,) -> v3f)."""
     img = np.ascontiguousarray(np.asarray(img, dtype=np.float32))
     if img.ndim != 3 or img.shape[2] != 3:
         raise ValueError(f"write_exr: expected (H, W, 3), got {img.shape}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage,
+              **(attributes or {})}
     with OpenEXR.File(header, {"RGB": img}) as f:
         f.write(str(path))
     return path
@@ -244,9 +291,10 @@ def save_envmaps(
     eq = radiance_equirect(sh, width, max(1, width // 2), up)
     cb = cube_strip(radiance_cube_map(sh, cube_size, up))
     return {
-        "equirect_exr": write_exr(out / f"{stem}_equirect.exr", eq),
+        "equirect_exr": write_exr(out / f"{stem}_equirect.exr", eq,
+                                  frame_attributes(EQUIRECT_LAYOUT, up)),
         "equirect_png": write_png(out / f"{stem}_equirect.png", eq),
-        "cube_exr": write_exr(out / f"{stem}_cube.exr", cb),
+        "cube_exr": write_exr(out / f"{stem}_cube.exr", cb, frame_attributes(CUBE_LAYOUT, up)),
         "cube_png": write_png(out / f"{stem}_cube.png", cb),
     }
 

@@ -35,8 +35,11 @@ def test_equirect_layout_default_up():
     assert np.allclose(np.linalg.norm(dirs, axis=-1), 1, atol=1e-6)
     assert dirs[0, :, 1].max() < -0.99  # top row looks up = -y of the world
     assert dirs[-1, :, 1].min() > 0.99  # bottom row: down
-    mid = dirs[16, 32]  # centre column looks forward (+z), right quarter = +x
-    assert mid[2] > 0.99 and dirs[16, 48][0] > 0.99
+    # the engines' layout: centre column = right (+x), column W/4 = forward (+z), 3W/4 = back
+    assert dirs[16, 32][0] > 0.99 and dirs[16, 16][2] > 0.99 and dirs[16, 48][2] < -0.99
+    uv = em.equirect_uv(dirs)
+    assert np.allclose(uv[..., 0] * 64 - 0.5, np.arange(64)[None, :], atol=1e-4)
+    assert np.allclose(uv[..., 1] * 32 - 0.5, np.arange(32)[:, None], atol=1e-4)
 
 
 def test_floor_normal_up():
@@ -52,8 +55,8 @@ def test_cube_faces_orientation():
     assert dirs.shape == (6, 16, 16, 3)
     c = dirs[:, 7:9, 7:9].mean(axis=(1, 2))
     c /= np.linalg.norm(c, axis=1, keepdims=True)
-    # X = world x, Y = up = -y, Z = -forward = -z
-    expect = np.array([[1, 0, 0], [-1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0, -1], [0, 0, 1]])
+    # three.js CubeTexture: X = -right = -x, Y = up = -y, Z = -forward = -z
+    expect = np.array([[-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0, -1], [0, 0, 1]])
     assert np.allclose(c, expect, atol=1e-6)
     # top rows of the side faces look up (OpenGL: t = 0 row is +Y for the side faces)
     for f in (0, 1, 4, 5):
