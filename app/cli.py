@@ -29,6 +29,8 @@ EXAMPLES = {
     "  probeless record --sensor depthai --frames 300 out/session2",
     "synth": "examples:\n  probeless synth --list\n  probeless synth cam-move out/cam-move\n"
     "  probeless synth light-switch out/ls --albedo varied --frames 100 --size 320x240 --seed 3",
+    "export-web": "examples:\n  probeless export-web out/demo --out out/web\n"
+    "  probeless export-web light.json --piece lamp --size 800x600 --out out/web-lamp",
     "track": "examples:\n  probeless track recordings/sample --out traj.txt --mesh room.ply\n"
     "  probeless track ../shared/data/open3d_redwood_sample",
     "estimate": "examples:\n  probeless estimate recordings/sample --out light.json\n"
@@ -49,6 +51,7 @@ COMMANDS = {
     "track": "app.commands.track",
     "estimate": "app.commands.estimate",
     "eval": "app.commands.eval",
+    "export-web": "app.commands.export_web",
 }
 
 #: signals that stop a run the way Ctrl-C does: what kill, docker stop, systemd and CI time-outs
@@ -177,6 +180,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write the tables into docs/RESULTS.md between its eval markers")
     p.add_argument("--from-cache", action="store_true",
                    help="run nothing: redo the report from the runs cached in DIR/cache")
+
+    p = sub.add_parser("export-web", help="a static web page showing the light in three.js",
+                       epilog=EXAMPLES["export-web"], formatter_class=fmt)
+    p.add_argument("light", metavar="LIGHT", help="estimate JSON (light.json) or the folder of a run")
+    p.add_argument("--out", default="out/web", metavar="DIR", help="the page's folder")
+    p.add_argument("--piece", default="sofa", metavar="NAME",
+                   help="catalogue piece (sofa, table, lamp, side_table, cube)")
+    p.add_argument("--size", type=argtypes.size, default=(640, 480), metavar="WxH",
+                   help="size of reference.png, the project's render of the page's first view")
     return ap
 
 

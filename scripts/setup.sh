@@ -1,12 +1,16 @@
 #!/usr/bin/env bash
 # One-time set-up, idempotent: system libraries (apt-get: Open3D needs libusb, headless GL needs
-# EGL + Mesa, the OpenNI backend libopenni2-0, the window test Xvfb), the virtual environment at .venv/,
-# and the pip packages. Called by `make demo` and `make test`; safe to run again.
+# EGL + Mesa, the OpenNI backend libopenni2-0, the window test Xvfb, `probeless export-web` needs npm
+# to vendor three.js and its page test Debian's chromium), the virtual environment at .venv/, the
+# pip packages and three.js (npm ci of app/web/package.json into .cache/web). Called by `make demo`
+# and `make test`; safe to run again.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 need=()
-for pkg in libusb-1.0-0 libegl1 libgl1 libgl1-mesa-dri libglx-mesa0 libgomp1 libopenni2-0 xvfb python3-venv; do
+command -v npm >/dev/null 2>&1 || need+=(npm)
+for pkg in libusb-1.0-0 libegl1 libgl1 libgl1-mesa-dri libglx-mesa0 libgomp1 libopenni2-0 xvfb python3-venv \
+           chromium; do
   dpkg -s "$pkg" >/dev/null 2>&1 || need+=("$pkg")
 done
 if [ ${#need[@]} -gt 0 ]; then
@@ -37,4 +41,15 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   .venv/bin/python -m pip install -q --upgrade pip
   .venv/bin/python -m pip install -q -e ".[dev]"
   touch "$stamp"
+fi
+
+# three.js for `probeless export-web`, pinned by app/web/package.json + package-lock.json; the page
+# gets a copy, so viewing it needs no network
+web=.cache/web
+if [ ! -f "$web/node_modules/three/package.json" ] || [ app/web/package-lock.json -nt "$web/.installed" ]; then
+  echo "setup: vendoring three.js into $web (npm ci)"
+  mkdir -p "$web"
+  cp app/web/package.json app/web/package-lock.json "$web/"
+  (cd "$web" && npm ci --no-audit --no-fund --loglevel=error >/dev/null)
+  touch "$web/.installed"
 fi
