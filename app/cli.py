@@ -109,6 +109,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sensor", default="auto", metavar="S",
                    help="auto | openni | depthai | realsense | PATH to a recording")
     p.add_argument("--scene", metavar="S", help="scene TOML (config/scenes/*.toml)")
+    p.add_argument("--hud-in-screenshots", action="store_true",
+                   help="screenshots (key S) are the window as shown, HUD included (default: the AR "
+                        "image alone, at the recording's size)")
     _add_method(p)
     _add_common(p)
 

@@ -25,7 +25,7 @@ import numpy as np
 
 from app.capture import ClockedFrames, ThreadGrabber
 from app.display import no_display
-from app.hud import env_inset, hud
+from app.hud import env_inset, hud, inset_width
 from app.lightfile import LightRecords, light_record, write_envmap
 from app.paths import DEMO_SCENE, LIVE_OUT
 from app.pipeline import Pipeline
@@ -37,6 +37,32 @@ from core.scene.placement import floor_frame
 from core.scene.spec import load_scene_spec
 
 DEBUG_VIEWS = ("ar", "side-by-side", "samples", "shading", "mask")
+#: the window opens at least this wide (the image scaled up, aspect kept) unless the screen is
+#: smaller, pixels: a 320x240 recording would otherwise be a thumbnail.
+MIN_WINDOW_WIDTH = 960
+#: share of the screen the window may take at most.
+SCREEN_SHARE = 0.9
+
+
+def window_size(image_size: tuple[int, int], screen: tuple[int, int] | None = None,
+                min_width: int = MIN_WINDOW_WIDTH) -> tuple[int, int]:
+    """(width, height) the window opens at for an image of image_size: scaled (aspect kept) to at
+    least min_width wide, then down to SCREEN_SHARE of the screen (width, height) when known."""
+    w, h = image_size
+    k = max(1.0, min_width / w)
+    if screen is not None and screen[0] > 0 and screen[1] > 0:
+        k = min(k, SCREEN_SHARE * screen[0] / w, SCREEN_SHARE * screen[1] / h)
+    return max(1, round(w * k)), max(1, round(h * k))
+
+
+def letterbox(image_size: tuple[int, int], window: tuple[int, int]) -> tuple[int, int, int, int]:
+    """(x, y, width, height) of the image scaled to fit the window with its aspect kept, centred
+    (x, y from the window's top left), pixels."""
+    iw, ih = image_size
+    ww, wh = window
+    k = min(ww / iw, wh / ih)
+    w, h = max(1, round(iw * k)), max(1, round(ih * k))
+    return (ww - w) // 2, (wh - h) // 2, w, h
 
 _QUAD = """
 #version 330
@@ -65,7 +91,11 @@ def _glfw_description(e: Exception) -> str:
 class LiveApp:
     """The window, the pipeline and the input handling. `frame()` runs one iteration."""
 
-    def __init__(self, cfg: Config, source, scene=DEMO_SCENE, poses="track", size=None, visible=True):
+    def __init__(self, cfg: Config, source, scene=DEMO_SCENE, poses="track", size=None, visible=True,
+                 hud_in_captures=False):
+        """size : window (width, height), default `window_size` of the image on this screen;
+        hud_in_captures : screenshots are the window as shown, HUD included, at window size
+        (default: the AR image alone at the recording's size)."""
         glfw.ERROR_REPORTING = "raise"  # the reason into the one-line error, not a warning
         try:
             if not glfw.init():
@@ -76,7 +106,8 @@ class LiveApp:
             glfw.ERROR_REPORTING = "warn"
         self.glfw = glfw
         w, h = source.intrinsics.width, source.intrinsics.height
-        self.win_size = size or (w, h)
+        self.image_size = (w, h)
+        self.win_size = tuple(size) if size else window_size((w, h), _screen_size(glfw))
         glfw.window_hint(glfw.CONTEXT_VERSION_MAJOR, 3)
         glfw.window_hint(glfw.CONTEXT_VERSION_MINOR, 3)
         glfw.window_hint(glfw.OPENGL_PROFILE, glfw.OPENGL_CORE_PROFILE)
@@ -97,13 +128,15 @@ class LiveApp:
         self.prog = self.ctx.program(vertex_shader=vs, fragment_shader=fs)
         quad = np.array([-1, -1, 1, -1, -1, 1, 1, 1], dtype="f4")
         self.vao = self.ctx.vertex_array(self.prog, [(self.ctx.buffer(quad), "2f", "in_pos")])
-        self.tex = self.ctx.texture((w, h), 3)
+        self.tex = None  # the window's image (AR image scaled + HUD), remade when the window resizes
         self.fbo = None
+        self.hud_in_captures = hud_in_captures
         self.view = 0
         self.selected = 0
         self.recording = None
         self.last = None
-        self.last_display = None
+        self.last_display = None  # the frame's view at the recording's size, no HUD
+        self.last_window = None  # what the window shows: the view letterboxed + the HUD
         self.fps = None
         self.screenshots: list[str] = []
         self.exports: list[str] = []
@@ -172,14 +205,19 @@ class LiveApp:
         R = np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
         o.world_from_object[:3, :3] = R @ o.world_from_object[:3, :3]
 
+    def window_to_image(self, x: float, y: float) -> tuple[float, float]:
+        """Window coordinates (glfw cursor, from the top left) -> image pixel coordinates through
+        the letterbox (the cursor may be in the borders: coordinates outside the image)."""
+        bx, by, bw, bh = letterbox(self.image_size, self.win_size)
+        return (x - bx) * self.image_size[0] / bw, (y - by) * self.image_size[1] / bh
+
     def floor_hit(self, x: float, y: float):
         """World point on the floor under window pixel (x, y), or None."""
         fl = self.pipe.floor
         if fl is None or self.last is None:
             return None
         intr = self.source.intrinsics
-        u = x * intr.width / self.win_size[0]
-        v = y * intr.height / self.win_size[1]
+        u, v = self.window_to_image(x, y)
         T = self.last.world_from_camera
         d = T[:3, :3] @ np.array([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, 1.0])
         c = T[:3, 3]
@@ -215,13 +253,19 @@ class LiveApp:
         self._drag = (button, x, y)
 
     # ------------------------------------------------------------ actions
-    def screenshot(self, path=None) -> str:
+    def screenshot(self, path=None, hud: bool | None = None) -> str:
+        """Key S: the current view as PNG (default out_root/screenshots/<time>.png). Without the
+        HUD (hud None: unless the app was asked for it, hud_in_captures): the view at the
+        recording's size; with it: the window as shown, read back from the GL framebuffer."""
         stamp = f"probeless-{time.strftime('%Y%m%d-%H%M%S')}-{len(self.screenshots)}.png"
         path = Path(path or self.out_root / "screenshots" / stamp)
         path.parent.mkdir(parents=True, exist_ok=True)
-        w, h = self.fbo.size  # the frame shown in the window (moderngl cannot read ctx.screen)
-        raw = self.fbo.read(components=3)
-        img = np.frombuffer(raw, np.uint8).reshape(h, w, 3)[::-1]
+        if self.hud_in_captures if hud is None else hud:
+            w, h = self.fbo.size  # the frame shown in the window (moderngl cannot read ctx.screen)
+            raw = self.fbo.read(components=3)
+            img = np.frombuffer(raw, np.uint8).reshape(h, w, 3)[::-1]
+        else:
+            img = self.last_display
         cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
         self.screenshots.append(str(path))
         return str(path)
@@ -253,6 +297,7 @@ class LiveApp:
 
     # ------------------------------------------------------------ loop
     def display_image(self, res) -> np.ndarray:
+        """The frame's view (AR image or a debug view) at the recording's size, no HUD."""
         view = DEBUG_VIEWS[self.view]
         img = res.ar_image
         if view == "side-by-side":
@@ -267,9 +312,19 @@ class LiveApp:
             img = outputs.shading_view(maps["full"], maps["known"])
         elif view == "mask":
             img = outputs.mask_view(res.camera_image, res.virtual_mask, color=(255, 0, 255))
+        return img
+
+    def window_image(self, res, img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+        """What the window shows at size (width, height): the view `img` scaled into the letterbox
+        (black borders), the HUD drawn on top at window resolution."""
+        x, y, w, h = letterbox(self.image_size, size)
+        out = np.zeros((size[1], size[0], 3), np.uint8)
+        interp = cv2.INTER_LINEAR if w >= img.shape[1] else cv2.INTER_AREA
+        out[y : y + h, x : x + w] = cv2.resize(img, (w, h), interpolation=interp)
         fl = self.pipe.floor.normal if self.pipe.floor is not None else None
-        return hud(img, res, f"{self.pipe.method.name} [{view}]", self.fps, env_inset(res.light, 128, fl),
-                   up=fl)
+        view = DEBUG_VIEWS[self.view]
+        return hud(out, res, f"{self.pipe.method.name} [{view}]", self.fps,
+                   env_inset(res.light, inset_width(size[0]), fl), up=fl)
 
     def frame(self, rgbd) -> None:
         t0 = time.perf_counter()
@@ -281,10 +336,15 @@ class LiveApp:
             self.recording.write(rgbd)
         img = self.display_image(res)
         self.last_display = img
-        self.tex.write(np.ascontiguousarray(img).tobytes())
         w, h = self.glfw.get_framebuffer_size(self.window)
+        self.win_size = self.glfw.get_window_size(self.window)
+        shown = self.window_image(res, img, (w, h))
+        self.last_window = shown
         if self.fbo is None or self.fbo.size != (w, h):
             self.fbo = self.ctx.simple_framebuffer((w, h), components=3)
+            self.tex = self.ctx.texture((w, h), 3)
+            self.tex.filter = (moderngl.NEAREST, moderngl.NEAREST)  # one texel per pixel
+        self.tex.write(np.ascontiguousarray(shown).tobytes())
         self.fbo.use()
         self.ctx.viewport = (0, 0, w, h)
         self.tex.use(0)
@@ -307,9 +367,10 @@ class LiveApp:
 
 
 def run_window(cfg: Config, source, scene=DEMO_SCENE, start=0, count=None, realtime=True,
-               poses="track", loop=True) -> dict:
-    """Run the window over a frame source until closed (or the frames end without loop)."""
-    app = LiveApp(cfg, source, scene=scene or DEMO_SCENE, poses=poses)
+               poses="track", loop=True, hud_in_captures=False) -> dict:
+    """Run the window over a frame source until closed (or the frames end without loop);
+    hud_in_captures: screenshots show the HUD (LiveApp)."""
+    app = LiveApp(cfg, source, scene=scene or DEMO_SCENE, poses=poses, hud_in_captures=hud_in_captures)
     mss, states = [], []
     try:
         if realtime and _has_len(source):
@@ -332,6 +393,18 @@ def run_window(cfg: Config, source, scene=DEMO_SCENE, start=0, count=None, realt
     return summarise(mss, states, app.last.light if app.last else None,
                      {"screenshots": ", ".join(app.screenshots) or "none",
                       "light_exports": ", ".join(app.exports) or "none"})
+
+
+def _screen_size(g) -> tuple[int, int] | None:
+    """The primary monitor's work area (width, height), None when glfw cannot say."""
+    try:
+        mon = g.get_primary_monitor()
+        if not mon:
+            return None
+        area = g.get_monitor_workarea(mon)
+        return (area[2], area[3]) if area[2] > 0 and area[3] > 0 else None
+    except Exception:  # noqa: BLE001 - a window manager without work areas: no cap
+        return None
 
 
 def _has_len(source) -> bool:

@@ -34,7 +34,8 @@ def run_live(cfg: Config, sensor="auto", scene=None, args=None) -> int:
                 raise SensorError(f"{e}. To try the app without a camera: probeless live --sensor {SAMPLE}") from None
             raise
     try:
-        run_window(cfg, source, scene=scene or DEMO_SCENE, realtime=True, loop=True)
+        run_window(cfg, source, scene=scene or DEMO_SCENE, realtime=True, loop=True,
+                   hud_in_captures=bool(getattr(args, "hud_in_screenshots", False)))
     finally:
         source.close()
     return 0

@@ -265,3 +265,72 @@ def test_readme_library_example_runs(shared_data):
     assert res.ar_image.shape == (480, 640, 3) and res.ar_image.dtype == np.uint8
     assert res.light.sh.shape == (16, 3) and np.isfinite(res.light.sh).all()
     assert res.state in ("tracking", "initial") and abs(np.linalg.norm(res.light.dominant_direction) - 1) < 1e-6
+
+
+WINDOW_SCRIPT = r"""
+import json, sys
+import numpy as np
+from app.window import LiveApp
+from core.config import load_config
+from core.io.recordings import open_recording
+
+src = open_recording(sys.argv[1])
+app = LiveApp(load_config(), src, scene="shop")
+out = {"win": list(app.win_size)}
+try:
+    for i in range(3):
+        app.frame(src[i])
+    out["fb"] = list(app.fbo.size)
+    out["plain"] = app.screenshot(sys.argv[2] + "/plain.png")
+    out["hud"] = app.screenshot(sys.argv[2] + "/hud.png", hud=True)
+    np.save(sys.argv[2] + "/ar.npy", app.last_display)
+    np.save(sys.argv[2] + "/shown.npy", app.last_window)
+    app.hud_in_captures = True  # what `probeless live --hud-in-screenshots` asks for
+    out["asked"] = app.screenshot(sys.argv[2] + "/asked.png")
+finally:
+    app.close()
+print(json.dumps(out))
+"""
+
+
+@pytest.mark.slow
+def test_live_window_size_and_hud_at_window_resolution(xvfb, tmp_path):
+    """Under Xvfb (800x600), a 320x240 recording opens a 720x540 window (scaled, aspect kept, 90 %
+    of the screen at most); the window shows the AR image scaled up with the HUD drawn at window
+    resolution (capitals >= 11 pixels high); the screenshot is the AR image alone unless the HUD is
+    asked for."""
+    import cv2
+
+    from app.hud import text_scale
+    from app.window import letterbox
+
+    p = subprocess.run([sys.executable, "-c", WINDOW_SCRIPT, str(SAMPLE), str(tmp_path)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=300,
+                       env={**os.environ, "DISPLAY": xvfb})
+    assert p.returncode == 0, p.stderr[-2000:]
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    assert out["win"] == [720, 540] and out["fb"] == [720, 540]
+    ar = np.load(tmp_path / "ar.npy")
+    plain = cv2.cvtColor(cv2.imread(out["plain"]), cv2.COLOR_BGR2RGB)
+    assert plain.shape == (240, 320, 3) and np.array_equal(plain, ar)  # no HUD burned in
+    shot = cv2.cvtColor(cv2.imread(out["hud"]), cv2.COLOR_BGR2RGB)
+    assert shot.shape == (540, 720, 3)
+    assert np.array_equal(shot, np.load(tmp_path / "shown.npy"))  # the window shows what we drew
+    asked = cv2.cvtColor(cv2.imread(out["asked"]), cv2.COLOR_BGR2RGB)
+    assert np.array_equal(asked, shot)
+    # the image fills the window (same aspect) and agrees with the AR image scaled up, below the
+    # text and left of the inset
+    assert letterbox((320, 240), (720, 540)) == (0, 0, 720, 540)
+    up = cv2.resize(ar, (720, 540), interpolation=cv2.INTER_LINEAR)
+    region = (slice(200, 400), slice(0, 500))
+    assert np.abs(shot[region].astype(int) - up[region].astype(int)).max() <= 1
+    # the HUD's first line: white text, its glyphs at least 11 pixels high
+    white = (shot > 235).all(-1) & ~(up > 235).all(-1)
+    s = text_scale(540)
+    first = white[: int(34 * s) + 8, : 360]
+    rows = np.nonzero(first.any(1))[0]
+    assert len(rows) and rows.max() - rows.min() + 1 >= 11, rows
+    # legible: each white glyph pixel ringed by dark outline (contrast against any background)
+    ring = cv2.dilate(first.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    edge = ring & ~first
+    assert (shot[: first.shape[0], : first.shape[1]][edge].max(-1) < 120).mean() > 0.6
