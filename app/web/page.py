@@ -71,14 +71,21 @@ def piece_mesh(name: str):
 
 def camera_azimuth(direction_three: np.ndarray) -> float:
     """The page camera's azimuth about +y (degrees, 0 = looking from +z, the piece's front, 90 = from
-    +x): 110 degrees to either side of the light's, whichever sees more of the front, so the shadow
-    falls beside the piece, not behind it or under the camera; 35 (front right) for a light
-    (nearly) straight above."""
+    +x): of the front views -60..60, the one that sees the shadow best, i.e. whose horizontal
+    direction c makes |s x c| + 0.5 s.c largest for the shadow's horizontal direction s (away from
+    the light): beside the piece or towards the camera, not hidden behind it. 35 (front right) for
+    a light (nearly) straight above."""
     d = np.asarray(direction_three, np.float64)
-    if np.hypot(d[0], d[2]) < 0.2:
+    h = np.hypot(d[0], d[2])
+    if h < 0.2:
         return 35.0
-    light = np.degrees(np.arctan2(d[0], d[2]))
-    return float(min((light + 110.0, light - 110.0), key=lambda a: abs((a + 180.0) % 360.0 - 180.0)))
+    sx, sz = -d[0] / h, -d[2] / h
+
+    def score(az):
+        cx, cz = np.sin(np.radians(az)), np.cos(np.radians(az))
+        return abs(sx * cz - sz * cx) + 0.5 * (sx * cx + sz * cz) - 1e-3 * abs(az - 35.0)
+
+    return float(max(np.arange(-60.0, 61.0, 5.0), key=score))
 
 
 def make_view(vertices: np.ndarray, M: np.ndarray, width: int, height: int,
