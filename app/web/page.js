@@ -75,8 +75,8 @@
   camera.lookAt(target);
 
   document.getElementById('caption').textContent =
-    `${D.piece.name} lit by ${D.source} (three.js ${THREE.REVISION}: LightProbe + environment map; ` +
-    `drag to orbit)`;
+    `${D.piece.name} lit by ${D.source.split('/').slice(-2).join('/')} ` +
+    `(three.js ${THREE.REVISION}: LightProbe + environment map; drag to orbit)`;
 
   function draw() { renderer.render(scene, camera); }
   draw();
