@@ -158,6 +158,17 @@ def page_data(l, dominant_direction, dominant_color, up, piece: str, view: View,
     }
 
 
+def background(l, view: View) -> np.ndarray:
+    """(H, W, 3) uint8 sRGB: the non-negative environment map of light l (16, 3) seen through the
+    view's camera (`envmap.radiance_sh` evaluated along each pixel's ray, in world axes)."""
+    intr = view.intrinsics
+    ys, xs = np.mgrid[0 : intr.height, 0 : intr.width]
+    rays = np.stack([(xs - intr.cx) / intr.fx, (ys - intr.cy) / intr.fy, np.ones_like(xs, float)], -1)
+    rays = rays @ view.world_from_camera[:3, :3].T
+    rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
+    return linear_to_srgb8(np.clip(shm.evaluate(envmap.radiance_sh(l)[0], rays), 0, None))
+
+
 def reference_render(l, dominant_direction, dominant_color, up, piece: str, view: View,
                      ctx=None) -> tuple[np.ndarray, np.ndarray]:
     """The project's own render (app.render.Renderer, headless EGL) of the piece from the page's
@@ -170,12 +181,7 @@ def reference_render(l, dominant_direction, dominant_color, up, piece: str, view
     scene = VirtualScene([VirtualMesh(v, t, wfo, mat, normals=n, name=piece)])
     intr = view.intrinsics
     W, H = intr.width, intr.height
-    ys, xs = np.mgrid[0:H, 0:W]
-    rays = np.stack([(xs - intr.cx) / intr.fx, (ys - intr.cy) / intr.fy, np.ones_like(xs, float)], -1)
-    rays = rays @ view.world_from_camera[:3, :3].T
-    rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
-    lw = envmap.radiance_sh(l)[0]
-    background = linear_to_srgb8(np.clip(shm.evaluate(lw, rays), 0, None))
+    bg = background(l, view)
     own = ctx is None
     ctx = ctx or create_context(headless=True)
     try:
@@ -183,7 +189,7 @@ def reference_render(l, dominant_direction, dominant_color, up, piece: str, view
         gb = r.gbuffer(scene, intr, view.world_from_camera, np.zeros((H, W), np.float32))
         light = SimpleNamespace(sh=np.asarray(l, np.float64), dominant_direction=np.asarray(dominant_direction),
                                 dominant_color=np.asarray(dominant_color), gain=1.0)
-        img = r.render(background, gb, None, light, SimpleNamespace(normals=np.zeros((H, W, 3), np.float32)))
+        img = r.render(bg, gb, None, light, SimpleNamespace(normals=np.zeros((H, W, 3), np.float32)))
         mask = np.asarray(gb.mask, bool).copy()
         r.release()
     finally:

@@ -116,6 +116,17 @@ def test_page_in_chromium_agrees_with_the_project_render(tmp_path, gl_ctx):
     lum = np.array([0.2126, 0.7152, 0.0722])
     dark = outside & ((ref.astype(float) @ lum) - (shot.astype(float) @ lum) > 15)
     assert dark.sum() > 0.01 * outside.sum(), "no shadow on the page"
+    # the background is the environment map the right way round in three.js itself: the page's
+    # (three.js equirectUv of the DataTexture) against the map evaluated along the reference
+    # camera's rays; the same light turned 90 degrees about up (the old layout) disagrees
+    bg = outside & ~dark
+    assert bg.sum() > 0.5 * outside.sum()
+    bg_diff = np.abs(shot.astype(int) - ref.astype(int)).max(-1)[bg].mean()
+    print(f"background: mean {bg_diff:.2f} levels over {bg.sum()} pixels")
+    assert bg_diff <= PAGE_MEAN_LEVELS
+    R = _turn_about(up, np.pi / 2)
+    turned = page.background(shm.rotate(l, R), _view(d, up))
+    assert np.abs(shot.astype(int) - turned.astype(int)).max(-1)[bg].mean() > 3 * PAGE_MEAN_LEVELS
     M = sh_export.engine_from_world(up, "right")
     view = _view(d, up)
     proj = _project(view, M.T @ (view.target - 0.5 * (M @ d) * np.array([1, 0, 1])))
@@ -123,6 +134,12 @@ def test_page_in_chromium_agrees_with_the_project_render(tmp_path, gl_ctx):
     ys, xs = np.nonzero(dark)
     shadow_dir = np.array([xs.mean(), ys.mean()]) - np.array([np.nonzero(mask)[1].mean(), np.nonzero(mask)[0].mean()])
     assert shadow_dir @ (proj - centre) > 0
+
+
+def _turn_about(axis, angle):
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
 
 
 def _view(d, up):
