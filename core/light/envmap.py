@@ -28,7 +28,9 @@ Cube map: six (N, N, 3) faces in the order +X, -X, +Y, -Y, +Z, -Z of OpenGL's cu
 convention (row 0 = t = 0), for a three.js `CubeTexture` (flipY false): three.js samples a
 non-render-target cube texture at (-x, y, z) of its direction (WebGLMaterials' envMapRotation
 premultiplied by diag(-1, 1, 1)), so the face texel with GL direction (X, Y, Z) holds the radiance
-from -X right + Y up - Z forward. (Unity's cubemaps are not mirrored and would need the faces of
+from -X right + Y up - Z forward. Split the strip into its faces as images, top row first (as
+CubeTextureLoader gives them; three.js's EXRLoader hands the rows over bottom first, so turn them
+back), and make each a DataTexture of the CubeTexture. (Unity's cubemaps are not mirrored and would need the faces of
 -right; import the equirectangular map there, Texture Shape Cube, Mapping Latitude-Longitude.)
 
 The EXR files carry the frame in their header (`frame_attributes`): `probeless:world` (what the
