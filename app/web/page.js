@@ -47,6 +47,25 @@
   const mat = new THREE.MeshLambertMaterial({
     color: new THREE.Color().setRGB(a[0], a[1], a[2], THREE.LinearSRGBColorSpace),
   });
+  // the project's highlight from the dominant light (app/render/reference.py composite_virtual):
+  // ks * specular_scale * E * (s + 8) / (8 pi) * max(0, n.h)^s * max(0, n.l), added to three.js's
+  // Lambert result (the DirectionalLight has intensity 0, so three.js adds none of its own)
+  const spec = D.piece.specular;
+  mat.onBeforeCompile = (shader) => {
+    shader.uniforms.pSpecular = { value: new THREE.Vector3().fromArray(spec.colour).multiplyScalar(spec.scale) };
+    shader.uniforms.pShininess = { value: spec.shininess };
+    shader.uniforms.pLightDir = { value: new THREE.Vector3().fromArray(D.dominant.direction) };
+    shader.uniforms.pLightColour = { value: new THREE.Vector3().fromArray(D.dominant.color) };
+    shader.fragmentShader = shader.fragmentShader
+      .replace('#include <common>', '#include <common>\nuniform vec3 pSpecular, pLightDir, pLightColour;\nuniform float pShininess;')
+      .replace('#include <opaque_fragment>', [
+        'vec3 pL = normalize((viewMatrix * vec4(pLightDir, 0.0)).xyz);',
+        'vec3 pH = normalize(pL + normalize(vViewPosition));',
+        'float pNL = max(dot(normal, pL), 0.0);',
+        'float pNH = max(dot(normal, pH), 0.0);',
+        'outgoingLight += pSpecular * pLightColour * ((pShininess + 8.0) / (8.0 * PI)) * pow(pNH, pShininess) * pNL;',
+        '#include <opaque_fragment>'].join('\n'));
+  };
   const piece = new THREE.Mesh(geo, mat);
   piece.castShadow = true;
   scene.add(piece);

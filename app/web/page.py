@@ -13,8 +13,9 @@ occlusion (app.render.reference.composite_virtual, closed-form transfer). The ba
 non-negative environment map (core.light.envmap.radiance_equirect). The dominant light casts the
 shadow: a DirectionalLight of intensity 0 (its light is already in the probe) whose shadow map a
 ShadowMaterial floor shows at opacity = the share of the floor's irradiance that the dominant light
-gives (`shadow_opacity`). The page has no specular term: the project's Blinn-Phong highlight
-from the dominant light is missing there (docs/LIMITATIONS.md).
+gives (`shadow_opacity`). The project's Blinn-Phong highlight from the dominant light
+(app.render.reference.composite_virtual) is added to three.js's Lambert shader
+(`onBeforeCompile`); the piece does not shadow itself (docs/LIMITATIONS.md).
 """
 
 from __future__ import annotations
@@ -152,6 +153,8 @@ def page_data(l, dominant_direction, dominant_color, up, piece: str, view: View,
         "piece": {"name": piece, "positions": v.reshape(-1).round(6).tolist(),
                   "normals": n.reshape(-1).round(6).tolist(), "indices": t.reshape(-1).tolist(),
                   "albedo": list(mat.albedo),
+                  "specular": {"colour": list(mat.specular), "shininess": float(mat.shininess),
+                               "scale": float(RenderConfig().specular_scale)},
                   "radius": float(np.linalg.norm(v.max(0) - v.min(0)) / 2)},
         "camera": {"position": view.position.round(7).tolist(), "target": view.target.round(7).tolist(),
                    "fov_y_deg": FOV_Y_DEG},
@@ -199,10 +202,12 @@ def reference_render(l, dominant_direction, dominant_color, up, piece: str, view
 
 
 def write_page(out_dir, l, dominant_direction, dominant_color, up, piece: str = "sofa",
-               size=(640, 480), source: str = "", three_root=None, ctx=None) -> list[Path]:
+               size=(640, 480), source: str = "", three_root=None, ctx=None,
+               azimuth_deg: float | None = None) -> list[Path]:
     """The page into out_dir: index.html, probeless-page.js, probeless-light.js (the data),
     three/three.js + LICENSE (the vendored three.js as one classic script), reference.png (the
     project's render of the page's first view at `size`) and reference_mask.png (its piece pixels).
+    azimuth_deg : the first view's azimuth (default `camera_azimuth`: the shadow in view).
     Returns the paths. The page needs no network: open index.html."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -210,7 +215,9 @@ def write_page(out_dir, l, dominant_direction, dominant_color, up, piece: str = 
     up = np.asarray(up, np.float64) / np.linalg.norm(up)
     v = piece_mesh(piece)[0]
     M = sh_export.engine_from_world(up, "right")
-    view = make_view(v, M, *size, azimuth_deg=camera_azimuth(M @ np.asarray(dominant_direction, float)))
+    if azimuth_deg is None:
+        azimuth_deg = camera_azimuth(M @ np.asarray(dominant_direction, float))
+    view = make_view(v, M, *size, azimuth_deg=azimuth_deg)
     files = vendor.write_bundle(out, three_root)
     shutil.copyfile(HERE / "index.html", out / "index.html")
     shutil.copyfile(HERE / "page.js", out / "probeless-page.js")

@@ -17,6 +17,8 @@ from app.errors import UserError
 from app.web import page, vendor
 from core.light import export as sh_export
 from core.light import sh as shm
+from core.scene.catalogue import CATALOGUE
+from core.scene.mesh import Material
 from tests.fixtures_gl import save_triplet
 
 #: agreement of the page's piece pixels with reference.png (8-bit sRGB levels, max over channels),
@@ -82,7 +84,8 @@ def _chromium_screenshot(index, out_png, size):
 
 
 @pytest.mark.slow
-def test_page_in_chromium_agrees_with_the_project_render(tmp_path, gl_ctx):
+@pytest.mark.parametrize("piece", ["sofa", "table"])  # fabric (specular 0.03), varnish (0.25)
+def test_page_in_chromium_agrees_with_the_project_render(tmp_path, gl_ctx, piece, monkeypatch):
     try:
         vendor.three_dir()
     except UserError as e:
@@ -91,7 +94,8 @@ def test_page_in_chromium_agrees_with_the_project_render(tmp_path, gl_ctx):
     up = np.array([0.0, -0.96, -0.28])
     up /= np.linalg.norm(up)
     out = tmp_path / "page"
-    page.write_page(out, l, d, c, up, piece="sofa", size=SIZE, source="test", ctx=gl_ctx)
+    az = _azimuth(d, up, piece)
+    page.write_page(out, l, d, c, up, piece=piece, size=SIZE, source="test", ctx=gl_ctx, azimuth_deg=az)
     shot = _chromium_screenshot(out / "index.html", tmp_path / "shot.png", SIZE)
     ref = cv2.imread(str(out / "reference.png"), cv2.IMREAD_COLOR)[..., ::-1]
     mask = cv2.imread(str(out / "reference_mask.png"), cv2.IMREAD_GRAYSCALE) > 0
@@ -103,12 +107,21 @@ def test_page_in_chromium_agrees_with_the_project_render(tmp_path, gl_ctx):
     print(f"page vs project render: mean {mean:.2f} levels, {within:.4f} within {PAGE_LEVEL}, "
           f"{(diff[inner] <= 1).mean():.4f} within 1")
     if mean > PAGE_MEAN_LEVELS or within < PAGE_WITHIN:
-        folder = save_triplet("export_web_page", shot, ref)
+        folder = save_triplet(f"export_web_page_{piece}", shot, ref)
         pytest.fail(f"page vs project render on the piece: mean {mean:.2f} levels, {within:.4f} within "
                     f"{PAGE_LEVEL} (need <= {PAGE_MEAN_LEVELS}, >= {PAGE_WITHIN}); images in {folder}")
     # the test can fail: the same page against the render of a light from the other side
     ref_other, _ = page.reference_render(shm.directional_light(-d, c) + (l - shm.directional_light(d, c)),
-                                         -d, c, up, "sofa", _view(d, up), gl_ctx)
+                                         -d, c, up, piece, _view(d, up, piece), gl_ctx)
+    if piece == "table":
+        # the view sees the table top's highlight, so the page's specular term is tested: the
+        # project's render without it differs
+        make, mat = CATALOGUE[piece]
+        monkeypatch.setitem(CATALOGUE, piece, (make, Material(albedo=mat.albedo)))
+        matte, _ = page.reference_render(l, d, c, up, piece, _view(d, up, piece), gl_ctx)
+        off = np.abs(matte.astype(int) - ref.astype(int)).max(-1)[inner]
+        print(f"highlight: {(off > 8).mean():.4f} of the piece > 8 levels, max {off.max()}")
+        assert (off > 8).mean() > 0.02 and off.max() > 40
     assert np.abs(shot.astype(int) - ref_other.astype(int)).max(-1)[inner].mean() > 3 * PAGE_MEAN_LEVELS
     # the dominant light's shadow: floor pixels darker than the shadow-free reference, on the side
     # away from the light
@@ -125,10 +138,10 @@ def test_page_in_chromium_agrees_with_the_project_render(tmp_path, gl_ctx):
     print(f"background: mean {bg_diff:.2f} levels over {bg.sum()} pixels")
     assert bg_diff <= PAGE_MEAN_LEVELS
     R = _turn_about(up, np.pi / 2)
-    turned = page.background(shm.rotate(l, R), _view(d, up))
+    turned = page.background(shm.rotate(l, R), _view(d, up, piece))
     assert np.abs(shot.astype(int) - turned.astype(int)).max(-1)[bg].mean() > 3 * PAGE_MEAN_LEVELS
     M = sh_export.engine_from_world(up, "right")
-    view = _view(d, up)
+    view = _view(d, up, piece)
     proj = _project(view, M.T @ (view.target - 0.5 * (M @ d) * np.array([1, 0, 1])))
     centre = _project(view, M.T @ view.target)
     ys, xs = np.nonzero(dark)
@@ -142,10 +155,19 @@ def _turn_about(axis, angle):
     return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
 
 
-def _view(d, up):
+def _azimuth(d, up, piece):
+    """The page's own choice for the sofa (the shadow in view); for the table the view towards
+    the light, where its top mirrors it."""
+    Md = sh_export.engine_from_world(up, "right") @ d
+    if piece == "table":
+        return float(np.degrees(np.arctan2(-Md[0], -Md[2])))
+    return page.camera_azimuth(Md)
+
+
+def _view(d, up, piece="sofa"):
     M = sh_export.engine_from_world(up, "right")
-    v = page.piece_mesh("sofa")[0]
-    return page.make_view(v, M, *SIZE, azimuth_deg=page.camera_azimuth(M @ d))
+    v = page.piece_mesh(piece)[0]
+    return page.make_view(v, M, *SIZE, azimuth_deg=_azimuth(d, up, piece))
 
 
 def _project(view, pw):
