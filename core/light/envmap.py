@@ -101,9 +101,9 @@ def equirect(sh: np.ndarray, width: int, height: int, up: np.ndarray | None = No
     )
 
 
-#: directions on which `radiance_sh` checks non-negativity (spherical Fibonacci, about 1.6 degrees
-#: apart: the windowed SH varies far more slowly).
-_CHECK_DIRS = 16384
+#: directions on which `radiance_sh` checks non-negativity (spherical Fibonacci, about 3.2 degrees
+#: apart: the windowed SH varies far more slowly; tests/core/light/test_envmap.py checks 40000).
+_CHECK_DIRS = 4096
 
 
 def radiance_sh(sh: np.ndarray, bands: int = shm.N_BANDS) -> tuple[np.ndarray, float]:

@@ -136,7 +136,7 @@ def test_radiance_maps_are_non_negative_and_keep_the_mean(rng):
     mean = (eq * w).sum((0, 1)) / (w.sum() * 128)
     assert np.allclose(mean, l[0] * 0.282095, rtol=2e-3)
     # smallest t: a little less and some direction is negative
-    assert shm.evaluate(shm.windowed(l, t - 2e-3), fibonacci_sphere(16384)).min() < 0
+    assert shm.evaluate(shm.windowed(l, t - 2e-3), fibonacci_sphere(4096)).min() < 0
 
 
 def test_radiance_map_of_a_directional_light_is_ringing_free():
