@@ -1,0 +1,40 @@
+"""The HUD: legible scale at any image size, and the dominant direction marked on the env-map
+inset where the inset is brightest (the equirect layout and up of core.light.envmap)."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from app.hud import MIN_TEXT_SCALE, env_inset, hud, inset_width, text_scale
+from core.light import envmap
+from core.light import sh as shm
+
+
+def test_text_scale_and_inset_width():
+    assert text_scale(240) == MIN_TEXT_SCALE and text_scale(540) == MIN_TEXT_SCALE
+    assert text_scale(1500) == pytest.approx(1.0)
+    assert inset_width(320) == 128 and inset_width(1280) == 256
+
+
+@pytest.mark.parametrize("up", [None, (0.0, -0.9, -0.44)])
+def test_marker_sits_on_the_brightest_part_of_the_inset(up):
+    upv = None if up is None else np.array(up) / np.linalg.norm(up)
+    d = np.array([0.7, -0.5, -0.5])
+    d /= np.linalg.norm(d)
+    l = shm.directional_light(d, 4.0)
+    l[0] += 0.2
+    light = SimpleNamespace(sh=l, bands=4, fallback=False, dominant_direction=d)
+    res = SimpleNamespace(state="tracking", light=light, ms={})
+    ins = env_inset(light, 256, upv)
+    assert ins.shape == (128, 256, 3)
+    img = hud(np.zeros((600, 800, 3), np.uint8), res, "ART4", None, ins, up=upv)
+    y0, x0 = 600 - 128 - 4, 800 - 256 - 4
+    marked = (img[y0 : y0 + 128, x0 : x0 + 256] != ins).any(-1)
+    ys, xs = np.nonzero(marked)
+    assert len(ys) > 5
+    lum = envmap.radiance_equirect(l, 256, 128, upv) @ shm.LUMINANCE  # the inset's linear map
+    py, px = np.unravel_index(np.argmax(lum), lum.shape)
+    assert abs(ys.mean() - py) < 6 and min(abs(xs.mean() - px), 256 - abs(xs.mean() - px)) < 6
