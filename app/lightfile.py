@@ -39,6 +39,7 @@ def light_record(res) -> dict:
         "bands": int(L.bands),
         "fallback": bool(L.fallback),
         "gain": float(getattr(L, "gain", 1.0)),
+        "emitters": [e.as_dict() for e in getattr(L, "emitters", None) or []],
         "ms": {k: round(float(v), 3) for k, v in res.ms.items()},
         "diagnostics": json_safe({k: v for k, v in (getattr(L, "diagnostics", None) or {}).items()
                                   if k in DIAGNOSTIC_KEYS}),
@@ -72,6 +73,11 @@ def in_first_camera(record: dict, first_from_world: np.ndarray) -> dict:
     out = dict(record)
     out["sh"] = sh.rotate(np.asarray(record["sh"], dtype=np.float64), R).round(6).tolist()
     out["dominant_direction"] = (R @ np.asarray(record["dominant_direction"])).round(6).tolist()
+    M = np.asarray(first_from_world, dtype=np.float64)
+    out["emitters"] = [
+        {**e, "direction": (R @ np.asarray(e["direction"])).round(6).tolist(),
+         "position": (M[:3, :3] @ np.asarray(e["position"]) + M[:3, 3]).round(6).tolist()}
+        for e in record.get("emitters", [])]
     return out
 
 

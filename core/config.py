@@ -204,6 +204,19 @@ class LightConfig:
     #: predicted)) instead of being dropped: a window or a sunlit wall that clips is where the
     #: light comes from.
     use_saturated: bool = True
+    #: visible emitters (core.light.emitters): samples brighter than emitter_ratio times what any
+    #: diffuse surface of the scene's albedos could show under the fit are kept out of it and
+    #: added to the light as compact sources at their reconstructed direction.
+    emitters: bool = True
+    #: ... the brightness ratio over the brightest possible diffuse surface.
+    emitter_ratio: float = 2.0
+    #: ... samples within this distance (metres) belong to the same emitter ...
+    emitter_radius: float = 0.05
+    #: ... and an emitter needs at least this many samples.
+    emitter_min_samples: int = 8
+    #: ... when more than this share of a frame's samples are that bright, none is an emitter:
+    #: the light itself changed (the sun came out) and the fit must follow it.
+    emitter_max_fraction: float = 0.1
     #: per-sample weight in the light fit (n_k / m)^-cluster_balance of the sample's albedo
     #: cluster (n_k of the frame's m samples): 1 = each cluster weighs the same, 0 = each sample.
     cluster_balance: float = 1.0
@@ -278,6 +291,11 @@ class LightConfig:
         _require(0 <= self.black_level < self.saturation, src, "black_level", "must be in [0, saturation)")
         _require(0 <= self.min_view_cosine < 1, src, "min_view_cosine", "must be in [0, 1)")
         _require(self.albedo_clusters >= 1, src, "albedo_clusters", "must be >= 1")
+        _require(self.emitter_ratio > 1, src, "emitter_ratio", "must be > 1")
+        _require(self.emitter_radius > 0, src, "emitter_radius", "must be > 0 metres")
+        _require(self.emitter_min_samples >= 1, src, "emitter_min_samples", "must be >= 1")
+        _require(0 < self.emitter_max_fraction <= 1, src, "emitter_max_fraction",
+                 "must be in (0, 1]")
         _require(self.min_samples >= 1, src, "min_samples", "must be >= 1")
         _require(self.max_samples >= 0, src, "max_samples", "must be >= 0 (0 = all)")
         _require(self.cluster_radius > 0, src, "cluster_radius", "must be > 0")

@@ -45,6 +45,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from core.config import LightConfig
+from core.light import emitters as em
 from core.light import fit
 from core.light import sh as shm
 from core.light.albedo import AlbedoClusters, FloorCluster, WorldLabels
@@ -79,6 +80,8 @@ class LightEstimate:
     fallback: bool
     gain: float
     diagnostics: dict = field(default_factory=dict)
+    #: visible emitters of this frame (core.light.emitters.Emitter, world), already in `sh`.
+    emitters: list = field(default_factory=list)
 
     @property
     def intensity(self) -> float:
@@ -144,6 +147,7 @@ class LightEstimator:
         self.smoother = AdaptiveSmoother(self.cfg.smoothing, self.cfg.smoothing_near,
                                          self.cfg.smoothing_far)
         self.frames = 0
+        self._emitters: list = []
 
     # ------------------------------------------------------------------ public
     def reset(self) -> None:
@@ -191,11 +195,16 @@ class LightEstimator:
             "reset": False,
         }
         self.frames += 1
+        self._emitters: list = []
         if lost:
             diag["rejected"] = {"lost": len(colour)}
             return self._output(diag, t0, samples_used=0, reason="tracking lost (frame not used)")
 
         keep, censored, diag["rejected"] = self._filter(colour, T, P, N, cc, hint)
+        emit = self._emitter_rows(colour, N, P, keep | censored)
+        keep &= ~emit
+        censored &= ~emit
+        diag["rejected"]["emitter"] = int(emit.sum())
         c, Tk, Pk, Nk, key = _kept_rows(colour, T, P, N, hint, keep)
         labels, diag["settled"] = self._label(Pk, Nk, key)
         g, gain_source, gain_jump = self._gain(c, Tk, labels, exposure)
@@ -214,6 +223,7 @@ class LightEstimator:
             return self._output(diag, t0, samples_used=0, reason=None, g=g,
                                 gain_source=gain_source, hold=True)
         resid, cond, info, bands = self._accumulate(*frame)
+        self._emitters = self._find_emitters(P[emit], Pk)
         self.frames_since_reset += 1
         diag.update(residual=resid, condition_number=cond, band_info=info.tolist(),
                     dark_fraction=self.dark_fraction)
@@ -221,6 +231,48 @@ class LightEstimator:
                             gain_source=gain_source, bands=bands)
 
     # ------------------------------------------------------------------ the steps
+    def _emitter_rows(self, colour, N, P, cand):
+        """(M,) bool: candidate rows (cand) brighter than any diffuse surface of the scene's
+        albedos could be under the current fit (core.light.emitters.brighter_than_diffuse, at
+        the last frame's gain); none before there is a model or with light.emitters off."""
+        cfg = self.cfg
+        out = np.zeros(len(colour), dtype=bool)
+        if not cfg.emitters or not self.has_model or not cand.any():
+            return out
+        seen = self.seen > 0
+        if not seen.any():
+            return out
+        idx = np.flatnonzero(cand)
+        n = N[idx].astype(np.float64)
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+        out[idx] = em.brighter_than_diffuse(colour[idx] / self.gain, n, self.l,
+                                            self.albedo[seen].max(0), cfg.emitter_ratio,
+                                            cfg.saturation)
+        # an emitter's clipped pixels that face the light pass the test less clearly: clipped
+        # candidates next to a flagged row belong to it
+        clipped = cand & (colour > cfg.saturation).all(1) & ~out
+        if out.any() and clipped.any():
+            out[clipped] = em.near(P[clipped], P[out], cfg.emitter_radius)
+        if out.sum() > cfg.emitter_max_fraction * cand.sum():
+            # most of the frame brighter than the light allows: the light changed (the sun came
+            # out), which the fit must follow; emitters are compact
+            out[:] = False
+        return out
+
+    def _find_emitters(self, P_emit, P_diffuse):
+        """The emitters of this frame from its emitter rows' points (e, 3), seen from the median
+        of the diffuse samples' points (m, 3), bounded by the fit's light."""
+        cfg = self.cfg
+        if len(P_emit) == 0 or len(P_diffuse) == 0:
+            return []
+        centre = np.median(np.asarray(P_diffuse, np.float64), axis=0)
+        out = []
+        for ix in em.group(P_emit, cfg.emitter_radius, cfg.emitter_min_samples):
+            e = em.emitter_from_samples(P_emit[ix], centre, self.l)
+            if e is not None and np.all(np.isfinite(e.colour)):
+                out.append(e)
+        return out
+
     def _filter(self, colour, T, P, N, cc, hint):
         """Which rows to use: (keep (M,) bool: finite, with a normal, neither saturated, nearly
         black nor seen at a grazing angle; censored (M,) bool: saturated rows that may enter as
@@ -620,11 +672,17 @@ class LightEstimator:
             fallback = True
             reason = "non-finite solution"
         smooth_w = None
+        emitters = [] if fallback else list(self._emitters)
         if fallback:
             self.smoother.reset()  # the first estimate after a fallback is output as it is
         elif not hold:
             # only the bands the fit used this frame (a band dropped is not faded out)
             sh, smooth_w = self.smoother(sh, keep=int(bands or 1) ** 2)
+        if hold and self.last is not None:
+            emitters = list(self.last.emitters)
+        elif emitters:
+            # the emitters' band 3 (the fit holds their bands 0..2 already)
+            sh = sh + sum(em.emitter_sh(e) for e in emitters)
         bands = int(bands or 1)
         K = self.clusters.n
         diag.update(
@@ -640,6 +698,7 @@ class LightEstimator:
             memory_frames=float(self.memory),
             smoothing_weight=smooth_w,
             fallback_reason=reason if fallback else None,
+            emitters=[e.as_dict() for e in emitters],
         )
         for key in ("residual", "condition_number", "band_info", "prediction_error",
                     "dark_fraction"):
@@ -652,6 +711,7 @@ class LightEstimator:
             fallback=bool(fallback),
             gain=float(g),
             diagnostics=diag,
+            emitters=emitters,
         )
         diag["dominant_intensity"] = est.intensity
         diag["ms"] = (time.perf_counter() - t0) * 1e3

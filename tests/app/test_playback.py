@@ -38,6 +38,33 @@ def test_in_first_camera_rotates_sh_and_direction_together():
     assert out["bands"] == 4 and rec["sh"] == l.tolist()  # the input record is left alone
 
 
+def test_light_record_lists_emitters_and_in_first_camera_moves_them():
+    from types import SimpleNamespace
+
+    from app.lightfile import light_record
+    from core.light.emitters import Emitter
+
+    e = Emitter(np.array([0.0, -1.0, 0.0]), 0.01, np.array([5.0, 4.0, 3.0]),
+                np.array([0.1, -1.2, 2.0]), 40)
+    light = SimpleNamespace(sh=np.zeros((16, 3)), dominant_direction=np.zeros(3),
+                            dominant_color=np.zeros(3), bands=3, fallback=False, gain=1.0,
+                            diagnostics={}, emitters=[e])
+    res = SimpleNamespace(index=3, timestamp=0.1, state="tracking", light=light, ms={})
+    rec = light_record(res)
+    assert rec["emitters"] == [{"direction": [0.0, -1.0, 0.0], "solid_angle": 0.01,
+                                "colour": [5.0, 4.0, 3.0], "position": [0.1, -1.2, 2.0],
+                                "samples": 40}]
+    G = np.eye(4)
+    G[:3, :3] = Rotation.from_euler("z", 90, degrees=True).as_matrix()
+    G[:3, 3] = [1.0, 2.0, 3.0]
+    out = in_first_camera(rec, G)["emitters"][0]
+    assert np.allclose(out["direction"], G[:3, :3] @ [0.0, -1.0, 0.0], atol=1e-6)
+    assert np.allclose(out["position"], G[:3, :3] @ [0.1, -1.2, 2.0] + G[:3, 3], atol=1e-6)
+    assert out["solid_angle"] == 0.01 and out["colour"] == [5.0, 4.0, 3.0]
+    light.emitters = []
+    assert light_record(res)["emitters"] == []
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize("command", ["estimate", "play"])
