@@ -16,7 +16,9 @@ surfaces show only through occlusion), the irradiance-map error (`irr err`,
 core.metrics.light.irradiance_error: the same metric on the shading the two lights give a diffuse
 object; no such floor; `irr up` over the normals facing up only: no surface in view faces down,
 so light from below is unobservable), frames where tracking was lost, ms per frame of rt +
-light, the dot product mean against
+light, the visible emitters (on `emitter`: frames whose estimate lists an emitter at the lamp of
+the frames it is in view; elsewhere emitters listed where there is no lamp, `false`), the dot
+product mean against
 a light probe above the table (core.synth.sequences.probe_light_sh: the light with the room's walls in the
 way); on light-switch, frames to follow each switch, core.metrics.light.frames_to_follow with the
 intensity on the floor's normal, against the distant truth and against the probe) and the JSON.
@@ -62,7 +64,32 @@ from core.config import (  # noqa: E402
 from core.io.recordings import open_recording  # noqa: E402
 from core.light import sh  # noqa: E402
 from core.light.envmap import env_error, equirect  # noqa: E402
-from core.synth import ALBEDOS, SEQUENCES, ensure_sequence, floor_plane, probe_light_sh  # noqa: E402
+from core.synth import (  # noqa: E402
+    ALBEDOS,
+    SEQUENCES,
+    ensure_sequence,
+    floor_plane,
+    has_lamp,
+    lamp_centre_world,
+    probe_light_sh,
+)
+from core.synth.room import LAMP_RADIUS  # noqa: E402
+
+
+def lamp_in_view(intr, world_from_camera) -> bool:
+    """Whether the `emitter` sequence's lamp centre projects inside the image, in front."""
+    p = np.linalg.inv(world_from_camera) @ np.append(lamp_centre_world(), 1.0)
+    if p[2] <= 0:
+        return False
+    u, v = intr.fx * p[0] / p[2] + intr.cx, intr.fy * p[1] / p[2] + intr.cy
+    return 0 <= u < intr.width and 0 <= v < intr.height
+
+
+def lamp_found(light, tol: float = 0.1) -> bool:
+    """Whether an emitter of the estimate lies within LAMP_RADIUS + tol metres of the lamp."""
+    lamp = lamp_centre_world()
+    return any(np.linalg.norm(np.asarray(e.position) - lamp) < LAMP_RADIUS + tol
+               for e in getattr(light, "emitters", []))
 
 
 def use_true_normals(pipe: Pipeline) -> None:
@@ -96,8 +123,17 @@ def run_one(seq: str, albedo: str, method: str, frames: int, size, poses: str, s
         use_true_normals(pipe)
     dots, errs, irr, irr_up, floors, ms, lost, bands = [], [], [], [], [], [], 0, []
     est_all, true_all, used = [], [], []
+    lamp = has_lamp(seq)
+    em_view = em_found = em_false = 0
     for f in src.frames():
         r = pipe.step(f)
+        if f.index >= skip and not r.light.fallback:
+            seen = lamp and lamp_in_view(src.intrinsics, f.world_from_camera)
+            found = lamp and lamp_found(r.light)
+            em_view += seen
+            em_found += seen and found
+            # an emitter where there is none (every emitter when the scene has no lamp)
+            em_false += sum(1 for _ in r.light.emitters) - int(found)
         est_all.append(r.light.sh)
         true_all.append(f.light)
         lost += r.state == "lost"
@@ -144,6 +180,7 @@ def run_one(seq: str, albedo: str, method: str, frames: int, size, poses: str, s
         "rt_light_ms": float(np.median(ms)) if ms else float("nan"),
         "flicker": float(np.mean(change)) if len(change) else float("nan"),
         "flicker_settled": M.settled_flicker(est_all),
+        "emitter_in_view": em_view, "emitter_found": em_found, "emitter_false": em_false,
     }
 
 
@@ -252,7 +289,9 @@ def main(argv=None):
                       f"{r['irr_err_median']:>8.3f}{r['irr_err_upward_median']:>7.3f}"
                       f"{r['lost']:>6}{r['bands_median']:>6.0f}"
                       f"{r['rt_light_ms']:>12.1f}{r['dot_probe_mean']:>10.3f}  "
-                      f"{_follow(r['follow'], r['follow_probe'])}", flush=True)
+                      f"{_follow(r['follow'], r['follow_probe'])}"
+                      f"  emitters {r['emitter_found']}/{r['emitter_in_view']} found, "
+                      f"{r['emitter_false']} false", flush=True)
                 if a.per_frame and r["dots"]:
                     print(per_frame_line(r, a.per_frame), flush=True)
                 if a.flicker:

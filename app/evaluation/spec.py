@@ -12,12 +12,13 @@ from core.config import PRESET_ORDER
 #: bump when what a run stores or how a metric is computed changes (invalidates the cache).
 EVAL_VERSION = 1
 PAPER_SEQUENCES = ("static", "light-move", "cam-move", "both-move", "dynamic")
-EXTRA_SEQUENCES = ("handheld", "light-switch")
+EXTRA_SEQUENCES = ("handheld", "light-switch", "emitter")
 DEFAULT_SEQUENCES = PAPER_SEQUENCES + EXTRA_SEQUENCES
 ALBEDOS = ("uniform", "varied")
 #: the default evaluation's albedo: the paper's protocol (one albedo); both albedos double the time.
 DEFAULT_ALBEDOS = ("uniform",)
-#: camera still / moving, for Table 1 (light-switch and handheld are reported per sequence only).
+#: camera still / moving, for Table 1 (light-switch, handheld and emitter are reported per sequence
+#: only).
 STATIC_CAMERA = ("static", "light-move")
 MOVING_CAMERA = ("cam-move", "both-move", "dynamic")
 #: the virtual scene of every run (`eval_scene()`: a box on the synthetic room's real table).

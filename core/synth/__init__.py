@@ -4,7 +4,7 @@
 - `light`: the rooms' true light (an area light and a dim sky) projected into SH.
 - `render`: a renderer independent of the project's sampler (visibility-aware diffuse SH
   shading, Kinect-like depth noise).
-- `sequences`: the seven sequences (what camera, light and geometry do over time).
+- `sequences`: the eight sequences (what camera, light and geometry do over time).
 - `truth`: what other stages are tested against (light, probe light, geometry, floor, surface).
 - `generator`: writes a sequence as a native recording; `ensure_sequence` caches it on disk.
 """
@@ -17,11 +17,13 @@ from core.synth.sequences import (
     area_on,
     cache_root,
     camera_pose,
+    has_lamp,
     intrinsics_for,
 )
 from core.synth.truth import (
     PROBE_ROOM,
     floor_plane,
+    lamp_centre_world,
     light_sh,
     probe_light_sh,
     scene_geometry,
@@ -40,7 +42,9 @@ __all__ = [
     "ensure_sequence",
     "floor_plane",
     "generate",
+    "has_lamp",
     "intrinsics_for",
+    "lamp_centre_world",
     "light_sh",
     "probe_light_sh",
     "scene_geometry",

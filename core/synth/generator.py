@@ -24,14 +24,22 @@ from core.synth.sequences import (
     _SPEC,
     ALBEDOS,
     DEPTH_SCALE,
+    LAMP_RGB,
     SEQUENCES,
     VERSION,
     _check,
     cache_root,
     camera_pose,
+    has_lamp,
     intrinsics_for,
 )
-from core.synth.truth import _dynamic_mesh, _static_state, floor_plane, light_sh
+from core.synth.truth import (
+    _dynamic_mesh,
+    _static_state,
+    floor_plane,
+    lamp_mesh_world,
+    light_sh,
+)
 
 
 class _Renderer:
@@ -48,11 +56,20 @@ class _Renderer:
         self._prim = None
         self._dyn_key = None
         self._dyn = None
+        self.lamp = None
+        if has_lamp(name):
+            obj = lamp_mesh_world()
+            self.lamp = (SR.make_scene(obj), obj, np.zeros((16, len(obj.vertices)), np.float32))
         self.depth_model = SR.KinectDepthModel()
         self.colour_noise = SR.ColourNoise()
 
     def _layers(self, frame: int):
         st = self.st
+        if self.lamp is not None:
+            # the lamp is seen (and gives depth) but lets the light through: the distant light
+            # stands for its glow, so it casts no shadow of its own
+            osc, obj, Tz = self.lamp
+            return [st.scene, osc], [st.mesh, obj], [st.Tt, Tz], ("lamp",)
         if not self.dynamic:
             return [st.scene], [st.mesh], [st.Tt], ("static",)
         pose = SS.drop_room_from_object(frame, self.frames)
@@ -89,6 +106,8 @@ class _Renderer:
         p = self._prim
         h, w = self.intr.height, self.intr.width
         lin = SR.shade(p, meshes, transfers, self.albedo, light, (h, w))
+        if self.lamp is not None:
+            lin.reshape(-1, 3)[p.layer == 1] = np.asarray(LAMP_RGB, np.float32)
         colour = self.colour_noise.apply(lin, rng)
         depth = self.depth_model.apply(p.depth.reshape(h, w), p.cos_view.reshape(h, w), rng)
         return colour, depth, pose, light, lin

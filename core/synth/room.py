@@ -40,6 +40,7 @@ PARTS = (
     "sphere",
     "floor_box",
     "dropped_box",
+    "lamp",
 )
 PART_ID = {p: i for i, p in enumerate(PARTS)}
 
@@ -59,6 +60,7 @@ ALBEDO_VARIED = {
     "sphere": (0.80, 0.68, 0.12),
     "floor_box": (0.34, 0.30, 0.26),
     "dropped_box": (0.80, 0.38, 0.08),
+    "lamp": (0.80, 0.80, 0.80),  # emissive (core.synth.sequences.LAMP_RGB): never shaded
 }
 #: the paper's protocol: one albedo everywhere (linear grey).
 ALBEDO_UNIFORM = 0.6
@@ -292,6 +294,17 @@ def static_room_mesh() -> Mesh:
         ),
     ]
     return Mesh.concat(parts)
+
+
+#: the `emitter` sequence's lamp: a glowing ball hanging above the back of the table (room frame,
+#: metres), in view of the arc's camera.
+LAMP_CENTRE = (0.10, 0.70, 1.20)
+LAMP_RADIUS = 0.06
+
+
+def lamp_mesh() -> Mesh:
+    """The `emitter` sequence's lamp ball, room frame."""
+    return sphere(LAMP_CENTRE, LAMP_RADIUS, SPACING_FINE, "lamp")
 
 
 def dropped_box_object_mesh() -> Mesh:

@@ -33,6 +33,8 @@ SEQUENCES: dict[str, str] = {
     "dynamic": "smooth camera arc, still light, a box drops onto the table mid-sequence",
     "handheld": "jittery hand-held camera, still light, static geometry",
     "light-switch": "still camera, area light switched off and on again (dim sky stays)",
+    "emitter": "smooth camera arc, a glowing lamp in view above the table is the light (its "
+               "pixels and the lit tops clip), static geometry",
 }
 #: camera path, light animation and moving object of each sequence.
 _SPEC = {
@@ -43,6 +45,7 @@ _SPEC = {
     "dynamic": ("arc", "still", True),
     "handheld": ("handheld", "still", False),
     "light-switch": ("still", "switch", False),
+    "emitter": ("arc", "lamp", False),
 }
 ALBEDOS = ("uniform", "varied")
 
@@ -52,6 +55,12 @@ BRIGHTEST = 0.8
 LIGHT_PERIOD = 10.0
 #: light-switch: the area light is off for frames [0.35 N, 0.65 N).
 SWITCH_WINDOW = (0.35, 0.65)
+#: `emitter`: the brightest diffuse surface there, linear: above 1, so the lit tops clip.
+BRIGHTEST_LAMP = 1.25
+#: `emitter`: the lamp ball's radiance as the camera sees it, linear RGB (clips to white).
+LAMP_RGB = (4.0, 3.7, 3.2)
+#: `emitter`: angular radius of the distant light that stands for the lamp (its glow).
+LAMP_LIGHT_RADIUS = np.radians(12.0)
 #: depth_scale of the written recordings (uint16 millimetres).
 DEPTH_SCALE = 1000.0
 
@@ -96,9 +105,25 @@ def area_on(name: str, frame: int, frames: int) -> bool:
     return not (a <= frame < b)
 
 
+def has_lamp(name: str) -> bool:
+    """Whether the sequence shows a lamp (core.synth.room.lamp_mesh) that is its light."""
+    return _SPEC[name][1] == "lamp"
+
+
+def lamp_direction_room() -> np.ndarray:
+    """(3,) unit room-frame direction from the table top's centre to the lamp."""
+    top = np.array([SS.TABLE_CENTRE[0], SS.TABLE_CENTRE[1], SS.TABLE_TOP_Z[1]])
+    v = np.asarray(SS.LAMP_CENTRE) - top
+    return v / np.linalg.norm(v)
+
+
 def light_spec(name: str, frame: int, frames: int) -> SL.AreaSky:
     spec = SL.AreaSky()
     kind = _SPEC[name][1]
+    if kind == "lamp":
+        d = lamp_direction_room()
+        return replace(spec, elevation=float(np.arcsin(d[2])),
+                       azimuth=float(np.arctan2(d[1], d[0])), radius=float(LAMP_LIGHT_RADIUS))
     if kind == "circle":
         spec = replace(spec, azimuth=spec.azimuth + 2 * np.pi * (frame / SS.FPS) / LIGHT_PERIOD)
     if not area_on(name, frame, frames):
@@ -106,7 +131,14 @@ def light_spec(name: str, frame: int, frames: int) -> SL.AreaSky:
     return spec
 
 
-@functools.lru_cache(maxsize=4)
-def light_scale(albedo: str) -> float:
-    l0 = SL.project_world(SL.AreaSky(), SS.WORLD_FROM_ROOM)
-    return BRIGHTEST / (float(SS.albedo_table(albedo).max()) * SL.peak_unoccluded(l0))
+@functools.lru_cache(maxsize=16)
+def light_scale(albedo: str, name: str = "static") -> float:
+    """Scale of sequence `name`'s light: its brightest diffuse surface (unoccluded, facing the
+    light at the highest albedo) is BRIGHTEST linear, BRIGHTEST_LAMP with a lamp."""
+    if has_lamp(name):
+        l0 = SL.project_world(light_spec(name, 0, 1), SS.WORLD_FROM_ROOM)
+        top = BRIGHTEST_LAMP
+    else:
+        l0 = SL.project_world(SL.AreaSky(), SS.WORLD_FROM_ROOM)
+        top = BRIGHTEST
+    return top / (float(SS.albedo_table(albedo).max()) * SL.peak_unoccluded(l0))

@@ -19,19 +19,19 @@ from core.light import sh
 from core.synth import light as SL
 from core.synth import render as SR
 from core.synth import room as SS
-from core.synth.sequences import _SPEC, _check, cache_root, light_scale, light_spec
+from core.synth.sequences import _SPEC, _check, cache_root, has_lamp, light_scale, light_spec
 
 
 def light_sh(name: str, frame: int, frames: int, albedo: str = "uniform") -> np.ndarray:
     """(16, 3) float64 ground-truth SH light (world frame) at `frame` of a `frames`-long sequence.
     Scaled per albedo variant so the brightest diffuse surface is BRIGHTEST linear."""
     _check(name, albedo)
-    return _project_cached(light_spec(name, frame, frames), albedo).copy()
+    return _project_cached(light_spec(name, frame, frames), light_scale(albedo, name)).copy()
 
 
 @functools.lru_cache(maxsize=64)
-def _project_cached(spec: SL.AreaSky, albedo: str) -> np.ndarray:
-    return SL.project_world(spec, SS.WORLD_FROM_ROOM, light_scale(albedo))
+def _project_cached(spec: SL.AreaSky, scale: float) -> np.ndarray:
+    return SL.project_world(spec, SS.WORLD_FROM_ROOM, scale)
 
 
 #: room-frame point (metres) where `probe_light_sh` puts its light probe: 10 cm above the middle of
@@ -77,7 +77,7 @@ def probe_light_sh(name: str, frames: int, albedo: str = "uniform", probe_room=P
     for f in range(frames):
         vals = SL.radiance_room(light_spec(name, f, frames), d_room) * free[:, None]
         out[f] = sh.project(vals, d_w, 4 * np.pi / len(d_w))
-    return out * light_scale(albedo)
+    return out * light_scale(albedo, name)
 
 
 def _dynamic_mesh(frame: int, frames: int) -> SS.Mesh:
@@ -97,7 +97,19 @@ def scene_geometry(name: str, frame: int = 0, frames: int = 300) -> SS.Mesh:
     m = _static_mesh_world()
     if _SPEC[name][2]:
         m = SS.Mesh.concat([m, _dynamic_mesh(frame, frames)])
+    if has_lamp(name):
+        m = SS.Mesh.concat([m, lamp_mesh_world()])
     return m
+
+
+def lamp_mesh_world() -> SS.Mesh:
+    """The `emitter` sequence's lamp ball (core.synth.room.lamp_mesh), world frame."""
+    return SS.lamp_mesh().transformed(SS.WORLD_FROM_ROOM)
+
+
+def lamp_centre_world() -> np.ndarray:
+    """(3,) float64 world position of the `emitter` sequence's lamp."""
+    return SS.WORLD_FROM_ROOM[:3, :3] @ np.asarray(SS.LAMP_CENTRE) + SS.WORLD_FROM_ROOM[:3, 3]
 
 
 def scene_meshes(name: str, frame: int = 0, frames: int = 300, albedo: str = "uniform"):

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from core import synth as S
+from core.directions import fibonacci_sphere
 from core.frames import srgb_to_linear
 from core.io.recordings import open_recording
 from core.light import sh
@@ -26,6 +27,7 @@ DESIGN_NAMES = {
     "dynamic",
     "handheld",
     "light-switch",
+    "emitter",
 }
 TINY = dict(frames=4, size=(80, 60))
 
@@ -316,3 +318,27 @@ def test_surface_truth_is_the_room_seen_from_the_pose():
     ok = hit.ravel()
     np.testing.assert_allclose(z_cam[ok], p.depth[ok] * (SR.camera_rays(intr, pose)[ok, 3:] @ pose[:3, 2]),
                                rtol=1e-5, atol=1e-5)
+
+
+def test_emitter_sequence_shows_its_lamp_where_its_light_is(tiny):
+    """`emitter`: the lamp's pixels clip to white and have depth, it hangs where the true light
+    comes from (seen from the table), and the lit tops clip too (saturated surfaces)."""
+    path = tiny("emitter")
+    src = open_recording(path)
+    f = src[0]
+    lamp = S.lamp_centre_world()
+    p = lamp  # first pose: world = camera
+    u = src.intrinsics.fx * p[0] / p[2] + src.intrinsics.cx
+    v = src.intrinsics.fy * p[1] / p[2] + src.intrinsics.cy
+    assert 0 <= u < 80 and 0 <= v < 60
+    c = f.color[int(v), int(u)]
+    assert np.all(c == 255)
+    assert f.depth[int(v), int(u)] == pytest.approx(p[2] - SS.LAMP_RADIUS, abs=0.05)
+    top = SS.WORLD_FROM_ROOM @ np.array([*SS.TABLE_CENTRE, SS.TABLE_TOP_Z[1], 1.0])
+    d = (lamp - top[:3]) / np.linalg.norm(lamp - top[:3])
+    assert sh.dominant_direction(f.light) @ d > 0.97
+    # the brightest diffuse surface is above the clipping level
+    n = fibonacci_sphere(2000).astype(np.float64)
+    peak = SS.albedo_table("uniform").max() * (sh.unoccluded_transfer(n) @ f.light).max()
+    assert peak > 1.0
+    assert S.has_lamp("emitter") and not S.has_lamp("static")
