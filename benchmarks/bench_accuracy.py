@@ -82,7 +82,7 @@ def lamp_in_view(intr, world_from_camera) -> bool:
     if p[2] <= 0:
         return False
     u, v = intr.fx * p[0] / p[2] + intr.cx, intr.fy * p[1] / p[2] + intr.cy
-    return 0 <= u < intr.width and 0 <= v < intr.height
+    return bool(0 <= u < intr.width and 0 <= v < intr.height)
 
 
 def lamp_found(light, tol: float = 0.1) -> bool:
@@ -128,8 +128,8 @@ def run_one(seq: str, albedo: str, method: str, frames: int, size, poses: str, s
     for f in src.frames():
         r = pipe.step(f)
         if f.index >= skip and not r.light.fallback:
-            seen = lamp and lamp_in_view(src.intrinsics, f.world_from_camera)
-            found = lamp and lamp_found(r.light)
+            seen = bool(lamp and lamp_in_view(src.intrinsics, f.world_from_camera))
+            found = bool(lamp and lamp_found(r.light))
             em_view += seen
             em_found += seen and found
             # an emitter where there is none (every emitter when the scene has no lamp)

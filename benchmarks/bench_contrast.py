@@ -15,7 +15,10 @@ fresh LightEstimators:
 - `true_T`: the transfer replaced by the synthetic room's own (1024 unbounded rays per vertex, at
   the nearest vertex): what the estimator reaches with the far field and exact normals;
 - `true_T10`: the same vertices' transfer recomputed with rays cut at 0.10 m (the presets'
-  length): the far field alone, without raycast-normal error.
+  length): the far field alone, without raycast-normal error;
+- `oracle10`, `oracle_pipe`: the colours replaced by what the 10 cm model predicts (uniform
+  albedo x T · true light, with the exact vertices' 10 cm transfer or the pipeline's): what the
+  fit reaches when the image obeys its own model (no far field, no noise, no clipping).
 Prints the median irradiance errors (all normals, facing up) and the dot per variant, and JSON.
 """
 
@@ -42,6 +45,7 @@ from core.light import sh  # noqa: E402
 from core.light.estimator import LightEstimator  # noqa: E402
 from core.synth import SEQUENCES, ensure_sequence  # noqa: E402
 from core.synth import render as SR  # noqa: E402
+from core.synth.room import ALBEDO_UNIFORM  # noqa: E402
 from core.synth.truth import _static_state  # noqa: E402
 
 
@@ -68,11 +72,13 @@ def record(seq: str, albedo: str, method: str, frames: int, size, overrides=None
     return cfg, rec, np.array(truth)
 
 
-def replay(cfg_light, rec, truth, skip=5, T_key="T", N_key="N") -> dict:
+def replay(cfg_light, rec, truth, skip=5, T_key="T", N_key="N", C_key="colour") -> dict:
     est = LightEstimator(cfg_light)
     irr, up, dots, b1, b2 = [], [], [], [], []
     for r, t in zip(rec, truth, strict=True):
-        e = est.update(r["i"], r["colour"], r[T_key], r["P"], r[N_key], r["cc"],
+        colour = r["colour"] if C_key == "colour" else (
+            ALBEDO_UNIFORM * r[T_key].astype(np.float64) @ t).astype(np.float32)
+        e = est.update(r["i"], colour, r[T_key], r["P"], r[N_key], r["cc"],
                        exposure=r["exposure"], cluster_hint=r["hint"], lost=r["lost"])
         if r["i"] < skip or e.fallback:
             continue
@@ -145,7 +151,8 @@ def main(argv=None):
     ap.add_argument("--variants", default="", help="comma-separated subset of the variants")
     ap.add_argument("--try", dest="tries", action="append", default=[], metavar="NAME:K=V;K=V",
                     help="an extra variant: light settings changed, e.g. "
-                         "'r:ridge=(1e-5,1e-4,1e-3,1e-1);huber_delta_dark=0.02' (repeatable)")
+                         "'r:ridge=(1e-5,1e-4,1e-3,1e-1);huber_delta_dark=0.02' (repeatable); a name "
+                         "starting o_ runs on oracle10's data")
     a = ap.parse_args(argv)
     out = []
     for seq in a.sequences:
@@ -180,16 +187,20 @@ def main(argv=None):
             "true_T": (L, "T_true", "N_true"),
             "true_T10": (L, "T_true10", "N_true"),
             "true_T_huber": (dc.replace(L, huber_delta_dark=L.huber_delta), "T_true", "N_true"),
+            # colours made by the 10 cm model itself (uniform albedo): no far field, no noise
+            "oracle10": (L, "T_true10", "N_true", "model"),
+            "oracle_pipe": (L, "T", "N", "model"),
         }
         for t in a.tries:
             name, _, spec = t.partition(":")
             kv = dict(x.split("=", 1) for x in spec.split(";") if x)
+            data = ("T_true10", "N_true", "model") if name.startswith("o_") else ("T", "N")
             variants[name] = (dc.replace(L, **{k: ast.literal_eval(v) for k, v in kv.items()}),
-                              "T", "N")
+                              *data)
         pick = [v for v in a.variants.split(",") if v] or list(variants)
         for name in pick:
-            lc, tk, nk = variants[name]
-            r = replay(lc, rec, truth, T_key=tk, N_key=nk)
+            lc, tk, nk, *ck = variants[name]
+            r = replay(lc, rec, truth, T_key=tk, N_key=nk, C_key=ck[0] if ck else "colour")
             r.update(sequence=seq, albedo=a.albedo, variant=name)
             out.append(r)
             print(f"{seq:<13}{a.albedo:<9}{name:<14}{r['irr']:>7.3f}{r['irr_up']:>7.3f}"

@@ -6,7 +6,8 @@ and what users take away from it.
 - `estimator`: `LightEstimator` (one `.update(...)` per frame -> `LightEstimate`), with
   `fit` (robust least squares over SH with per-cluster albedo), `dark_prior` (light held dark
   where nothing observed can receive it), `albedo` (albedo clusters) and `smoothing` (output
-  smoothing that steps aside on change).
+  smoothing that steps aside on change), and `emitters` (lamps and windows seen directly, kept
+  out of the fit and added to the light as compact sources).
 - `envmap`: equirectangular and cube environment maps, EXR / PNG, sRGB previews.
 - `export`: the first three bands for Unity and three.js.
 """

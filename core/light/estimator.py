@@ -23,6 +23,10 @@ gain-corrected units: renderers multiply the virtual radiance by the frame's gai
 - Saturated samples (`use_saturated`) are censored, not dropped: each clipped channel enters the
   fit at max(observed, predicted), a bound that pulls a too-dim light up and never down. Only
   rows whose albedo is known take part: a bound at the wrong albedo biases the light.
+- Visible emitters (`light.emitters`, core.light.emitters): rows brighter than any diffuse
+  surface of the scene's albedos could be under the last fit (and the clipped rows next to them)
+  stay out of the fit, clipped or not, and join the output light as compact sources (their band
+  3); none before there is a fit, none when most of a frame is that bright (a light change).
 - Cluster balance: each albedo cluster weighs about the same in the fit, not in proportion to its
   area: a large plane with a free albedo says little about the light's direction but carries
   the transfer's errors (far occluders the short rays miss) and would outvote the smaller
