@@ -76,8 +76,11 @@ def replay(cfg_light, rec, truth, skip=5, T_key="T", N_key="N", C_key="colour") 
     est = LightEstimator(cfg_light)
     irr, up, dots, b1, b2 = [], [], [], [], []
     for r, t in zip(rec, truth, strict=True):
-        colour = r["colour"] if C_key == "colour" else (
-            ALBEDO_UNIFORM * r[T_key].astype(np.float64) @ t).astype(np.float32)
+        if C_key == "colour":
+            colour = r["colour"]
+        else:  # the model's own colours, from the fit's transfer or the unbounded one
+            Tc = r["T_true"] if C_key == "model_long" else r[T_key]
+            colour = (ALBEDO_UNIFORM * Tc.astype(np.float64) @ t).astype(np.float32)
         e = est.update(r["i"], colour, r[T_key], r["P"], r[N_key], r["cc"],
                        exposure=r["exposure"], cluster_hint=r["hint"], lost=r["lost"])
         if r["i"] < skip or e.fallback:
@@ -152,7 +155,8 @@ def main(argv=None):
     ap.add_argument("--try", dest="tries", action="append", default=[], metavar="NAME:K=V;K=V",
                     help="an extra variant: light settings changed, e.g. "
                          "'r:ridge=(1e-5,1e-4,1e-3,1e-1);huber_delta_dark=0.02' (repeatable); a name "
-                         "starting o_ runs on oracle10's data")
+                         "starting o_ runs on oracle10's data, p_ on oracle_pipe's, t_ on "
+                         "true_T10's, f_ on true_T10's fitted to noiseless unbounded-ray colours")
     a = ap.parse_args(argv)
     out = []
     for seq in a.sequences:
@@ -194,7 +198,9 @@ def main(argv=None):
         for t in a.tries:
             name, _, spec = t.partition(":")
             kv = dict(x.split("=", 1) for x in spec.split(";") if x)
-            data = ("T_true10", "N_true", "model") if name.startswith("o_") else ("T", "N")
+            data = {"o_": ("T_true10", "N_true", "model"), "p_": ("T", "N", "model"),
+                    "t_": ("T_true10", "N_true"),
+                    "f_": ("T_true10", "N_true", "model_long")}.get(name[:2], ("T", "N"))
             variants[name] = (dc.replace(L, **{k: ast.literal_eval(v) for k, v in kv.items()}),
                               *data)
         pick = [v for v in a.variants.split(",") if v] or list(variants)

@@ -67,7 +67,8 @@ def brighter_than_diffuse(
 ) -> np.ndarray:
     """(m,) bool: rows whose luminance exceeds `ratio` times the brightest a diffuse surface with
     their normal could show under `light` (16, 3), with albedo at most `albedo_max` (3,) per
-    channel and no occlusion. A clipped row (every channel above `saturation`) is at least as
+    channel and no occlusion, and `ratio` times half the brightest any of these rows' surfaces
+    could show. A clipped row (every channel above `saturation`) is at least as
     bright as observed, so the same test holds for it. colour, normals (m, 3); normals unit."""
     c = np.asarray(colour, np.float64)
     n = np.asarray(normals, np.float64)
@@ -76,8 +77,10 @@ def brighter_than_diffuse(
     pred = (shm.unoccluded_transfer(n) @ np.asarray(light, np.float64)) * albedo_max[None, :]
     pl = np.maximum(pred @ _LUM, 0.0)
     obs = c @ _LUM
-    # a floor for surfaces facing away from all light: there even a dim grey would pass
-    floor = 0.05 * max(float(np.max(pl)), 1e-300)
+    # and at least half as bright as the brightest surface the light can make: where a surface
+    # faces away from the light the band-limited prediction is near 0 (or rings below it), and a
+    # dim surface lit by what the fit misses would pass
+    floor = 0.5 * max(float(np.max(pl)), 1e-300)
     return obs > ratio * np.maximum(pl, floor)
 
 

@@ -238,7 +238,9 @@ class LightEstimator:
     def _emitter_rows(self, colour, N, P, cand):
         """(M,) bool: candidate rows (cand) brighter than any diffuse surface of the scene's
         albedos could be under the current fit (core.light.emitters.brighter_than_diffuse, at
-        the last frame's gain); none before there is a model or with light.emitters off."""
+        the last frame's gain), with the clipped rows next to them, in groups that make an
+        emitter (core.light.emitters.group); none before there is a model, with light.emitters
+        off, or when too many rows pass (a light change)."""
         cfg = self.cfg
         out = np.zeros(len(colour), dtype=bool)
         if not cfg.emitters or not self.has_model or not cand.any():
@@ -261,6 +263,12 @@ class LightEstimator:
             # most of the frame brighter than the light allows: the light changed (the sun came
             # out), which the fit must follow; emitters are compact
             out[:] = False
+        # only rows that form an emitter leave the fit (a stray bright row, a depth edge's
+        # mixed colour, stays in it under the robust weights as before)
+        idx = np.flatnonzero(out)
+        out[:] = False
+        for ix in em.group(P[idx], cfg.emitter_radius, cfg.emitter_min_samples):
+            out[idx[ix]] = True
         return out
 
     def _find_emitters(self, P_emit, P_diffuse):

@@ -118,3 +118,19 @@ def test_no_emitter_no_change():
         eb = b.update(f, c, T, P, N, cc)
         assert np.array_equal(ea.sh, eb.sh)
     assert ea.emitters == [] and ea.diagnostics["rejected"]["emitter"] == 0
+
+
+def test_stray_bright_rows_stay_in_the_fit():
+    """A few bright rows far apart (a depth edge's mixed colour, a glint) make no emitter: the
+    light is bitwise the one with detection off, and nothing is rejected as an emitter."""
+    l = _light()
+    a = LightEstimator(LightConfig())
+    b = LightEstimator(LightConfig(emitters=False))
+    for f in range(4):
+        c, T, P, N, cc = _frame(np.random.default_rng(10 + f), l, lamp=False)
+        c = c.copy()
+        c[::700] = 1.0  # 5 clipped rows spread over the room
+        ea = a.update(f, c, T, P, N, cc)
+        eb = b.update(f, c, T, P, N, cc)
+        assert np.array_equal(ea.sh, eb.sh)
+    assert ea.emitters == [] and ea.diagnostics["rejected"]["emitter"] == 0
