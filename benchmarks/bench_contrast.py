@@ -38,6 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from app import args as argtypes  # noqa: E402
 from app.pipeline import Pipeline  # noqa: E402
+from benchmarks.bench_accuracy import with_ray_length  # noqa: E402
 from core import metrics as M  # noqa: E402
 from core.config import load_config  # noqa: E402
 from core.io.recordings import open_recording  # noqa: E402
@@ -148,6 +149,8 @@ def main(argv=None):
     ap.add_argument("--sequences", type=argtypes.names(SEQUENCES, "sequence"), default="static")
     ap.add_argument("--albedo", default="uniform")
     ap.add_argument("--method", default="ART4")
+    ap.add_argument("--ray-length", type=argtypes.positive, metavar="L",
+                    help="the preset's visibility rays cut at L metres (bench_accuracy's M@Lm)")
     ap.add_argument("--json")
     ap.add_argument("--cache", metavar="DIR",
                     help="keep the recorded inputs here and reuse them (skips the pipeline)")
@@ -159,6 +162,7 @@ def main(argv=None):
                          "true_T10's, f_ on true_T10's fitted to noiseless unbounded-ray colours")
     a = ap.parse_args(argv)
     out = []
+    a.method = with_ray_length(a.method, a.ray_length)
     for seq in a.sequences:
         if seq == "dynamic":
             raise SystemExit("bench_contrast: the truth transfer knows the static room only")
