@@ -154,3 +154,27 @@ def test_markdown_table_is_the_readme_form_in_table_order(ba, tmp_path, capsys):
     bad.write_text(json.dumps({"rows": [{"sequence": "static"}]}))
     with pytest.raises(SystemExit, match="lacks a field"):
         ba.main(["--from-json", str(bad)])
+
+
+def test_lamp_in_view_and_found(ba):
+    """The emitter columns' helpers: the lamp projects into the first view (and not when the
+    camera turns away), and an estimate lists it only with an emitter at the lamp."""
+    import numpy as np
+
+    from core.light.emitters import Emitter
+    from core.synth import intrinsics_for, lamp_centre_world
+
+    intr = intrinsics_for((640, 480))
+    assert ba.lamp_in_view(intr, np.eye(4))
+    back = np.diag([-1.0, 1.0, -1.0, 1.0])  # turned 180 degrees about y
+    assert not ba.lamp_in_view(intr, back)
+
+    class L:
+        emitters = []
+
+    assert not ba.lamp_found(L())
+    e = Emitter(np.array([0.0, -1.0, 0.0]), 0.01, np.ones(3), lamp_centre_world() + 0.05, 20)
+    L.emitters = [e]
+    assert ba.lamp_found(L())
+    L.emitters = [Emitter(e.direction, 0.01, np.ones(3), lamp_centre_world() + 1.0, 20)]
+    assert not ba.lamp_found(L())
