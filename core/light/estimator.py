@@ -199,7 +199,7 @@ class LightEstimator:
             "reset": False,
         }
         self.frames += 1
-        self._emitters: list = []
+        self._emitters = []  # this frame's (core.light.emitters.Emitter), set after the fit
         if lost:
             diag["rejected"] = {"lost": len(colour)}
             return self._output(diag, t0, samples_used=0, reason="tracking lost (frame not used)")
