@@ -158,7 +158,8 @@ class Reconstruction:
             ms["integrate"] = _ms_since(t)
             self.integrated += 1
             self.tracker.accept(world_from_camera, state, depth_low, color_low, self.frames,
-                                relocalised="relocalised_from" in info, tracked=pose is None)
+                                relocalised="relocalised_from" in info, tracked=pose is None,
+                                timestamp=frame.timestamp)
         else:
             self.tracker.reject(state, world_from_camera)
 
@@ -221,7 +222,7 @@ class Reconstruction:
         if not enough:
             info["reason"] = "too little valid depth"
             return "lost", self.pose.copy(), info
-        return self.tracker.track(depth_low, color_low)
+        return self.tracker.track(depth_low, color_low, frame.timestamp)
 
     def _raycast(self, new_target: bool) -> RaycastMaps:
         """The model seen from the last good pose, at the frame's resolution; with `new_target`

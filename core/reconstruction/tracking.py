@@ -4,8 +4,12 @@ relocalisation against keyframes and the depth-anchor blend against drift.
 A frame is tracked (Open3D `rgbd_odometry_multi_scale`, point-to-plane by default) against the
 model raycast from the last good pose. It fails on a singular system, a non-rigid result,
 fitness < MIN_FITNESS, inlier RMSE > MAX_INLIER_RMSE or a step beyond MAX_STEP_TRANSLATION /
-MAX_STEP_ROTATION; then it is re-tracked from the last good pose with the hybrid (depth +
-colour) term and wide, coarse settings ("recovered"), else global relocalisation
+MAX_STEP_ROTATION (limits per FRAME_INTERVAL, scaled by the time since the last good frame, so a
+dropped frame is not a failure). When the configured point-to-plane term fails a check and the
+hybrid (depth + colour) term from the same prediction passes them, the frame is "tracking" and the
+tracker keeps the hybrid term from then on (`term`): on smooth, rippled real depth the
+depth-only term slides. Otherwise the frame is re-tracked from the last good pose with the hybrid
+term and wide, coarse settings ("recovered"), else global relocalisation
 (core.reconstruction.relocalise) tries the keyframes most like it, or it is "lost" (the last
 good pose is kept and each following frame is tried the same way). A well-tracked pose is moved
 `anchor_blend` of the way to the pose tracked against the nearest depth anchor
@@ -22,6 +26,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+import cv2
 import numpy as np
 import open3d as o3d
 import open3d.core as o3c
@@ -39,9 +44,14 @@ from core.reconstruction.relocalise import KeyframeDB
 MIN_FITNESS = 0.2
 #: odometry inlier RMSE above this = failure, metres (sensor noise at 3 m is ~1-2 cm).
 MAX_INLIER_RMSE = 0.03
-#: largest plausible camera motion between two frames (hand-held at 30 Hz), metres / radians.
+#: largest plausible camera motion in FRAME_INTERVAL (hand-held at 30 Hz), metres / radians; a
+#: longer gap since the last good frame allows proportionally more (at most MAX_GAP_FACTOR times).
 MAX_STEP_TRANSLATION = 0.15
 MAX_STEP_ROTATION = math.radians(20.0)
+#: the frame interval the step limits are given for, seconds (30 Hz).
+FRAME_INTERVAL = 1.0 / 30.0
+#: a gap counts at most this many frame intervals (a paused recording is not a licence to jump).
+MAX_GAP_FACTOR = 4.0
 #: keyframes tried per lost frame by global relocalisation (the most similar small images).
 RELOCALISE_CANDIDATES = 3
 #: largest correction odometry may make to a keyframe's pose when relocalising, m / rad (the
@@ -62,6 +72,16 @@ METHODS = {
     "hybrid": o3d.t.pipelines.odometry.Method.Hybrid,
     "intensity": o3d.t.pipelines.odometry.Method.Intensity,
 }
+
+
+def scale_motion(step: np.ndarray, k: float) -> np.ndarray:
+    """The rigid motion `step` (4, 4) scaled by `k` in time: rotation angle times k about the same
+    axis, translation times k (constant velocity over a k times longer gap)."""
+    out = np.eye(4)
+    rvec, _ = cv2.Rodrigues(np.ascontiguousarray(step[:3, :3], np.float64))
+    out[:3, :3], _ = cv2.Rodrigues(rvec * k)
+    out[:3, 3] = step[:3, 3] * k
+    return out
 
 
 def as_target(depth_l: np.ndarray, color_l: np.ndarray, valid_l: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -94,6 +114,9 @@ class Tracker:
         self.prev_pose: np.ndarray | None = None  # the good pose before it (motion model)
         self.target = None  # low-res raycast (depth, colour) from self.pose: odometry target
         self.lost_frames = 0
+        self.timestamp: float | None = None  # of the last good frame, seconds
+        self.prev_timestamp: float | None = None  # of the good frame before it
+        self.term = self.method  # the odometry term in use (see the module docstring)
         self.keyframes = KeyframeDB(c.relocalise_keyframes)
         self.anchors = AnchorSet(c.anchors if c.anchor_blend > 0 else 0)
 
@@ -102,7 +125,7 @@ class Tracker:
         self.target = as_target(depth_l, color_l, valid_l)
 
     def accept(self, pose: np.ndarray, state: str, depth_low: np.ndarray, color_low: np.ndarray,
-               frame: int, relocalised: bool, tracked: bool) -> None:
+               frame: int, relocalised: bool, tracked: bool, timestamp: float | None = None) -> None:
         """`pose` of a frame that was integrated becomes the last good one; the one before it
         feeds the motion model (not across a relocalisation or from the initial frame). The frame
         becomes a keyframe and, when its pose was `tracked` here (not given) in state "initial"
@@ -111,7 +134,9 @@ class Tracker:
             self.prev_pose = None  # no motion model across a relocalisation
         elif self.pose is not None and state != "initial":
             self.prev_pose = self.pose
+            self.prev_timestamp = self.timestamp
         self.pose = pose
+        self.timestamp = timestamp
         self.keyframes.maybe_add(pose, depth_low, color_low, frame)
         if state in ("initial", "tracking") and tracked:
             self.anchors.maybe_add(pose, depth_low, color_low, frame)
@@ -171,49 +196,84 @@ class Tracker:
             return None, info
         return T, info
 
-    def track(self, depth_low: np.ndarray, color_low: np.ndarray) -> tuple[str, np.ndarray, dict]:
-        """-> (state, world_from_camera, info); the pose is the last good one when lost."""
+    def gap_factor(self, timestamp: float | None) -> float:
+        """How many FRAME_INTERVALs lie between the last good frame and `timestamp` (seconds), in
+        [1, MAX_GAP_FACTOR]; 1 without timestamps."""
+        if timestamp is None or self.timestamp is None:
+            return 1.0
+        return float(np.clip((timestamp - self.timestamp) / FRAME_INTERVAL, 1.0, MAX_GAP_FACTOR))
+
+    def predict(self, timestamp: float | None) -> np.ndarray:
+        """The constant-velocity prediction of the frame at `timestamp` (seconds), target_from_source
+        (4, 4): the last good step scaled to the time since the last good frame (identity without a
+        motion model or after a lost frame)."""
+        if self.prev_pose is None or self.lost_frames:
+            return np.eye(4)
+        step = np.linalg.inv(self.prev_pose) @ self.pose
+        if timestamp is not None and self.timestamp is not None and self.prev_timestamp is not None:
+            dt_prev = self.timestamp - self.prev_timestamp
+            if dt_prev > 0:
+                step = scale_motion(step, float(np.clip((timestamp - self.timestamp) / dt_prev,
+                                                        0.0, MAX_GAP_FACTOR)))
+        if np.linalg.norm(step[:3, 3]) < MAX_STEP_TRANSLATION * self.gap_factor(timestamp):
+            return step
+        return np.eye(4)
+
+    def plausible(self, T: np.ndarray, factor: float) -> bool:
+        """Whether the step T (4, 4) is within `factor` times the per-frame-interval limits."""
+        return (np.linalg.norm(T[:3, 3]) <= MAX_STEP_TRANSLATION * factor
+                and rotation_angle(T[:3, :3]) <= MAX_STEP_ROTATION * factor)
+
+    def checked(self, src, depth_low, init, coarse, method, factor) -> tuple[np.ndarray | None, dict]:
+        """`odometry` plus the plausible-motion check (`plausible` with `factor`)."""
+        T, info = self.odometry(src, depth_low, init, coarse=coarse, method=method)
+        if T is not None and not self.plausible(T, factor):
+            info["reason"] = (f"implausible motion {np.linalg.norm(T[:3, 3]) * 100:.1f} cm / "
+                              f"{math.degrees(rotation_angle(T[:3, :3])):.1f} deg "
+                              f"(limit x{factor:.1f} of a 30 Hz frame)")
+            T = None
+        return T, info
+
+    def track(self, depth_low: np.ndarray, color_low: np.ndarray,
+              timestamp: float | None = None) -> tuple[str, np.ndarray, dict]:
+        """-> (state, world_from_camera, info); the pose is the last good one when lost.
+        timestamp : seconds (the step limits and the motion model scale with the gap)."""
         src = rgbd_image(depth_low, color_low, self.device)
-        # constant-velocity prediction, as a target_from_source initial guess
-        init = np.eye(4)
-        if self.prev_pose is not None and self.lost_frames == 0:
-            step = np.linalg.inv(self.prev_pose) @ self.pose
-            if np.linalg.norm(step[:3, 3]) < MAX_STEP_TRANSLATION:
-                init = step
+        init = self.predict(timestamp)
+        gap = self.gap_factor(timestamp)
         was_lost = self.lost_frames > 0
         # recovery uses the hybrid (depth + colour) term: point-to-plane alone is degenerate on a
         # single wall or floor, while it is the more accurate on well-conditioned geometry
         # (measured: docs/NOTES.md)
-        rec_method = METHODS["hybrid"] if self.cfg.odometry == "point_to_plane" else self.method
-        T, info = self.odometry(src, depth_low, init, coarse=was_lost, method=rec_method if was_lost else None)
-        if T is not None:
-            if (
-                np.linalg.norm(T[:3, 3]) > MAX_STEP_TRANSLATION * (1 + self.lost_frames)
-                or rotation_angle(T[:3, :3]) > MAX_STEP_ROTATION * (1 + self.lost_frames)
-            ):
-                info["reason"] = "implausible motion"
-                T = None
-        if T is None and not was_lost:
-            # recovery: re-track from the last good pose with coarse, wide-basin settings
-            T, info2 = self.odometry(src, depth_low, np.eye(4), coarse=True, method=rec_method)
-            info2["first_try"] = info.get("reason")
-            info = info2
-            if T is not None and (
-                np.linalg.norm(T[:3, 3]) > MAX_STEP_TRANSLATION
-                or rotation_angle(T[:3, :3]) > MAX_STEP_ROTATION
-            ):
-                info["reason"] = "implausible motion (recovery)"
-                T = None
+        hybrid = METHODS["hybrid"]
+        rec_method = hybrid if self.cfg.odometry == "point_to_plane" else self.method
+        if was_lost:
+            T, info = self.checked(src, depth_low, init, True, rec_method, gap * (1 + self.lost_frames))
             if T is not None:
                 return "recovered", self.pose @ T, info
-        if T is None:
-            P = self.relocalise(src, depth_low, color_low, info)
-            if P is not None:
-                return "recovered", P, info
-            return "lost", self.pose.copy(), info
-        if was_lost:
-            return "recovered", self.pose @ T, info
-        return "tracking", self.anchored(src, depth_low, self.pose @ T, info), info
+        else:
+            T, info = self.checked(src, depth_low, init, False, self.term, gap)
+            if T is None and self.term != hybrid and self.method != hybrid:
+                # the depth-only term failed: the hybrid term from the same prediction
+                T, info2 = self.checked(src, depth_low, init, False, hybrid, gap)
+                info2["first_try"] = info.get("reason")
+                info = info2
+                if T is not None:
+                    self.term = hybrid
+                    info["term"] = "hybrid"
+            if T is not None:
+                return "tracking", self.anchored(src, depth_low, self.pose @ T, info), info
+            # recovery: re-track from the last good pose with coarse, wide-basin settings
+            T, info2 = self.checked(src, depth_low, np.eye(4), True, rec_method, gap)
+            info2["first_try"] = info.get("first_try") or info.get("reason")
+            info2.setdefault("second_try", info.get("reason"))
+            info = info2
+            if T is not None:
+                return "recovered", self.pose @ T, info
+        P = self.relocalise(src, depth_low, color_low, info)
+        if P is not None:
+            return "recovered", P, info
+        return "lost", self.pose.copy(), info
 
     def anchored(self, src, depth_low, pose: np.ndarray, info: dict) -> np.ndarray:
         """The tracked `pose` moved cfg.anchor_blend of the way to the pose tracked against the
@@ -225,7 +285,8 @@ class Tracker:
         if a is None:
             return pose
         T, inf = self.odometry(src, depth_low, np.linalg.inv(a.pose) @ pose, coarse=False,
-                               target=self.anchors.target(a), iterations=ANCHOR_ITERATIONS)
+                               method=self.term, target=self.anchors.target(a),
+                               iterations=ANCHOR_ITERATIONS)
         if T is None:
             info["anchor_skip"] = f"frame {a.frame}: {inf.get('reason')}"
             return pose
