@@ -14,18 +14,21 @@ HUD_STATES = {"tracking": (90, 220, 90), "recovered": (230, 200, 60), "lost": (2
 
 
 def hud(image: np.ndarray, res, method: str, fps: float | None = None, env_inset=None) -> np.ndarray:
-    """Draw the HUD (FPS, per-stage ms, tracking state, preset, bands, light direction, env-map
-    inset) onto a copy of an (H, W, 3) uint8 RGB image."""
+    """Draw the HUD (FPS, per-stage ms, tracking state, the floor's state ("looking for the
+    floor" until the pieces are placed), preset, bands, light direction, env-map inset) onto a
+    copy of an (H, W, 3) uint8 RGB image."""
     img = np.ascontiguousarray(image).copy()
     h, w = img.shape[:2]
     s = max(0.35, w / 1600)
     lines = [
         f"{method}  {fps:.1f} FPS" if fps else method,
         f"state: {res.state}",
+        f"floor: {res.floor_state}" if getattr(res, "floor_state", "") else "",
         f"bands: {res.light.bands}{'  (fallback)' if res.light.fallback else ''}",
         "ms " + " ".join(f"{k}:{res.ms[k]:.0f}" for k in ("track", "integrate", "raycast", "rt",
                                                            "light", "render") if k in res.ms),
     ]
+    lines = [line for line in lines if line]
     y = int(18 * s / 0.4)
     for i, line in enumerate(lines):
         col = HUD_STATES.get(res.state, (255, 255, 255)) if i == 1 else (255, 255, 255)

@@ -42,7 +42,30 @@ def light_record(res) -> dict:
         "ms": {k: round(float(v), 3) for k, v in res.ms.items()},
         "diagnostics": json_safe({k: v for k, v in (getattr(L, "diagnostics", None) or {}).items()
                                   if k in DIAGNOSTIC_KEYS}),
+        **({"reason": state_reason(res.state, getattr(res, "info", None) or {})}
+           if res.state in ("recovered", "lost") else {}),
     }
+
+
+def state_reason(state: str, info: dict) -> str:
+    """Why a frame was `recovered` or `lost`, in words, from the tracker's info
+    (core.reconstruction.tracking): the check the first try failed, then what the later tries
+    did."""
+    first = info.get("first_try") or info.get("reason")
+    parts = [first or "no reason recorded"]
+    if info.get("second_try") and info.get("second_try") != first:
+        parts.append(f"then {info['second_try']}")
+    if state == "recovered":
+        if "relocalised_from" in info:
+            parts.append(f"relocalised from keyframe {info['relocalised_from']}")
+        elif first:
+            parts.append("re-tracked with wide settings")
+    else:
+        if info.get("reason") and info.get("reason") != first:
+            parts.append(f"then {info['reason']}")
+        if info.get("relocalise"):
+            parts.append(info["relocalise"])
+    return "; ".join(parts)
 
 
 def json_safe(v):

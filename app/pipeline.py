@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from app.placement import floor_for_light, place_scene
+from app.placement import LOOKING, Placement
 from app.render import Renderer, create_context
 from core.config import Config, MethodConfig, get_method
 from core.frames import SRGB8_TO_LINEAR, Intrinsics, RGBDFrame
@@ -44,6 +44,11 @@ class FrameResult:
     virtual_mask: np.ndarray
     maps: object = None
     ms: dict = field(default_factory=dict)
+    #: the tracker's diagnostics (core.reconstruction TrackResult.info: the failed check's
+    #: "reason" / "first_try" of a lost or recovered frame) and the placement's state
+    #: (app.placement: "looking for the floor", "placed", ...).
+    info: dict = field(default_factory=dict)
+    floor_state: str = ""
 
 
 def light_sample_indices(transfer, virtual_mask: np.ndarray, cap: int) -> np.ndarray:
@@ -103,7 +108,8 @@ class Pipeline:
         self.estimator = LightEstimator(cfg.light)
         self.scene_spec = scene if isinstance(scene, SceneSpec) else None
         self.scene = scene if isinstance(scene, VirtualScene) else None
-        self.floor = None
+        self.placement = Placement(self.scene_spec, intrinsics)
+        self.floor = None  # the floor the placed scene stands on (app.placement.Placement.floor)
         self.renderer = None
         if render:
             self.ctx = ctx or create_context(headless=True)
@@ -121,7 +127,7 @@ class Pipeline:
         pose = frame.world_from_camera if self.poses == "recording" else None
         tr = self.recon.process(frame, pose=pose)  # track, integrate, raycast
         t.ms.update({k: tr.ms.get(k, 0.0) for k in ("track", "integrate", "raycast", "mesh")})
-        self._place_scene_once(tr)
+        self._place_scene(tr)
         with t("gbuffer"):
             vbuf = self._virtual_buffers(tr)
         with t("rt"):
@@ -137,7 +143,8 @@ class Pipeline:
         t.ms["total"] = (time.perf_counter() - t0) * 1e3
         self.frame_count += 1
         return FrameResult(frame.index, frame.timestamp, tr.state, tr.world_from_camera, light,
-                           transfer, frame.color, ar, vbuf.mask, tr.maps, t.ms)
+                           transfer, frame.color, ar, vbuf.mask, tr.maps, t.ms, tr.info,
+                           self.floor_state)
 
     # ---------------------------------------------------------------- stages
     def _visible_objects(self):
@@ -176,19 +183,36 @@ class Pipeline:
             cluster_hint=hint, lost=tr.state == "lost")
 
     def _light_floor(self, tr):
-        """Give the estimator the floor (an albedo cluster of its own, `light.floor_cluster`): the
-        placed scene's, else one found in the model (app.placement.floor_for_light)."""
-        floor = floor_for_light(tr.maps, tr.world_from_camera, self.frame_count, self.floor)
+        """Give the estimator the floor (an albedo cluster of its own, `light.floor_cluster`) once
+        app.placement.Placement has a confident one."""
+        if self.scene_spec is None:  # no scene to place: the floor is looked for for the light only
+            self.placement.step(tr.maps, tr.world_from_camera, self.frame_count)
+        floor = self.placement.confident_floor
         if floor is not None:
             self.estimator.set_floor(floor.normal, floor.offset)
 
-    def _place_scene_once(self, tr):
-        """Put the scene spec's pieces on the floor once the floor is seen (`.floor`, `.scene`)."""
-        if self.scene is not None or self.scene_spec is None or tr.state == "lost":
+    def _place_scene(self, tr):
+        """Put the scene spec's pieces on the floor once a floor is confident, and again when a
+        better one is confirmed before the user moved a piece (`.floor`, `.scene`,
+        `floor_state`)."""
+        if self.scene_spec is None or tr.state == "lost" or self.placement.settled:
             return
-        placed = place_scene(self.scene_spec, tr.maps, tr.world_from_camera, self.frame_count)
-        if placed is not None:
-            self.floor, self.scene = placed
+        self.placement.step(tr.maps, tr.world_from_camera, self.frame_count)
+        if self.placement.scene is not None:
+            self.floor, self.scene = self.placement.floor, self.placement.scene
+
+    @property
+    def floor_state(self) -> str:
+        """"looking for the floor", "placed" or "floor found, no spot in view" (app.placement);
+        "placed" for a scene given with its poses."""
+        if self.scene_spec is None:
+            return "placed" if self.scene is not None else (
+                LOOKING if self.placement.confident_floor is None else "floor found")
+        return self.placement.state
+
+    def piece_moved(self) -> None:
+        """The user moved or rotated a piece: the scene is no longer placed again automatically."""
+        self.placement.moved = True
 
     # ---------------------------------------------------------------- control
     def set_method(self, method: str | MethodConfig) -> None:

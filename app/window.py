@@ -162,6 +162,7 @@ class LiveApp:
         if o is None or F is None:
             return
         o.world_from_object[:3, 3] += F[:3, 0] * right + F[:3, 2] * forward
+        self.pipe.piece_moved()
 
     def rotate_selected(self, angle: float) -> None:
         o = self._obj()
@@ -171,6 +172,7 @@ class LiveApp:
         K = np.array([[0, -n[2], n[1]], [n[2], 0, -n[0]], [-n[1], n[0], 0]])
         R = np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
         o.world_from_object[:3, :3] = R @ o.world_from_object[:3, :3]
+        self.pipe.piece_moved()
 
     def floor_hit(self, x: float, y: float):
         """World point on the floor under window pixel (x, y), or None."""
@@ -194,6 +196,7 @@ class LiveApp:
         o, p = self._obj(), self.floor_hit(x, y)
         if o is not None and p is not None:
             o.world_from_object[:3, 3] = p
+            self.pipe.piece_moved()
 
     def _on_mouse_cb(self, window, button, action, mods):
         x, y = self.glfw.get_cursor_pos(window)

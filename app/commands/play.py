@@ -14,6 +14,7 @@ from app.inputs import check_scene, load_cfg, open_source
 from app.lightfile import LightRecords, envmap_files, final_light, warn_if_unusable
 from app.paths import PLAY_SCENE
 from app.pipeline import Pipeline
+from app.placement import placement_summary
 from app.render.outputs import VideoWriter, side_by_side
 from app.runs import (
     before_it,
@@ -118,7 +119,8 @@ def play(source, cfg: Config, scene=None, headless=True, out_dir=None, start=0, 
     warn_if_unusable(records, Path(out_dir) / "light.json")
     wall = time.perf_counter() - t_start
     extra = {"out": str(out_dir), "wall_s": wall,
-             "objects": ", ".join(o.name for o in pipe._visible_objects()) or "none (no floor found)"}
+             "objects": ", ".join(o.name for o in pipe._visible_objects()) or f"none ({pipe.floor_state})",
+             **placement_summary(pipe.floor_state, pipe.placement, pipe.scene, records.first_from_world)}
     last = final_light(records, res, pipe, envmap_dir, extra)
     pipe.close()
     summary = summarise(mss, states, last, extra)

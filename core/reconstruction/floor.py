@@ -1,9 +1,13 @@
 """Floor detection on (N, 3) float world points: RANSAC planes (Open3D `segment_plane`), refined by
-least squares on the inliers; the floor is the lowest large plane whose normal is near "up".
+least squares on the inliers; the floor is the lowest large plane whose normal is near "up" and
+that the camera is above (MIN_CAMERA_HEIGHT to MAX_CAMERA_HEIGHT): a plane the camera is under
+(a ceiling, the underside of a shelf) or beside (a wall) is never the floor. `FloorTracker`
+gathers one detection per frame and names the floor only once the same plane was seen in
+CONFIRM_FRAMES frames, preferring the lowest such plane.
 
-Gravity = the floor normal. `FloorPlane.normal` points up (away from the floor, to the side the
-camera is on); the plane is {x : normal . x = offset}, so `normal . x - offset` is the height of x
-above the floor in metres.
+Gravity = the floor normal. `FloorPlane.normal` points up (the up hint's side: the first camera's
+-y, or the sensor's gravity when it has an IMU); the plane is {x : normal . x = offset}, so
+`normal . x - offset` is the height of x above the floor in metres.
 """
 
 from __future__ import annotations
@@ -23,6 +27,15 @@ MAX_TILT_DEG = 40.0
 #: a plane needs this many inliers and this fraction of the points to count.
 MIN_INLIERS = 200
 MIN_FRACTION = 0.03
+#: the camera's height above a floor candidate must lie in this range, metres (hand-held or on a
+#: tripod; a plane the camera is under or 3 m above is not the floor).
+MIN_CAMERA_HEIGHT = 0.3
+MAX_CAMERA_HEIGHT = 3.0
+#: a floor is confident once seen in this many frames (FloorTracker).
+CONFIRM_FRAMES = 3
+#: two detections are the same plane within this angle (degrees) and offset (metres).
+SAME_PLANE_DEG = 5.0
+SAME_PLANE_OFFSET = 0.04
 #: planes extracted at most (floor, walls, table tops...).
 MAX_PLANES = 6
 #: points kept after random subsampling (RANSAC cost), count.
@@ -32,12 +45,14 @@ MAX_POINTS = 60000
 @dataclass(frozen=True)
 class FloorPlane:
     """normal : (3,) float64 unit, pointing up (world).  offset : metres, plane normal . x = offset.
-    inliers : number of supporting points.  rms : inlier RMS distance, metres."""
+    inliers : number of supporting points.  rms : inlier RMS distance, metres.
+    frames : the frame numbers it was seen in (FloorTracker; () for one detection)."""
 
     normal: np.ndarray
     offset: float
     inliers: int
     rms: float
+    frames: tuple = ()
 
     def height(self, points: np.ndarray) -> np.ndarray:
         """(N, 3) world points -> (N,) metres above the floor."""
@@ -97,15 +112,62 @@ def detect_floor(
             n, off = -n, -off
         if n @ up >= cos_max:
             cand = FloorPlane(n, off, int(near.sum()), rms)
-            # the floor is the lowest horizontal plane (smallest offset along up)
-            if best is None or cand.offset < best.offset - PLANE_DISTANCE:
+            # the floor is the lowest horizontal plane (smallest offset along up) the camera is above
+            if (camera_centre is None or camera_above(cand, camera_centre)) and (
+                    best is None or cand.offset < best.offset - PLANE_DISTANCE):
                 best = cand
         keep = np.ones(len(rest), bool)
         keep[idx] = False
         keep &= ~near
         rest = rest[keep]
-    if best is not None and camera_centre is not None:
-        c = np.asarray(camera_centre, np.float64)
-        if best.normal @ c - best.offset < 0:
-            best = FloorPlane(-best.normal, -best.offset, best.inliers, best.rms)
     return best
+
+
+def camera_above(plane: FloorPlane, camera_centre: np.ndarray) -> bool:
+    """Whether the camera centre (3,) world is MIN_CAMERA_HEIGHT to MAX_CAMERA_HEIGHT above `plane`."""
+    h = float(np.asarray(camera_centre, np.float64) @ plane.normal - plane.offset)
+    return MIN_CAMERA_HEIGHT <= h <= MAX_CAMERA_HEIGHT
+
+
+def same_plane(a: FloorPlane, b: FloorPlane) -> bool:
+    """Whether two upward planes agree within SAME_PLANE_DEG and SAME_PLANE_OFFSET."""
+    return (float(a.normal @ b.normal) >= np.cos(np.radians(SAME_PLANE_DEG))
+            and abs(a.offset - b.offset) <= SAME_PLANE_OFFSET)
+
+
+class FloorTracker:
+    """The floor over frames: each frame's detection (`observe`) joins the hypothesis it agrees
+    with (`same_plane`; the normal and offset are the inlier-weighted mean, `frames` the frames it
+    was seen in) or starts a new one. `floor` is the lowest hypothesis seen in CONFIRM_FRAMES
+    frames (None while there is none: "looking for the floor")."""
+
+    def __init__(self, confirm: int = CONFIRM_FRAMES):
+        self.confirm = confirm
+        self.hypotheses: list[FloorPlane] = []
+
+    def observe(self, plane: FloorPlane | None, frame: int) -> None:
+        """Add one frame's detection (None: nothing seen this frame)."""
+        if plane is None:
+            return
+        for i, h in enumerate(self.hypotheses):
+            if same_plane(h, plane):
+                w0, w1 = h.inliers, plane.inliers
+                n = h.normal * w0 + plane.normal * w1
+                n /= np.linalg.norm(n)
+                off = (h.offset * w0 + plane.offset * w1) / (w0 + w1)
+                frames = h.frames + ((frame,) if frame not in h.frames else ())
+                self.hypotheses[i] = FloorPlane(n, float(off), w0 + w1,
+                                                float(np.hypot(h.rms, plane.rms) / np.sqrt(2)), frames)
+                return
+        self.hypotheses.append(FloorPlane(plane.normal, plane.offset, plane.inliers, plane.rms, (frame,)))
+
+    @property
+    def floor(self) -> FloorPlane | None:
+        """The confident floor: the lowest plane seen in at least `confirm` frames, or None."""
+        ok = [h for h in self.hypotheses if len(h.frames) >= self.confirm]
+        return min(ok, key=lambda h: h.offset) if ok else None
+
+    @property
+    def state(self) -> str:
+        """"looking for the floor" or "floor found"."""
+        return "floor found" if self.floor is not None else "looking for the floor"

@@ -61,11 +61,22 @@ def free_floor_spot(points: np.ndarray, floor_normal: np.ndarray, floor_offset: 
     points : (N, 3) float world points of the real scene (e.g. the raycast maps' valid points).
     Returns a (3,) world point on the floor, or None when no such spot is in view.
     """
+    spots = free_floor_spots(points, floor_normal, floor_offset, world_from_camera, radius, cell,
+                             clearance, min_known)
+    return spots[0] if len(spots) else None
+
+
+def free_floor_spots(points: np.ndarray, floor_normal: np.ndarray, floor_offset: float,
+                     world_from_camera: np.ndarray, radius: float, cell: float = 0.05,
+                     clearance: float = 0.03, min_known: float = 0.5) -> np.ndarray:
+    """Every free spot `free_floor_spot` considers (one per `cell`), nearest `default_spot` first:
+    (K, 3) float64 world points on the floor, K = 0 when none."""
     n = np.asarray(floor_normal, dtype=np.float64)
     p = np.asarray(points, dtype=np.float64)
     p = p[np.all(np.isfinite(p), axis=1)]
+    none = np.zeros((0, 3))
     if len(p) == 0:
-        return None
+        return none
     near = radius + 0.8
     target = default_spot(n, floor_offset, world_from_camera, min_dist=near, max_dist=near)
     F = floor_frame(n, target, world_from_camera)
@@ -76,7 +87,7 @@ def free_floor_spot(points: np.ndarray, floor_normal: np.ndarray, floor_offset: 
     ij = np.floor((uv - lo) / cell).astype(np.int64)
     shape = tuple(ij.max(0) + int(np.ceil(radius / cell)) + 2)
     if shape[0] * shape[1] > 4_000_000:
-        return None
+        return none
     floor_m = np.zeros(shape, bool)
     occ = np.zeros(shape, bool)
     on_floor = np.abs(h) < clearance
@@ -90,11 +101,11 @@ def free_floor_spot(points: np.ndarray, floor_normal: np.ndarray, floor_offset: 
     known = ndimage.convolve(floor_m.astype(np.float32), disk.astype(np.float32), mode="constant")
     ok = floor_m & ~blocked & (known >= min_known * disk.sum())
     if not ok.any():
-        return None
+        return none
     cand = np.argwhere(ok)
     centres = lo + (cand + 0.5) * cell
-    best = centres[np.argmin(np.linalg.norm(centres, axis=1))]
-    return target + F[:3, 0] * best[0] + F[:3, 2] * best[1]
+    centres = centres[np.argsort(np.linalg.norm(centres, axis=1), kind="stable")]
+    return target + np.outer(centres[:, 0], F[:3, 0]) + np.outer(centres[:, 1], F[:3, 2])
 
 
 def footprint_radius(spec: SceneSpec) -> float:
