@@ -7,7 +7,15 @@ import numpy as np
 import pytest
 
 from core.frames import Intrinsics, backproject, transform_points
-from core.reconstruction.floor import detect_floor
+from core.reconstruction.floor import (
+    CONFIRM_FRAMES,
+    SAME_PLANE_DEG,
+    SAME_PLANE_OFFSET,
+    FloorPlane,
+    FloorTracker,
+    camera_above,
+    detect_floor,
+)
 from tests.support.box_room import BoxRoom, look_pose
 
 #: acceptance of the issue: floor normal within 2 degrees, offset within 1 cm.
@@ -59,3 +67,52 @@ def test_bad_input():
         detect_floor(np.zeros((10, 2)))
     assert detect_floor(np.zeros((0, 3))) is None
     assert detect_floor(np.full((500, 3), np.nan)) is None
+
+
+def _horizontal(y: float, n: int = 3000, seed: int = 0) -> np.ndarray:
+    """A 4 x 4 m horizontal plane at room height y (y down), (n, 3) points."""
+    r = np.random.default_rng(seed)
+    return np.column_stack([r.uniform(-2, 2, n), np.full(n, y), r.uniform(0, 4, n)])
+
+
+def test_a_plane_the_camera_is_under_is_never_the_floor():
+    """A ceiling 0.6 m above the camera alone is no floor (the old code turned its normal to the
+    camera and put the pieces on it); with the floor in view as well, the floor wins; a plane 4 m
+    below is not the floor either."""
+    cam = np.zeros(3)
+    assert detect_floor(_horizontal(-0.6), camera_centre=cam) is None
+    both = np.concatenate([_horizontal(-0.6, seed=1), _horizontal(1.4, seed=2)])
+    fl = detect_floor(both, camera_centre=cam)
+    assert fl is not None and np.allclose(fl.normal, (0, -1, 0), atol=1e-6)
+    assert abs(fl.height(cam[None])[0] - 1.4) < 1e-6
+    assert detect_floor(_horizontal(4.0), camera_centre=cam) is None
+    assert camera_above(fl, cam) and not camera_above(fl, np.array([0.0, 1.5, 0.0]))
+
+
+def _plane(height: float, tilt_deg: float = 0.0, inliers: int = 1000) -> FloorPlane:
+    a = np.radians(tilt_deg)
+    return FloorPlane(np.array([np.sin(a), -np.cos(a), 0.0]), -height, inliers, 0.005)
+
+
+def test_floor_tracker_confirms_over_frames_and_prefers_the_lowest():
+    """A plane is the floor once seen in CONFIRM_FRAMES frames; a table top confirmed first gives
+    way to the floor once that is confirmed; detections within the tolerances merge, others
+    do not."""
+    tr = FloorTracker()
+    assert tr.floor is None and tr.state == "looking for the floor"
+    for i in range(CONFIRM_FRAMES - 1):
+        tr.observe(_plane(0.7), i)  # a table top 0.7 m below the camera
+        tr.observe(None, i)
+    assert tr.floor is None
+    tr.observe(_plane(0.7 + SAME_PLANE_OFFSET / 2, tilt_deg=SAME_PLANE_DEG / 2), CONFIRM_FRAMES - 1)
+    assert tr.floor is not None and tr.state == "floor found"
+    assert tr.floor.frames == tuple(range(CONFIRM_FRAMES))
+    mean = 0.7 + SAME_PLANE_OFFSET / 2 / CONFIRM_FRAMES  # inlier-weighted, equal inliers
+    assert abs(-tr.floor.offset - mean) < 1e-9
+    for i in range(CONFIRM_FRAMES):
+        tr.observe(_plane(1.5), 10 + i)  # the floor, seen later
+        if i < CONFIRM_FRAMES - 1:
+            assert abs(-tr.floor.offset - 0.7) < 0.05
+    assert abs(-tr.floor.offset - 1.5) < 1e-9 and tr.floor.frames == (10, 11, 12)
+    tr.observe(_plane(1.5, tilt_deg=2 * SAME_PLANE_DEG), 20)
+    assert len(tr.hypotheses) == 3

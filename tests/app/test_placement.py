@@ -1,0 +1,127 @@
+"""app.placement: nothing is placed until a floor is confident (a camera that first sees a wall
+and almost no floor), then the first piece stands on the floor where the camera sees it whole;
+a lower floor confirmed later moves the scene unless the user has moved a piece; summary.json's
+floor and pieces."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import app.placement as placement
+from core.config import ReconstructionConfig
+from core.frames import Intrinsics, RGBDFrame
+from core.reconstruction.floor import CONFIRM_FRAMES, FloorPlane
+from core.reconstruction.reconstruction import Reconstruction
+from core.scene.spec import load_scene_spec
+from tests.support.box_room import BoxRoom, look_pose
+
+INTR = Intrinsics(131.25, 131.25, 79.5, 59.5, 160, 120)
+#: the camera's eye in the box room (y down): 1.3 m above its floor, 1 m from the +x wall.
+EYE = np.array([0.6, -0.1, 0.9])
+
+
+def _pose(pitch_deg: float) -> np.ndarray:
+    """room_from_camera looking at the +x wall, pitched down by `pitch_deg`."""
+    a = np.radians(pitch_deg)
+    return look_pose(EYE, target=EYE + np.array([np.cos(a), np.sin(a), 0.0]))
+
+
+def _floor_fraction(room: BoxRoom, P: np.ndarray) -> float:
+    depth, _ = room.render(P, INTR)
+    u, v = np.meshgrid(np.arange(INTR.width), np.arange(INTR.height))
+    d = np.stack([(u - INTR.cx) / INTR.fx, (v - INTR.cy) / INTR.fy, np.ones_like(u, float)], -1)
+    y = (d @ P[:3, :3].T)[..., 1] * depth + P[1, 3]
+    return float(np.mean((depth > 0) & (np.abs(y - room.floor_y()) < 0.01)))
+
+
+@pytest.mark.slow
+def test_nothing_placed_until_the_floor_is_seen_then_on_the_floor():
+    """Frames 0-3 see the wall and at most 1 % floor: nothing placed, the state says so. The camera
+    then tilts down to the floor: the scene is placed once the floor is confirmed, the first
+    piece standing on the true floor (1 cm, 2 degrees) and inside the image of that frame."""
+    room = BoxRoom(boxes=())
+    pitches = [26, 28, 28, 28, 40, 50, 58, 62, 62, 62, 62]
+    rec = Reconstruction(ReconstructionConfig(block_count=8000, tracking_scale=1.0), INTR)
+    place = placement.Placement(load_scene_spec("shop"), INTR)
+    world_from_room = np.linalg.inv(_pose(pitches[0]))
+    placed_at = None
+    for i, pitch in enumerate(pitches):
+        P = _pose(pitch)
+        depth, col = room.render(P, INTR)
+        f = RGBDFrame(col, depth, i / 30, INTR, i)
+        wfc = world_from_room @ P
+        r = rec.process(f, pose=wfc)
+        place.step(r.maps, wfc, i)
+        if i < 4:
+            assert _floor_fraction(room, P) < 0.03  # the premise: almost no floor in view
+            assert place.scene is None and place.state == placement.LOOKING, i
+        if place.scene is not None and placed_at is None:
+            placed_at = i
+            assert placement.seen_whole(place.scene, INTR, wfc) == 1.0
+    assert placed_at is not None and placed_at >= 4 + CONFIRM_FRAMES - 1, placed_at
+    assert place.state == placement.PLACED
+    up_true = world_from_room[:3, :3] @ np.array([0.0, -1.0, 0.0])
+    piece = place.scene.visible_objects()[0]
+    up_piece = piece.world_from_object[:3, 1]
+    assert np.degrees(np.arccos(min(1.0, up_piece @ up_true))) < 2.0
+    origin_room = np.linalg.inv(world_from_room) @ piece.world_from_object[:, 3]
+    assert abs(origin_room[1] - room.floor_y()) < 0.01  # its base on the floor
+    assert len(place.floor.frames) >= CONFIRM_FRAMES
+
+
+class _Maps:
+    """Enough of a RaycastMaps for Placement.step: valid points (their content is not used)."""
+
+    def __init__(self):
+        self.points = np.zeros((2000, 1, 3), np.float32)
+        self.valid = np.ones((2000, 1), bool)
+
+
+def _floor(height):
+    return FloorPlane(np.array([0.0, -1.0, 0.0]), -height, 5000, 0.004)
+
+
+def test_a_lower_floor_replaces_the_scene_until_the_user_moves_a_piece(monkeypatch):
+    """A table top confirmed first gets the scene; the floor confirmed later places it again;
+    once the user has moved a piece, a yet lower plane does not move it; the placement
+    summary names the floor (first camera frame, the frames it was seen in) and the pieces."""
+    seen = iter([_floor(0.7)] * CONFIRM_FRAMES + [_floor(1.4)] * CONFIRM_FRAMES
+                + [_floor(2.2)] * CONFIRM_FRAMES)
+    monkeypatch.setattr(placement, "detect_floor", lambda *a, **k: next(seen))
+    built = []
+
+    def fake_place(spec, floor, maps, wfc, intr):
+        built.append(-floor.offset)
+        return placement.VirtualScene([])
+
+    monkeypatch.setattr(placement, "place_on", fake_place)
+    p = placement.Placement(load_scene_spec("shop"), INTR)
+    for i in range(CONFIRM_FRAMES):
+        p.step(_Maps(), np.eye(4), i)
+    assert built == [0.7] and p.state == placement.PLACED
+    for i in range(CONFIRM_FRAMES):
+        p.step(_Maps(), np.eye(4), CONFIRM_FRAMES + i)
+    assert built == [0.7, 1.4]
+    s = placement.placement_summary("placed", p, p.scene)
+    assert s["floor"]["offset"] == -1.4 and s["floor"]["frame"] == "first camera"
+    assert s["floor"]["seen_in_frames"] == list(range(CONFIRM_FRAMES, 2 * CONFIRM_FRAMES))
+    assert s["pieces"] == []
+    p.moved = True
+    for i in range(CONFIRM_FRAMES):
+        p.step(_Maps(), np.eye(4), 2 * CONFIRM_FRAMES + i)
+    assert built == [0.7, 1.4] and -p.floor.offset == 1.4
+
+
+def test_summary_in_the_first_camera_frame():
+    """With a world that is not the first camera's (poses from a recording), the floor and the
+    poses come out in the first camera's frame: the camera's height stays the same."""
+    p = placement.Placement(None, INTR)
+    for i in range(CONFIRM_FRAMES):
+        p.tracker.observe(_floor(1.3), i)
+    first_from_world = np.eye(4)
+    first_from_world[:3, 3] = (0.0, 0.5, 0.0)  # the world origin 0.5 m below the first camera
+    s = placement.placement_summary(placement.LOOKING, p, None, first_from_world)
+    # the world's floor is 1.3 m below the world origin: 1.8 m below the first camera
+    assert abs(s["floor"]["first_camera_height"] - 1.8) < 1e-9
+    assert "pieces" not in s
