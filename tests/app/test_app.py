@@ -57,6 +57,19 @@ def test_demo_writes_every_output(demo_out):
     assert all(isinstance(v, (int, float, str, bool, list, dict, type(None))) for v in d.values())
     s = json.loads((out / "summary.json").read_text())
     assert s["frames"] == 6 and "median_ms" in s and "dominant_direction" in s
+    # the floor in the first camera's frame (normal up, the camera above it) and the pieces' poses
+    assert s["floor_state"] == "placed"
+    fl = s["floor"]
+    assert fl["frame"] == "first camera" and len(fl["seen_in_frames"]) >= 3
+    assert abs(np.linalg.norm(fl["normal"]) - 1) < 1e-5 and fl["normal"][1] < -0.5
+    assert 0.5 < fl["first_camera_height"] == -fl["offset"] < 2.0
+    assert [p["name"] for p in s["pieces"]] == ["side_table", "lamp"]
+    for piece in s["pieces"]:
+        T = np.asarray(piece["world_from_object"])
+        assert T.shape == (4, 4) and np.allclose(T[3], (0, 0, 0, 1))
+        # on the floor (which was refined by later frames since: millimetres)
+        assert abs(np.asarray(fl["normal"]) @ T[:3, 3] - fl["offset"]) < 0.01
+        assert np.asarray(fl["normal"]) @ T[:3, 1] > 0.999  # upright
 
 
 def test_demo_places_furniture_that_changes_the_image(demo_out):

@@ -125,3 +125,28 @@ def test_summary_in_the_first_camera_frame():
     # the world's floor is 1.3 m below the world origin: 1.8 m below the first camera
     assert abs(s["floor"]["first_camera_height"] - 1.8) < 1e-9
     assert "pieces" not in s
+
+
+@pytest.mark.slow
+def test_real_room_tum_never_a_floor_above_the_camera(shared_data):
+    """real_room_tum: whatever floor is named is 0.5 to 2 m below the camera and within 40 degrees
+    of the first camera's -y; the pieces stand on it or are not placed (this capture's depth holds
+    walls only, so placement keeps looking for the floor)."""
+    from core.config import load_config
+    from core.io.recordings import open_recording
+
+    src = open_recording(shared_data / "real_room_tum")
+    rec = Reconstruction(load_config().reconstruction, src.intrinsics)
+    place = placement.Placement(load_scene_spec("shop"), src.intrinsics)
+    for i, f in enumerate(src.frames()):
+        r = rec.process(f)
+        place.step(r.maps, r.world_from_camera, i)
+        fl = place.confident_floor
+        if fl is not None:
+            assert 0.5 <= -fl.offset <= 2.0, fl
+            assert np.degrees(np.arccos(fl.normal @ (0.0, -1.0, 0.0))) <= 40.0, fl
+        if place.scene is None:
+            assert place.state in (placement.LOOKING, placement.NO_SPOT)
+        else:
+            for o in place.scene.visible_objects():
+                assert abs(o.world_from_object[:3, 3] @ place.floor.normal - place.floor.offset) < 0.01
