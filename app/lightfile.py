@@ -191,11 +191,12 @@ def write_envmap(sh_coeffs, out_dir, floor_normal=None, stem="envmap") -> list[s
 
 def final_light(records: LightRecords, res, pipe, envmap_dir, extra: dict):
     """The last frame's light (`LightRecords.last`, None without frames); with envmap_dir also
-    written there (`write_envmap`, up = the floor's normal in the JSON's frame), extra["envmap"]
-    naming the files."""
+    written there (`write_envmap`, up = the floor's normal in the JSON's frame, else the
+    sensor's gravity, else the world's -y), extra["envmap"] naming the files."""
     last = records.last(res.light.bands) if res is not None else None
     if envmap_dir and last is not None:
-        fl = records.to_first_camera(pipe.floor.normal if pipe.floor is not None else None)
+        up = pipe.floor.normal if pipe.floor is not None else getattr(pipe, "gravity_up", None)
+        fl = records.to_first_camera(up)
         extra["envmap"] = ", ".join(write_envmap(last.sh, envmap_dir, fl))
     return last
 

@@ -110,6 +110,7 @@ class Pipeline:
         self.scene = scene if isinstance(scene, VirtualScene) else None
         self.placement = Placement(self.scene_spec, intrinsics)
         self.floor = None  # the floor the placed scene stands on (app.placement.Placement.floor)
+        self.gravity_up = None  # up from the sensor's IMU, world (3,), None without one
         self.renderer = None
         if render:
             self.ctx = ctx or create_context(headless=True)
@@ -127,6 +128,7 @@ class Pipeline:
         pose = frame.world_from_camera if self.poses == "recording" else None
         tr = self.recon.process(frame, pose=pose)  # track, integrate, raycast
         t.ms.update({k: tr.ms.get(k, 0.0) for k in ("track", "integrate", "raycast", "mesh")})
+        self._gravity(frame, tr)
         self._place_scene(tr)
         with t("gbuffer"):
             vbuf = self._virtual_buffers(tr)
@@ -190,6 +192,16 @@ class Pipeline:
         floor = self.placement.confident_floor
         if floor is not None:
             self.estimator.set_floor(floor.normal, floor.offset)
+
+    def _gravity(self, frame, tr):
+        """The sensor's gravity (frame.gravity, camera axes) as the world's up (`gravity_up`,
+        (3,) unit, world): the floor's up hint (app.placement) and the env-map exports' default
+        up. Frames without gravity leave it as it was."""
+        if frame.gravity is None or tr.state == "lost":
+            return
+        g = tr.world_from_camera[:3, :3] @ np.asarray(frame.gravity, np.float64)
+        self.gravity_up = -g / np.linalg.norm(g)
+        self.placement.up_hint = self.gravity_up
 
     def _place_scene(self, tr):
         """Put the scene spec's pieces on the floor once a floor is confident, and again when a

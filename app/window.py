@@ -238,7 +238,7 @@ class LiveApp:
             return None
         stamp = f"probeless-{time.strftime('%Y%m%d-%H%M%S')}-{len(self.exports)}"
         out = Path(out_dir or self.out_root / "light" / stamp)
-        floor = self.pipe.floor.normal if self.pipe.floor is not None else None
+        floor = self.pipe.floor.normal if self.pipe.floor is not None else self.pipe.gravity_up
         write_envmap(self.last.light.sh, out, floor)
         records = LightRecords(self.pipe.poses)
         records.frames.append(light_record(self.last))  # the live world is the JSON's frame

@@ -169,6 +169,9 @@ class RGBDFrame:
     world_from_camera : optional (4, 4) float64 ground-truth / recorded pose
     light : optional (16, 3) float64 ground-truth SH light, world frame
     exposure : optional camera-reported exposure (relative gain), None when unknown
+    gravity : optional (3,) float64, m/s^2: the direction gravity pulls (down, towards the floor)
+        in this frame's colour camera axes, from the sensor's IMU (the accelerometer's reading
+        negated); None without an IMU
     """
 
     color: np.ndarray
@@ -180,6 +183,7 @@ class RGBDFrame:
     light: np.ndarray | None = None
     exposure: float | None = None
     meta: dict = field(default_factory=dict)
+    gravity: np.ndarray | None = None
 
     def __post_init__(self):
         h, w = self.intrinsics.height, self.intrinsics.width
@@ -196,6 +200,11 @@ class RGBDFrame:
             )
         check_shape(f"{src} color", self.color, (h, w, 3), np.uint8)
         check_shape(f"{src} depth", self.depth, (h, w), np.float32)
+        if self.gravity is not None:
+            g = np.asarray(self.gravity, dtype=np.float64)
+            if g.shape != (3,) or not np.all(np.isfinite(g)) or np.linalg.norm(g) < 1e-6:
+                raise FrameError(f"{src}: gravity must be a finite non-zero (3,) vector, got {self.gravity!r}")
+            self.gravity = g
 
     def with_(self, **kw) -> RGBDFrame:
         return replace(self, **kw)

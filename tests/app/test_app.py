@@ -278,3 +278,29 @@ def test_readme_library_example_runs(shared_data):
     assert res.ar_image.shape == (480, 640, 3) and res.ar_image.dtype == np.uint8
     assert res.light.sh.shape == (16, 3) and np.isfinite(res.light.sh).all()
     assert res.state in ("tracking", "initial") and abs(np.linalg.norm(res.light.dominant_direction) - 1) < 1e-6
+
+
+@pytest.mark.slow
+def test_pipeline_takes_gravity_as_up():
+    """Pipeline._gravity: the frame's gravity (camera axes) turned into the world by the tracked
+    pose, negated and normalised, is the world's up and the floor's up hint; a lost frame or one
+    without gravity changes nothing."""
+    from types import SimpleNamespace
+
+    from app.pipeline import Pipeline
+    from core.config import load_config
+    from core.frames import Intrinsics, RGBDFrame
+
+    intr = Intrinsics(50.0, 50.0, 15.5, 11.5, 32, 24)
+    pipe = Pipeline(load_config(), intr, render=False)
+    T = np.eye(4)
+    T[:3, :3] = [[1, 0, 0], [0, 0, -1], [0, 1, 0]]  # camera pitched 90 degrees
+    f = RGBDFrame(np.zeros((24, 32, 3), np.uint8), np.ones((24, 32), np.float32), 0.0, intr,
+                  gravity=np.array([0.0, 0.0, 9.81]))  # looking straight down
+    pipe._gravity(f, SimpleNamespace(state="tracking", world_from_camera=T))
+    np.testing.assert_allclose(pipe.gravity_up, (0.0, 1.0, 0.0), atol=1e-12)
+    assert pipe.placement.up_hint is pipe.gravity_up
+    pipe._gravity(f.with_(gravity=np.array([9.81, 0, 0])), SimpleNamespace(state="lost", world_from_camera=T))
+    pipe._gravity(f.with_(gravity=None), SimpleNamespace(state="tracking", world_from_camera=T))
+    np.testing.assert_allclose(pipe.gravity_up, (0.0, 1.0, 0.0), atol=1e-12)
+    pipe.close()

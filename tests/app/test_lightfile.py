@@ -32,3 +32,25 @@ def test_recovered_and_lost_frames_say_why():
         "too little valid depth")
     assert "reason" not in light_record(_res("tracking", {"first_try": "x"}))
     assert state_reason("lost", {}) == "no reason recorded"
+
+
+def test_envmap_up_is_the_floor_else_the_sensors_gravity(tmp_path):
+    """final_light's maps: up = the floor's normal when found, else the sensor's gravity up
+    (Pipeline.gravity_up), else the world's -y."""
+    import json
+
+    from app.lightfile import LightRecords, final_light
+
+    res = _res("tracking", {})
+    records = LightRecords("track")
+    records.add(None, res)
+    g_up = np.array([0.6, -0.8, 0.0])
+    cases = [(SimpleNamespace(floor=None, gravity_up=g_up), g_up),
+             (SimpleNamespace(floor=SimpleNamespace(normal=np.array([0.0, -1.0, 0.0])), gravity_up=g_up),
+              (0.0, -1.0, 0.0)),
+             (SimpleNamespace(floor=None, gravity_up=None), (0.0, -1.0, 0.0))]
+    for i, (pipe, up) in enumerate(cases):
+        final_light(records, res, pipe, tmp_path / str(i), {})
+        got = json.loads((tmp_path / str(i) / "envmap_engines.json").read_text())["up"]
+        np.testing.assert_allclose(got, up, atol=1e-6)
+

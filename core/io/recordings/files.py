@@ -42,6 +42,7 @@ class _Entry:
     pose: np.ndarray | None = None
     light: np.ndarray | None = None
     exposure: float | None = None
+    gravity: np.ndarray | None = None
 
 
 class FileRecording(FrameSource):
@@ -151,6 +152,7 @@ class FileRecording(FrameSource):
             world_from_camera=None if e.pose is None else e.pose.copy(),
             light=None if e.light is None else e.light.copy(),
             exposure=e.exposure,
+            gravity=None if e.gravity is None else e.gravity.copy(),
             meta={"color_file": str(e.color), "depth_file": str(e.depth), "format": self.format},
         )
 

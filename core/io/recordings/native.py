@@ -46,6 +46,24 @@ def read_light_json(path: Path) -> dict[int, np.ndarray]:
     return out
 
 
+def read_gravity(path: Path) -> dict[int, np.ndarray]:
+    """gravity.txt (lines 'index gx gy gz': m/s^2 in the colour camera's axes, pointing down) ->
+    {frame index: (3,) float64}."""
+    out: dict[int, np.ndarray] = {}
+    for n, s in _read_lines(path):
+        parts = s.split()
+        try:
+            if len(parts) != 4:
+                raise ValueError
+            g = np.array([float(v) for v in parts[1:]])
+            if not np.all(np.isfinite(g)) or np.linalg.norm(g) < 1e-6:
+                raise ValueError
+            out[int(parts[0])] = g
+        except ValueError:
+            raise FrameError(f"{path}:{n}: expected 'index gx gy gz' (m/s^2, not all 0), got {s!r}") from None
+    return out
+
+
 def read_native(path: Path, intrinsics=None, depth_scale: float | None = None) -> FileRecording:
     """Read a native recording folder (meta.json + frames.txt + color/ + depth/)."""
     path = Path(path)
@@ -117,6 +135,11 @@ def read_native(path: Path, intrinsics=None, depth_scale: float | None = None) -
             entries, poses_at(gt_t, gt_T, np.array([e.timestamp for e in entries])), strict=True
         ):
             e.pose = T
+    grav_p = path / "gravity.txt"
+    if grav_p.is_file():
+        grav = read_gravity(grav_p)
+        for e in entries:
+            e.gravity = grav.get(e.index)
     light_p = path / "light.json"
     if light_p.is_file():
         light = read_light_json(light_p)

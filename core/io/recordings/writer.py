@@ -105,6 +105,7 @@ class RecordingWriter:
         _atomic_write(self.path / "meta.json", (json.dumps(m, indent=2) + "\n").encode(), durable)
         self._index = open(self.path / "frames.txt", "a", encoding="utf-8")
         self._gt = None
+        self._grav = None
         self._light: list[str] = []  # '"index":[[r,g,b],...]' per frame with a light
         self._light_head = (
             '{"convention":' + json.dumps(LIGHT_CONVENTION) + ',"frame":"world","frames":{'
@@ -175,6 +176,15 @@ class RecordingWriter:
         if self.durable:
             _fsync_dir(self.path / "color")
             _fsync_dir(self.path / "depth")
+        if frame.gravity is not None:  # before the frame's line: a listed frame is whole
+            if self._grav is None:
+                self._grav = open(self.path / "gravity.txt", "a", encoding="utf-8")
+                self._grav.write("# index gx gy gz (m/s^2, colour camera axes, pointing down)\n")
+            g = np.asarray(frame.gravity, dtype=np.float64)
+            self._grav.write(f"{i} " + " ".join(repr(float(v)) for v in g) + "\n")
+            self._grav.flush()
+            if self.durable:
+                os.fsync(self._grav.fileno())
         line = f"{i} {t!r}"
         if frame.exposure is not None:
             line += f" {float(frame.exposure)!r}"
@@ -192,6 +202,8 @@ class RecordingWriter:
         self._index.close()
         if self._gt is not None:
             self._gt.close()
+        if self._grav is not None:
+            self._grav.close()
         if self.durable:
             _fsync_dir(self.path)
 

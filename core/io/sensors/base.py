@@ -43,6 +43,8 @@ class RawFrame:
     exposure : relative exposure (exposure time x gain, device units; ratios between frames of one
         session are meaningful), None when the device reports none
     meta : per-frame extras (raw exposure time, ISO / gain, colour timestamp, ...)
+    gravity : (3,) m/s^2 pointing down in the colour camera's axes, from the device's IMU; None
+        without one
     """
 
     color: np.ndarray
@@ -50,6 +52,16 @@ class RawFrame:
     timestamp: float
     exposure: float | None = None
     meta: dict = field(default_factory=dict)
+    gravity: np.ndarray | None = None
+
+
+def gravity_from_accel(accel, camera_from_imu=None) -> np.ndarray:
+    """An accelerometer's reading (3,) m/s^2 in the IMU's axes (at rest the specific force, which
+    points up) -> gravity (3,) float64 m/s^2 pointing down in the camera's axes;
+    camera_from_imu : (3, 3) rotation or (4, 4) transform (identity when None)."""
+    a = np.asarray(accel, dtype=np.float64).reshape(3)
+    R = np.eye(3) if camera_from_imu is None else np.asarray(camera_from_imu, np.float64)[:3, :3]
+    return -(R @ a)
 
 
 @dataclass(frozen=True)
@@ -163,6 +175,7 @@ class LiveSource(FrameSource):
             index=self._count,
             exposure=None if raw.exposure is None else float(raw.exposure),
             meta=dict(raw.meta),
+            gravity=raw.gravity,
         )
         self._ts.append(t)
         self._count += 1

@@ -9,7 +9,10 @@ RGB lens is fixed at the calibrated focus position (autofocus would change the i
 break the alignment). Exposure: auto for `warmup_frames`, then fixed with setManualExposure at
 the values the auto exposure settled on (or the configured ones), white balance with
 setManualWhiteBalance at the settled colour temperature. Per frame the exposure time and ISO are
-recorded (ImgFrame.getExposureTime / getSensitivity).
+recorded (ImgFrame.getExposureTime / getSensitivity). Gravity: the IMU's accelerometer
+(dai.node.IMU, ACCELEROMETER_RAW), averaged over the readings since the last frame, negated and
+turned into the colour camera's axes by calib.getImuToCameraExtrinsics; a device without an IMU
+gives frames without gravity.
 
 Conversion (pure, tested with fakes): colour from getCvFrame() (BGR) -> RGB, depth uint16 mm ->
 float32 metres, device timestamps (getTimestampDevice, a timedelta) -> seconds.
@@ -33,11 +36,14 @@ from core.io.sensors.base import (
     SensorError,
     SensorSettings,
     check_intrinsics,
+    gravity_from_accel,
     load_settings,
     require,
 )
 
 BACKEND = "depthai"
+#: accelerometer rate asked of the OAK's IMU, Hz (several readings per frame to average).
+IMU_RATE_HZ = 100
 HINT = (
     'check the USB3 cable, the udev rule (SUBSYSTEM=="usb", ATTRS{idVendor}=="03e7", MODE="0666"), '
     "and that the device is not in use by another program"
@@ -212,6 +218,7 @@ class DepthAISensor(LiveSource):
         s: DepthAISettings = self.settings
         self._dai = dai = dai or _import_depthai()
         self._device = self._pipeline = self._queue = self._control = None
+        self._imu_queue = self._camera_from_imu = self._accel = None
         try:
             found = list(dai.Device.getAllAvailableDevices())
         except Exception as e:
@@ -280,6 +287,7 @@ class DepthAISensor(LiveSource):
             ctl.setManualExposure(int(s.exposure_us), int(s.iso))
         if s.white_balance_k > 0:
             ctl.setManualWhiteBalance(int(s.white_balance_k))
+        self._open_imu(p, calib, socket)
         sync = p.create(dai.node.Sync)
         sync.setSyncThreshold(timedelta(seconds=s.sync_threshold))
         rgb_out.link(sync.inputs["rgb"])
@@ -291,6 +299,43 @@ class DepthAISensor(LiveSource):
         for _ in range(s.warmup_frames):
             last = self._grab()
         self._lock(last)
+
+    def _open_imu(self, p, calib, socket) -> None:
+        """The accelerometer (dai.node.IMU, ACCELEROMETER_RAW at IMU_RATE_HZ) and its rotation into
+        the colour camera (calib.getImuToCameraExtrinsics); a device without an IMU (or a
+        calibration without its extrinsics) gives frames without gravity, and `locks["imu"]` says
+        why."""
+        dai = self._dai
+        self._imu_queue, self._camera_from_imu, self._accel = None, None, None
+        try:
+            imu = p.create(dai.node.IMU)
+            imu.enableIMUSensor(dai.IMUSensor.ACCELEROMETER_RAW, IMU_RATE_HZ)
+            imu.setBatchReportThreshold(1)
+            imu.setMaxBatchReports(10)
+            R = np.asarray(calib.getImuToCameraExtrinsics(socket, True), np.float64)[:3, :3]
+            self._imu_queue = imu.out.createOutputQueue(maxSize=50, blocking=False)
+        except Exception as e:
+            self.locks["imu"] = f"none: frames carry no gravity ({' '.join(str(e).split())[:100]})"
+            return
+        self._camera_from_imu = R
+        self.locks["imu"] = f"accelerometer at {IMU_RATE_HZ} Hz: gravity per frame (colour camera axes)"
+
+    def _gravity(self):
+        """The mean of the accelerometer readings since the last frame as gravity in the colour
+        camera's axes (core.io.sensors.base.gravity_from_accel); the last one when none came, None
+        without an IMU or before its first reading."""
+        if self._imu_queue is None:
+            return None
+        got = []
+        for msg in self._imu_queue.tryGetAll() or []:
+            for pk in msg.packets:
+                a = pk.acceleroMeter
+                got.append((a.x, a.y, a.z))
+        if got:
+            self._accel = np.mean(np.asarray(got, np.float64), axis=0)
+        if self._accel is None or np.linalg.norm(self._accel) < 1e-6:
+            return None
+        return gravity_from_accel(self._accel, self._camera_from_imu)
 
     def _lock(self, last: RawFrame | None) -> None:
         dai, s = self._dai, self.settings
@@ -353,7 +398,8 @@ class DepthAISensor(LiveSource):
             )
         exposure, meta = exposure_of(rgb)
         meta["color_timestamp"] = seconds(rgb.getTimestampDevice())
-        return RawFrame(color, d, seconds(depth.getTimestampDevice()), exposure, meta)
+        return RawFrame(color, d, seconds(depth.getTimestampDevice()), exposure, meta,
+                        gravity=self._gravity())
 
     def _release(self) -> None:
         if self._pipeline is not None:

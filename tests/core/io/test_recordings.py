@@ -463,3 +463,36 @@ def test_light_json_bad(native):
     (path / "light.json").write_text('{"frames": {"0": [[1, 2, 3]]}}')
     with pytest.raises(FrameError, match=r"light.json: frame 0: expected 16"):
         open_recording(path)
+
+
+def test_native_gravity_per_frame_round_trip(tmp_path, rng):
+    """Frames with the sensor's gravity (camera axes, m/s^2) come back with it exactly
+    (gravity.txt, written before each frame's index line); frames without stay None; a recording
+    without any has no gravity.txt."""
+    p = tmp_path / "imu"
+    frames = [_frame(i, rng).with_(gravity=np.array([0.1 * i, 9.81, -0.3]) if i != 2 else None)
+              for i in range(4)]
+    with RecordingWriter(p, K, sensor="test") as w:
+        for f in frames:
+            w.write(f)
+    lines = (p / "gravity.txt").read_text().splitlines()
+    assert lines[0].startswith("#") and len(lines) == 4  # the comment and three frames
+    got = list(open_recording(p))
+    for f, g in zip(frames, got, strict=True):
+        if f.gravity is None:
+            assert g.gravity is None
+        else:
+            np.testing.assert_array_equal(g.gravity, f.gravity)
+    q = tmp_path / "no_imu"
+    _write(q, 2, rng)
+    assert not (q / "gravity.txt").exists() and all(f.gravity is None for f in open_recording(q))
+
+
+def test_native_gravity_bad_line_and_bad_frame_value(tmp_path, rng):
+    p = tmp_path / "imu"
+    _write(p, 2, rng)
+    (p / "gravity.txt").write_text("0 0.0 9.8 0.0\n1 0.0 nan 0.0\n")
+    with pytest.raises(FrameError, match=r"gravity.txt:2: expected 'index gx gy gz'"):
+        open_recording(p)
+    with pytest.raises(FrameError, match="frame 0: gravity must be a finite non-zero"):
+        _frame(0, rng).with_(gravity=np.zeros(3))

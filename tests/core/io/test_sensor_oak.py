@@ -292,3 +292,69 @@ def test_depthai_conversions_reject_bad_frames():
     with pytest.raises(SensorError, match="3x3"):
         dai_mod.intrinsics_from_calibration([[1, 0], [0, 1]], 4, 4)
     assert dai_mod.exposure_of(FakeImg(None, 0, exposure_s=0.0))[0] is None
+
+
+def _with_imu(dai, readings, camera_from_imu):
+    """The fake depthai plus an IMU node whose queue hands out `readings` ((x, y, z) m/s^2 lists,
+    one list per tryGetAll call) and a calibration with the IMU-to-camera extrinsics."""
+    log = dai.log
+    batches = iter(readings)
+
+    class IMUQueue:
+        def tryGetAll(self):
+            pk = [SimpleNamespace(acceleroMeter=SimpleNamespace(x=a[0], y=a[1], z=a[2]))
+                  for a in next(batches, [])]
+            return [SimpleNamespace(packets=pk)] if pk else []
+
+    class IMU:
+        def __init__(self):
+            self.out = SimpleNamespace(createOutputQueue=lambda **k: IMUQueue())
+
+        def enableIMUSensor(self, sensor, rate):
+            log.append(("imu.enable", sensor, rate))
+
+        def setBatchReportThreshold(self, n):
+            pass
+
+        def setMaxBatchReports(self, n):
+            pass
+
+    dai.node.IMU = IMU
+    dai.IMUSensor = SimpleNamespace(ACCELEROMETER_RAW="ACCELEROMETER_RAW")
+    calib_cls = dai.Device.readCalibration
+
+    def read_calibration(self):
+        c = calib_cls(self)
+        c.getImuToCameraExtrinsics = lambda socket, spec: (log.append(("imu.extrinsics", socket, spec))
+                                                           or camera_from_imu.tolist())
+        return c
+
+    dai.Device.readCalibration = read_calibration
+    return dai
+
+
+def test_depthai_gravity_from_the_imu_in_colour_camera_axes():
+    """The accelerometer (specific force, up) averaged since the last frame, negated and turned
+    into the colour camera by the calibration's IMU-to-camera extrinsics; a frame without new
+    readings keeps the last gravity."""
+    T = np.eye(4)
+    T[:3, :3] = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]  # the IMU turned 90 degrees about z
+    T[:3, 3] = (0.01, 0.0, 0.0)
+    warm = [[(9.8, 0.0, 0.0)]] * 6  # warm-up and settle frames
+    dai = _with_imu(make_fake_dai(), warm + [[(9.0, 0.5, 0.0), (9.2, 0.3, 0.0)], []], T)
+    src = dai_mod.DepthAISensor(_dai_settings(), dai=dai)
+    assert ("imu.enable", "ACCELEROMETER_RAW", dai_mod.IMU_RATE_HZ) in dai.log
+    assert ("imu.extrinsics", "CAM_A", True) in dai.log
+    assert "accelerometer" in src.locks["imu"]
+    f = src.read()
+    a = np.array([9.1, 0.4, 0.0])
+    assert np.allclose(f.gravity, -(T[:3, :3] @ a))
+    assert np.allclose(src.read().gravity, f.gravity)
+    src.close()
+
+
+def test_depthai_without_imu_frames_have_no_gravity():
+    src = dai_mod.DepthAISensor(_dai_settings(), dai=make_fake_dai())  # the fake has no dai.node.IMU
+    assert src.read().gravity is None
+    assert src.locks["imu"].startswith("none")
+    src.close()

@@ -116,3 +116,21 @@ def test_floor_tracker_confirms_over_frames_and_prefers_the_lowest():
     assert abs(-tr.floor.offset - 1.5) < 1e-9 and tr.floor.frames == (10, 11, 12)
     tr.observe(_plane(1.5, tilt_deg=2 * SAME_PLANE_DEG), 20)
     assert len(tr.hypotheses) == 3
+
+
+def test_gravity_as_the_up_hint_finds_the_floor_of_a_steeply_tilted_camera():
+    """A camera rolled 60 degrees: the floor is beyond MAX_TILT_DEG of its -y, so the default hint
+    finds none, while the sensor's gravity (turned into the world) finds it."""
+    room = BoxRoom(boxes=())
+    intr = Intrinsics(131.25, 131.25, 79.5, 59.5, 160, 120)
+    P = look_pose((0.1, -0.2, -0.3), target=(0.1, 0.6, 1.5),
+                  down=(np.sin(np.radians(60)), np.cos(np.radians(60)), 0.0))
+    depth, _ = room.render(P, intr)
+    pts = backproject(depth, intr).reshape(-1, 3)[depth.reshape(-1) > 0]  # world = this camera
+    assert detect_floor(pts, camera_centre=np.zeros(3)) is None or abs(
+        detect_floor(pts, camera_centre=np.zeros(3)).offset + room.floor_y() + 0.2) > OFFSET_TOL
+    gravity_cam = P[:3, :3].T @ np.array([0.0, 9.81, 0.0])  # the room's down in camera axes
+    fl = detect_floor(pts, up_hint=-gravity_cam, camera_centre=np.zeros(3))
+    assert fl is not None
+    assert np.degrees(np.arccos(min(1.0, fl.normal @ (-gravity_cam / 9.81)))) < ANGLE_TOL_DEG
+    assert abs(fl.height(np.zeros((1, 3)))[0] - (room.floor_y() + 0.2)) < OFFSET_TOL
