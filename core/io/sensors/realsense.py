@@ -7,13 +7,19 @@ colour camera. Intrinsics are the colour stream's (get_metadata().intrinsics), d
 get_metadata().depth_scale (raw units per metre), timestamps from get_timestamp() (microseconds,
 the frameset's time) -> seconds.
 
-Not available through Open3D's API: camera controls. Auto exposure and auto white balance cannot be
-locked and the exposure is not reported per frame (frames carry exposure None); `locks` says so.
+Not available through Open3D's API: camera controls and the motion module. Auto exposure and auto
+white balance cannot be locked and the exposure is not reported per frame (frames carry exposure
+None); `locks` says so. Gravity (D435i, D455): when pyrealsense2 is installed, the camera's motion
+sensor (`device.first_motion_sensor()`) streams its accelerometer into a callback; per frame the
+readings since the last frame are averaged, negated and turned into the colour camera by the
+accel profile's `get_extrinsics_to(colour profile)` (`frame.gravity`). Without pyrealsense2 or a
+motion module, frames carry gravity None and `locks["imu"]` says why.
 Open3D wheels built without librealsense lack `RealSenseSensor`; that is a SensorError saying so.
 """
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,6 +32,7 @@ from core.io.sensors.base import (
     SensorError,
     SensorSettings,
     check_intrinsics,
+    gravity_from_accel,
     load_settings,
     require,
 )
@@ -165,12 +172,18 @@ class RealSenseSensor(LiveSource):
 
     sensor = BACKEND
 
-    def __init__(self, settings: RealSenseSettings | None = None, o3d=None):
+    def __init__(self, settings: RealSenseSettings | None = None, o3d=None, rs2=None):
         super().__init__(settings or load_settings(RealSenseSettings, BACKEND))
         s: RealSenseSettings = self.settings
         self._o3d = o3d = o3d or open3d
+        self._rs2 = rs2
         self._rs = None
         self._capturing = False
+        self._motion = None
+        self._accel: list = []
+        self._accel_mean = None
+        self._camera_from_imu = None
+        self._accel_lock = threading.Lock()
         if not realsense_support(o3d):
             raise SensorError(
                 f"{BACKEND}: this Open3D ({getattr(o3d, '__version__', '?')}) was built without RealSense "
@@ -193,8 +206,10 @@ class RealSenseSensor(LiveSource):
                 f"open3d.t.io.RealSenseSensor.enumerate_devices(): none); {HINT}"
             )
         self.device_name = f"{devices[0].name} {devices[0].serial}"
+        self._serial = str(devices[0].serial)
         try:
             self._open(RS)
+            self._open_motion()
         except BaseException:
             self._release()
             raise
@@ -234,6 +249,52 @@ class RealSenseSensor(LiveSource):
             "not locked: Open3D's RealSenseSensor exposes no camera controls"
         )
 
+    def _open_motion(self) -> None:
+        """The motion module's accelerometer through pyrealsense2 (see the module docstring)."""
+        rs = self._rs2
+        if rs is None:
+            try:
+                import pyrealsense2 as rs
+            except ImportError:
+                self.locks["imu"] = "none: pyrealsense2 is not installed (frames carry no gravity)"
+                return
+        try:
+            dev = next(d for d in rs.context().query_devices()
+                       if d.get_info(rs.camera_info.serial_number) == self._serial)
+            motion = dev.first_motion_sensor()
+            accel = next(p for p in motion.get_stream_profiles() if p.stream_type() == rs.stream.accel)
+            color = next(p for p in dev.first_color_sensor().get_stream_profiles()
+                         if p.stream_type() == rs.stream.color)
+            ext = accel.get_extrinsics_to(color)
+            # rs2_extrinsics.rotation is column-major: p_color = R p_accel + t
+            self._camera_from_imu = np.asarray(ext.rotation, np.float64).reshape(3, 3).T
+            motion.open(accel)
+            motion.start(self._on_motion)
+        except Exception as e:  # StopIteration: no such device / profile; RuntimeError: no motion module
+            self.locks["imu"] = f"none: frames carry no gravity ({' '.join(str(e).split())[:100] or type(e).__name__})"
+            return
+        self._motion = motion
+        self.locks["imu"] = "motion module accelerometer: gravity per frame (colour camera axes)"
+
+    def _on_motion(self, frame) -> None:
+        """pyrealsense2's callback (its own thread): keep the accelerometer's reading."""
+        d = frame.as_motion_frame().get_motion_data()
+        with self._accel_lock:
+            self._accel.append((d.x, d.y, d.z))
+
+    def _gravity(self):
+        """The mean accelerometer reading since the last frame as gravity in the colour camera's
+        axes; the last one when none came; None without a motion module or before a reading."""
+        if self._motion is None:
+            return None
+        with self._accel_lock:
+            got, self._accel = self._accel, []
+        if got:
+            self._accel_mean = np.mean(np.asarray(got, np.float64), axis=0)
+        if self._accel_mean is None or np.linalg.norm(self._accel_mean) < 1e-6:
+            return None
+        return gravity_from_accel(self._accel_mean, self._camera_from_imu)
+
     def _grab(self) -> RawFrame:
         im = self._rs.capture_frame(True, True)
         empty = im.is_empty() if hasattr(im, "is_empty") else False
@@ -248,9 +309,17 @@ class RealSenseSensor(LiveSource):
                 f"{BACKEND}: aligned depth {depth.shape[1]}x{depth.shape[0]} differs from colour "
                 f"{color.shape[1]}x{color.shape[0]}"
             )
-        return RawFrame(color, depth, timestamp_seconds(self._rs.get_timestamp()), None, {})
+        return RawFrame(color, depth, timestamp_seconds(self._rs.get_timestamp()), None, {},
+                        gravity=self._gravity())
 
     def _release(self) -> None:
+        if self._motion is not None:
+            for step in (self._motion.stop, self._motion.close):
+                try:
+                    step()
+                except Exception:
+                    pass
+            self._motion = None
         if self._rs is not None and self._capturing:
             try:
                 self._rs.stop_capture()

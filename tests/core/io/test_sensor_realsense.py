@@ -162,3 +162,103 @@ def test_realsense_errors():
         rs_mod.depth_from_image(np.zeros((2, 2), np.uint16), 0.0)
     with pytest.raises(SensorError, match="unsupported colour format"):
         rs_mod.color_from_image(np.zeros((2, 2, 3), np.uint8), "YUYV")
+
+
+def make_fake_rs2(readings, camera_from_imu, serial="123", motion=True):
+    """pyrealsense2's objects as the motion path uses them: context().query_devices(), get_info,
+    first_motion_sensor / first_color_sensor, stream profiles with get_extrinsics_to (rotation
+    column-major), open / start(callback) / stop / close; `readings` are (x, y, z) lists the
+    callback gets, one list per `pump()`."""
+    log: list = []
+    batches = iter(readings)
+    stream = SimpleNamespace(accel="accel", gyro="gyro", color="color")
+
+    class Profile:
+        def __init__(self, kind):
+            self.kind = kind
+
+        def stream_type(self):
+            return self.kind
+
+        def get_extrinsics_to(self, other):
+            log.append(("extrinsics", self.kind, other.kind))
+            return SimpleNamespace(rotation=list(camera_from_imu.T.reshape(-1)), translation=[0.01, 0, 0])
+
+    class Frame:
+        def __init__(self, a):
+            self.a = a
+
+        def as_motion_frame(self):
+            return SimpleNamespace(get_motion_data=lambda: SimpleNamespace(x=self.a[0], y=self.a[1], z=self.a[2]))
+
+    class Motion:
+        def get_stream_profiles(self):
+            return [Profile("gyro"), Profile("accel")]
+
+        def open(self, p):
+            log.append(("open", p.kind))
+
+        def start(self, cb):
+            log.append(("start",))
+            self.cb = cb
+
+        def stop(self):
+            log.append(("motion.stop",))
+
+        def close(self):
+            log.append(("motion.close",))
+
+    motion_sensor = Motion()
+
+    class Device:
+        def get_info(self, what):
+            return serial
+
+        def first_motion_sensor(self):
+            if not motion:
+                raise RuntimeError("Could not find requested sensor type!")
+            return motion_sensor
+
+        def first_color_sensor(self):
+            return SimpleNamespace(get_stream_profiles=lambda: [Profile("color")])
+
+    def pump():
+        for a in next(batches, []):
+            motion_sensor.cb(Frame(a))
+
+    return SimpleNamespace(context=lambda: SimpleNamespace(query_devices=lambda: [Device()]),
+                           camera_info=SimpleNamespace(serial_number="serial_number"),
+                           stream=stream, log=log, pump=pump)
+
+
+def _small():
+    return load_settings(rs_mod.RealSenseSettings, "realsense",
+                         {"width": 8, "height": 6, "depth_width": 0, "depth_height": 0})
+
+
+def test_realsense_gravity_from_the_motion_module():
+    """The accelerometer readings since the last frame, averaged, negated and turned into the
+    colour camera by the accel profile's extrinsics to the colour profile; a frame without new
+    readings keeps the last; close stops the motion sensor."""
+    R = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # the IMU pitched 90 degrees
+    rs2 = make_fake_rs2([[(0.0, 0.2, -9.6), (0.0, 0.0, -9.8)], []], R)
+    src = rs_mod.RealSenseSensor(_small(), o3d=make_fake_o3d(), rs2=rs2)
+    assert ("open", "accel") in rs2.log and ("extrinsics", "accel", "color") in rs2.log
+    assert "accelerometer" in src.locks["imu"]
+    rs2.pump()
+    f = src.read()
+    np.testing.assert_allclose(f.gravity, -(R @ np.array([0.0, 0.1, -9.7])))  # = (0, -9.7, -0.1)
+    rs2.pump()
+    np.testing.assert_allclose(src.read().gravity, f.gravity)
+    src.close()
+    assert ("motion.stop",) in rs2.log and ("motion.close",) in rs2.log
+
+
+def test_realsense_without_motion_module_or_pyrealsense2():
+    src = rs_mod.RealSenseSensor(_small(), o3d=make_fake_o3d(),
+                                 rs2=make_fake_rs2([], np.eye(3), motion=False))
+    assert src.read().gravity is None and "Could not find requested sensor" in src.locks["imu"]
+    src.close()
+    src = rs_mod.RealSenseSensor(_small(), o3d=make_fake_o3d())  # pyrealsense2 is not installed here
+    assert src.read().gravity is None and src.locks["imu"].startswith("none")
+    src.close()
