@@ -30,6 +30,7 @@ CORE_LAYERS = {
 DEFERRED = {
     ("core.io.sensors.oak", "depthai"): "sensor SDK, loaded when an OAK is opened",
     ("core.io.sensors.openni", "openni"): "sensor SDK, loaded when an OpenNI device is opened",
+    ("core.io.sensors.realsense", "pyrealsense2"): "optional sensor SDK (the motion module), loaded when a RealSense is opened",
     ("core.frames", "open3d"): "Intrinsics.to_open3d only; every tool loads core.frames",
 }
 
