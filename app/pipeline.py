@@ -19,6 +19,7 @@ from app.render import Renderer, create_context
 from core.config import Config, MethodConfig, get_method
 from core.frames import SRGB8_TO_LINEAR, Intrinsics, RGBDFrame
 from core.light.estimator import LightEstimator
+from core.reconstruction.floor import FloorTracker
 from core.reconstruction.reconstruction import Reconstruction
 from core.scene.mesh import VirtualScene, raycast_virtual_buffers
 from core.scene.spec import SceneSpec
@@ -245,6 +246,7 @@ class Pipeline:
         self.sampler = RadianceTransferSampler(self.method, self.cfg.visibility,
                                                self.cfg.reconstruction.voxel_size)
         self.estimator = LightEstimator(self.cfg.light)
+        self.placement.tracker = FloorTracker()  # the floors seen were in the old world
         self.frame_count = 0
 
     def close(self) -> None:

@@ -249,6 +249,7 @@ class Tracker:
         rec_method = hybrid if self.cfg.odometry == "point_to_plane" else self.method
         if was_lost:
             T, info = self.checked(src, depth_low, init, True, rec_method, gap * (1 + self.lost_frames))
+            info["first_try"] = f"the {self.lost_frames} frame(s) before it were lost"
             if T is not None:
                 return "recovered", self.pose @ T, info
         else:

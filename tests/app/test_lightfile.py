@@ -54,3 +54,8 @@ def test_envmap_up_is_the_floor_else_the_sensors_gravity(tmp_path):
         got = json.loads((tmp_path / str(i) / "envmap_engines.json").read_text())["up"]
         np.testing.assert_allclose(got, up, atol=1e-6)
 
+
+
+def test_a_frame_recovered_after_lost_ones_says_so():
+    rec = light_record(_res("recovered", {"first_try": "the 2 frame(s) before it were lost"}))
+    assert rec["reason"] == "the 2 frame(s) before it were lost; tracked again with wide settings"
