@@ -76,7 +76,7 @@ def test_demo_places_furniture_that_changes_the_image(demo_out):
     import cv2
 
     out, summary = demo_out
-    assert summary["objects"] != "none (no floor found)"
+    assert summary["objects"] == "side_table, lamp" and summary["floor_state"] == "placed"
     from core.io.recordings import open_recording
 
     src = open_recording(SAMPLE)
