@@ -81,7 +81,13 @@ def seen_whole(scene: VirtualScene, intr: Intrinsics, world_from_camera: np.ndar
     objs = scene.visible_objects()
     if not objs:
         return 0.0
-    uv, z = project(objs[0].world_vertices(), intr, world_from_camera)
+    return seen_fraction(objs[0].world_vertices(), intr, world_from_camera, maps, margin)
+
+
+def seen_fraction(vertices: np.ndarray, intr: Intrinsics, world_from_camera: np.ndarray,
+                  maps=None, margin: float = VIEW_MARGIN) -> float:
+    """`seen_whole` of a piece given by its (V, 3) world vertices."""
+    uv, z = project(vertices, intr, world_from_camera)
     mx, my = margin * intr.width, margin * intr.height
     inside = ((z > 0.1) & (uv[:, 0] >= mx - 0.5) & (uv[:, 0] <= intr.width - 0.5 - mx)
               & (uv[:, 1] >= my - 0.5) & (uv[:, 1] <= intr.height - 0.5 - my))
@@ -140,17 +146,22 @@ def place_on(spec: SceneSpec, floor: FloorPlane, maps, world_from_camera: np.nda
             1, (len(free) - MAX_FREE_SPOTS // 2) // (MAX_FREE_SPOTS // 2))]])
     spots = list(free) + [default_spot(floor.normal, floor.offset, world_from_camera)] + view_spots(
         floor, intr, world_from_camera)
+    # the floor frame's axes depend on the floor and the camera only: a spot moves the piece
+    objs = build_scene(spec, floor_frame(floor.normal, spots[0], world_from_camera)).visible_objects()
+    if not objs:
+        return None
+    v0 = objs[0].world_vertices().astype(np.float64) - spots[0]
     best, best_seen = None, -1.0
     for spot in spots:
-        scene = build_scene(spec, floor_frame(floor.normal, spot, world_from_camera))
-        if seen_whole(scene, intr, world_from_camera) < 1.0 or not spot_free(pts, floor, spot, radius):
+        v = v0 + spot
+        if seen_fraction(v, intr, world_from_camera) < 1.0 or not spot_free(pts, floor, spot, radius):
             continue
-        seen = seen_whole(scene, intr, world_from_camera, maps)
-        if seen >= SEEN_FRACTION:
-            return scene
+        seen = seen_fraction(v, intr, world_from_camera, maps)
         if seen > best_seen:
-            best, best_seen = scene, seen
-    return best
+            best, best_seen = spot, seen
+        if seen >= SEEN_FRACTION:
+            break
+    return None if best is None else build_scene(spec, floor_frame(floor.normal, best, world_from_camera))
 
 
 class Placement:
@@ -176,10 +187,13 @@ class Placement:
         return self.scene is not None and self.moved
 
     def step(self, maps, world_from_camera: np.ndarray, frame_index: int) -> None:
-        """Look for the floor on this frame when due; place the scene once a floor is confident
-        (again when a lower one is confirmed before the user moved a piece)."""
+        """Look for the floor on this frame when due (`floor_due`; once placed, every
+        FLOOR_RETRY-th frame); place the scene once a floor is confident (again when a lower one
+        is confirmed before the user moved a piece)."""
         if self.settled or not floor_due(frame_index):
             return
+        if self.scene is not None and frame_index % FLOOR_RETRY:
+            return  # placed: a better floor is looked for on every FLOOR_RETRY-th frame only
         pts = model_points(maps)
         if len(pts) >= FLOOR_MIN_POINTS:
             self.tracker.observe(detect_floor(pts, up_hint=self.up_hint,

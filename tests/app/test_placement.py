@@ -100,16 +100,20 @@ def test_a_lower_floor_replaces_the_scene_until_the_user_moves_a_piece(monkeypat
     for i in range(CONFIRM_FRAMES):
         p.step(_Maps(), np.eye(4), i)
     assert built == [0.7] and p.state == placement.PLACED
-    for i in range(CONFIRM_FRAMES):
-        p.step(_Maps(), np.eye(4), CONFIRM_FRAMES + i)
+    # once placed, a better floor is looked for on every FLOOR_RETRY-th frame only
+    p.step(_Maps(), np.eye(4), placement.FLOOR_RETRY + 1)
+    assert len(p.tracker.hypotheses) == 1
+    later = [placement.FLOOR_RETRY * (k + 1) for k in range(CONFIRM_FRAMES)]
+    for i in later:
+        p.step(_Maps(), np.eye(4), i)
     assert built == [0.7, 1.4]
     s = placement.placement_summary("placed", p, p.scene)
     assert s["floor"]["offset"] == -1.4 and s["floor"]["frame"] == "first camera"
-    assert s["floor"]["seen_in_frames"] == list(range(CONFIRM_FRAMES, 2 * CONFIRM_FRAMES))
+    assert s["floor"]["seen_in_frames"] == later
     assert s["pieces"] == []
     p.moved = True
-    for i in range(CONFIRM_FRAMES):
-        p.step(_Maps(), np.eye(4), 2 * CONFIRM_FRAMES + i)
+    for i in later:
+        p.step(_Maps(), np.eye(4), 100 + i)
     assert built == [0.7, 1.4] and -p.floor.offset == 1.4
 
 
