@@ -15,9 +15,10 @@ HUD_STATES = {"tracking": (90, 220, 90), "recovered": (230, 200, 60), "lost": (2
 
 def hud(image: np.ndarray, res, method: str, fps: float | None = None, env_inset=None,
         up=None) -> np.ndarray:
-    """Draw the HUD (FPS, per-stage ms, tracking state, preset, bands, light direction, env-map
-    inset) onto a copy of an (H, W, 3) uint8 RGB image: the live window's image at window
-    resolution (app.window), so the text is `text_scale(H)` whatever the recording's size."""
+    """Draw the HUD (FPS, per-stage ms, tracking state, the floor's state ("looking for the
+    floor" until the pieces are placed), preset, bands, light direction, env-map inset) onto a
+    copy of an (H, W, 3) uint8 RGB image: the live window's image at window resolution
+    (app.window), so the text is `text_scale(H)` whatever the recording's size."""
     img = np.ascontiguousarray(image).copy()
     h, w = img.shape[:2]
     s = text_scale(h)
@@ -25,10 +26,12 @@ def hud(image: np.ndarray, res, method: str, fps: float | None = None, env_inset
     lines = [
         f"{method}  {fps:.1f} FPS" if fps else method,
         f"state: {res.state}",
+        f"floor: {res.floor_state}" if getattr(res, "floor_state", "") else "",
         f"bands: {res.light.bands}{'  (fallback)' if res.light.fallback else ''}",
         "ms " + " ".join(f"{k}:{res.ms[k]:.0f}" for k in ("track", "integrate", "raycast", "rt",
                                                            "light", "render") if k in res.ms),
     ]
+    lines = [line for line in lines if line]
     y = int(34 * s)
     x = int(12 * s)
     for i, line in enumerate(lines):

@@ -45,7 +45,32 @@ def light_record(res) -> dict:
         "ages": dict(getattr(res, "ages", {})),
         "diagnostics": json_safe({k: v for k, v in (getattr(L, "diagnostics", None) or {}).items()
                                   if k in DIAGNOSTIC_KEYS}),
+        **({"reason": state_reason(res.state, getattr(res, "info", None) or {})}
+           if res.state in ("recovered", "lost") else {}),
     }
+
+
+def state_reason(state: str, info: dict) -> str:
+    """Why a frame was `recovered` or `lost`, in words, from the tracker's info
+    (core.reconstruction.tracking): the check the first try failed, then what the later tries
+    did."""
+    first = info.get("first_try") or info.get("reason")
+    parts = [first or "no reason recorded"]
+    if info.get("second_try") and info.get("second_try") != first:
+        parts.append(f"then {info['second_try']}")
+    if state == "recovered":
+        if "relocalised_from" in info:
+            parts.append(f"relocalised from keyframe {info['relocalised_from']}")
+        elif first and "were lost" not in first:
+            parts.append("re-tracked with wide settings")
+        elif first:
+            parts.append("tracked again with wide settings")
+    else:
+        if info.get("reason") and info.get("reason") != first:
+            parts.append(f"then {info['reason']}")
+        if info.get("relocalise"):
+            parts.append(info["relocalise"])
+    return "; ".join(parts)
 
 
 def json_safe(v):
@@ -180,11 +205,12 @@ def write_envmap(sh_coeffs, out_dir, floor_normal=None, stem="envmap") -> list[s
 
 def final_light(records: LightRecords, res, pipe, envmap_dir, extra: dict):
     """The last frame's light (`LightRecords.last`, None without frames); with envmap_dir also
-    written there (`write_envmap`, up = the floor's normal in the JSON's frame), extra["envmap"]
-    naming the files."""
+    written there (`write_envmap`, up = the floor's normal in the JSON's frame, else the
+    sensor's gravity, else the world's -y), extra["envmap"] naming the files."""
     last = records.last(res.light.bands) if res is not None else None
     if envmap_dir and last is not None:
-        fl = records.to_first_camera(pipe.floor.normal if pipe.floor is not None else None)
+        up = pipe.floor.normal if pipe.floor is not None else getattr(pipe, "gravity_up", None)
+        fl = records.to_first_camera(up)
         extra["envmap"] = ", ".join(write_envmap(last.sh, envmap_dir, fl))
     return last
 

@@ -14,12 +14,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from app.placement import floor_for_light, place_scene
+from app.placement import LOOKING, Placement
 from app.render import Renderer, create_context
 from core.config import Config, MethodConfig, Schedule, get_method, get_schedule
 from core.frames import SRGB8_TO_LINEAR, Intrinsics, RGBDFrame
 from core.geometry import rotation_angle
 from core.light.estimator import LightEstimator
+from core.reconstruction.floor import FloorTracker
 from core.reconstruction.reconstruction import Reconstruction
 from core.scene.mesh import VirtualScene, raycast_virtual_buffers
 from core.scene.spec import SceneSpec
@@ -54,6 +55,11 @@ class FrameResult:
     #: how many frames old the model, the transfer and the light this frame used are (0 = made now;
     #: -1 = none yet)
     ages: dict = field(default_factory=dict)
+    #: the tracker's diagnostics (core.reconstruction TrackResult.info: the failed check's
+    #: "reason" / "first_try" of a lost or recovered frame) and the placement's state
+    #: (app.placement: "looking for the floor", "placed", ...).
+    info: dict = field(default_factory=dict)
+    floor_state: str = ""
 
 
 def light_sample_indices(transfer, virtual_mask: np.ndarray, cap: int) -> np.ndarray:
@@ -113,7 +119,9 @@ class Pipeline:
         self.estimator = LightEstimator(cfg.light)
         self.scene_spec = scene if isinstance(scene, SceneSpec) else None
         self.scene = scene if isinstance(scene, VirtualScene) else None
-        self.floor = None
+        self.placement = Placement(self.scene_spec, intrinsics)
+        self.floor = None  # the floor the placed scene stands on (app.placement.Placement.floor)
+        self.gravity_up = None  # up from the sensor's IMU, world (3,), None without one
         self.renderer = None
         if render:
             self.ctx = ctx or create_context(headless=True)
@@ -145,7 +153,8 @@ class Pipeline:
         tr = self.recon.process(frame, pose=pose, integrate=fuse, mesh=refresh)  # track, integrate, raycast
         t.ms.update({k: tr.ms.get(k, 0.0) for k in ("track", "integrate", "raycast", "mesh")})
         ran = ["integrate"] if self.recon.last_integrated == self.recon.frames - 1 else []
-        self._place_scene_once(tr)
+        self._gravity(frame, tr)
+        self._place_scene(tr)
         with t("gbuffer"):
             vbuf = self._virtual_buffers(tr)
         with t("rt"):
@@ -176,7 +185,8 @@ class Pipeline:
         ages = {"model": self.recon.frames - 1 - last_fused if last_fused >= 0 else -1,
                 "transfer": fc - self._transfer_frame, "light": fc - self._light_frame}
         return FrameResult(frame.index, frame.timestamp, tr.state, tr.world_from_camera, light,
-                           transfer, frame.color, ar, vbuf.mask, tr.maps, t.ms, tuple(ran), ages)
+                           transfer, frame.color, ar, vbuf.mask, tr.maps, t.ms, ran=tuple(ran), ages=ages,
+                           info=tr.info, floor_state=self.floor_state)
 
     def _rt_due(self, fc: int, tr) -> bool:
         """Whether the sampler runs on this frame: by its slot, without a result to reuse, when the
@@ -238,19 +248,46 @@ class Pipeline:
             cluster_hint=hint, lost=tr.state == "lost")
 
     def _light_floor(self, tr):
-        """Give the estimator the floor (an albedo cluster of its own, `light.floor_cluster`): the
-        placed scene's, else one found in the model (app.placement.floor_for_light)."""
-        floor = floor_for_light(tr.maps, tr.world_from_camera, self.frame_count, self.floor)
+        """Give the estimator the floor (an albedo cluster of its own, `light.floor_cluster`) once
+        app.placement.Placement has a confident one."""
+        if self.scene_spec is None:  # no scene to place: the floor is looked for for the light only
+            self.placement.step(tr.maps, tr.world_from_camera, self.frame_count)
+        floor = self.placement.confident_floor
         if floor is not None:
             self.estimator.set_floor(floor.normal, floor.offset)
 
-    def _place_scene_once(self, tr):
-        """Put the scene spec's pieces on the floor once the floor is seen (`.floor`, `.scene`)."""
-        if self.scene is not None or self.scene_spec is None or tr.state == "lost":
+    def _gravity(self, frame, tr):
+        """The sensor's gravity (frame.gravity, camera axes) as the world's up (`gravity_up`,
+        (3,) unit, world): the floor's up hint (app.placement) and the env-map exports' default
+        up. Frames without gravity leave it as it was."""
+        if frame.gravity is None or tr.state == "lost":
             return
-        placed = place_scene(self.scene_spec, tr.maps, tr.world_from_camera, self.frame_count)
-        if placed is not None:
-            self.floor, self.scene = placed
+        g = tr.world_from_camera[:3, :3] @ np.asarray(frame.gravity, np.float64)
+        self.gravity_up = -g / np.linalg.norm(g)
+        self.placement.up_hint = self.gravity_up
+
+    def _place_scene(self, tr):
+        """Put the scene spec's pieces on the floor once a floor is confident, and again when a
+        better one is confirmed before the user moved a piece (`.floor`, `.scene`,
+        `floor_state`)."""
+        if self.scene_spec is None or tr.state == "lost" or self.placement.settled:
+            return
+        self.placement.step(tr.maps, tr.world_from_camera, self.frame_count)
+        if self.placement.scene is not None:
+            self.floor, self.scene = self.placement.floor, self.placement.scene
+
+    @property
+    def floor_state(self) -> str:
+        """"looking for the floor", "placed" or "floor found, no spot in view" (app.placement);
+        "placed" for a scene given with its poses."""
+        if self.scene_spec is None:
+            return "placed" if self.scene is not None else (
+                LOOKING if self.placement.confident_floor is None else "floor found")
+        return self.placement.state
+
+    def piece_moved(self) -> None:
+        """The user moved or rotated a piece: the scene is no longer placed again automatically."""
+        self.placement.moved = True
 
     # ---------------------------------------------------------------- control
     def set_method(self, method: str | MethodConfig) -> None:
@@ -273,6 +310,7 @@ class Pipeline:
                                                self.cfg.reconstruction.voxel_size)
         self._forget_results()
         self.estimator = LightEstimator(self.cfg.light)
+        self.placement.tracker = FloorTracker()  # the floors seen were in the old world
         self.frame_count = 0
 
     def close(self) -> None:

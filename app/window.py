@@ -195,6 +195,7 @@ class LiveApp:
         if o is None or F is None:
             return
         o.world_from_object[:3, 3] += F[:3, 0] * right + F[:3, 2] * forward
+        self.pipe.piece_moved()
 
     def rotate_selected(self, angle: float) -> None:
         o = self._obj()
@@ -204,6 +205,7 @@ class LiveApp:
         K = np.array([[0, -n[2], n[1]], [n[2], 0, -n[0]], [-n[1], n[0], 0]])
         R = np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
         o.world_from_object[:3, :3] = R @ o.world_from_object[:3, :3]
+        self.pipe.piece_moved()
 
     def window_to_image(self, x: float, y: float) -> tuple[float, float]:
         """Window coordinates (glfw cursor, from the top left) -> image pixel coordinates through
@@ -232,6 +234,7 @@ class LiveApp:
         o, p = self._obj(), self.floor_hit(x, y)
         if o is not None and p is not None:
             o.world_from_object[:3, 3] = p
+            self.pipe.piece_moved()
 
     def _on_mouse_cb(self, window, button, action, mods):
         x, y = self.glfw.get_cursor_pos(window)
@@ -279,7 +282,7 @@ class LiveApp:
             return None
         stamp = f"probeless-{time.strftime('%Y%m%d-%H%M%S')}-{len(self.exports)}"
         out = Path(out_dir or self.out_root / "light" / stamp)
-        floor = self.pipe.floor.normal if self.pipe.floor is not None else None
+        floor = self.pipe.floor.normal if self.pipe.floor is not None else self.pipe.gravity_up
         write_envmap(self.last.light.sh, out, floor)
         records = LightRecords(self.pipe.poses)
         records.frames.append(light_record(self.last))  # the live world is the JSON's frame

@@ -57,13 +57,26 @@ def test_demo_writes_every_output(demo_out):
     assert all(isinstance(v, (int, float, str, bool, list, dict, type(None))) for v in d.values())
     s = json.loads((out / "summary.json").read_text())
     assert s["frames"] == 6 and "median_ms" in s and "dominant_direction" in s
+    # the floor in the first camera's frame (normal up, the camera above it) and the pieces' poses
+    assert s["floor_state"] == "placed"
+    fl = s["floor"]
+    assert fl["frame"] == "first camera" and len(fl["seen_in_frames"]) >= 3
+    assert abs(np.linalg.norm(fl["normal"]) - 1) < 1e-5 and fl["normal"][1] < -0.5
+    assert 0.5 < fl["first_camera_height"] == -fl["offset"] < 2.0
+    assert [p["name"] for p in s["pieces"]] == ["side_table", "lamp"]
+    for piece in s["pieces"]:
+        T = np.asarray(piece["world_from_object"])
+        assert T.shape == (4, 4) and np.allclose(T[3], (0, 0, 0, 1))
+        # on the floor (which was refined by later frames since: millimetres)
+        assert abs(np.asarray(fl["normal"]) @ T[:3, 3] - fl["offset"]) < 0.01
+        assert np.asarray(fl["normal"]) @ T[:3, 1] > 0.999  # upright
 
 
 def test_demo_places_furniture_that_changes_the_image(demo_out):
     import cv2
 
     out, summary = demo_out
-    assert summary["objects"] != "none (no floor found)"
+    assert summary["objects"] == "side_table, lamp" and summary["floor_state"] == "placed"
     from core.io.recordings import open_recording
 
     src = open_recording(SAMPLE)
@@ -334,3 +347,29 @@ def test_live_window_size_and_hud_at_window_resolution(xvfb, tmp_path):
     ring = cv2.dilate(first.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
     edge = ring & ~first
     assert (shot[: first.shape[0], : first.shape[1]][edge].max(-1) < 120).mean() > 0.6
+
+
+@pytest.mark.slow
+def test_pipeline_takes_gravity_as_up():
+    """Pipeline._gravity: the frame's gravity (camera axes) turned into the world by the tracked
+    pose, negated and normalised, is the world's up and the floor's up hint; a lost frame or one
+    without gravity changes nothing."""
+    from types import SimpleNamespace
+
+    from app.pipeline import Pipeline
+    from core.config import load_config
+    from core.frames import Intrinsics, RGBDFrame
+
+    intr = Intrinsics(50.0, 50.0, 15.5, 11.5, 32, 24)
+    pipe = Pipeline(load_config(), intr, render=False)
+    T = np.eye(4)
+    T[:3, :3] = [[1, 0, 0], [0, 0, -1], [0, 1, 0]]  # camera pitched 90 degrees
+    f = RGBDFrame(np.zeros((24, 32, 3), np.uint8), np.ones((24, 32), np.float32), 0.0, intr,
+                  gravity=np.array([0.0, 0.0, 9.81]))  # looking straight down
+    pipe._gravity(f, SimpleNamespace(state="tracking", world_from_camera=T))
+    np.testing.assert_allclose(pipe.gravity_up, (0.0, 1.0, 0.0), atol=1e-12)
+    assert pipe.placement.up_hint is pipe.gravity_up
+    pipe._gravity(f.with_(gravity=np.array([9.81, 0, 0])), SimpleNamespace(state="lost", world_from_camera=T))
+    pipe._gravity(f.with_(gravity=None), SimpleNamespace(state="tracking", world_from_camera=T))
+    np.testing.assert_allclose(pipe.gravity_up, (0.0, 1.0, 0.0), atol=1e-12)
+    pipe.close()

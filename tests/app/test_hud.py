@@ -1,5 +1,6 @@
-"""The HUD: legible scale at any image size, and the dominant direction marked on the env-map
-inset where the inset is brightest (the equirect layout and up of core.light.envmap)."""
+"""The HUD: legible scale at any image size, the dominant direction marked on the env-map inset
+where the inset is brightest (the equirect layout and up of core.light.envmap), and the floor's
+state as a line of its own ("looking for the floor" until placed)."""
 
 from __future__ import annotations
 
@@ -38,3 +39,16 @@ def test_marker_sits_on_the_brightest_part_of_the_inset(up):
     lum = envmap.radiance_equirect(l, 256, 128, upv) @ shm.LUMINANCE  # the inset's linear map
     py, px = np.unravel_index(np.argmax(lum), lum.shape)
     assert abs(ys.mean() - py) < 6 and min(abs(xs.mean() - px), 256 - abs(xs.mean() - px)) < 6
+
+
+def test_floor_state_line():
+    light = SimpleNamespace(bands=4, fallback=False, dominant_direction=np.zeros(3))
+    img = np.zeros((240, 320, 3), np.uint8)
+    res = SimpleNamespace(state="tracking", light=light, ms={"track": 1.0}, floor_state="")
+    plain = hud(img, res, "ART4")
+    looking = hud(img, SimpleNamespace(**{**res.__dict__, "floor_state": "looking for the floor"}), "ART4")
+    placed = hud(img, SimpleNamespace(**{**res.__dict__, "floor_state": "placed"}), "ART4")
+    assert (looking != plain).any() and (looking != placed).any()
+    # one line more: the last line (the ms) moves down
+    rows = lambda a: np.flatnonzero(a.max(axis=(1, 2)) > 0)  # noqa: E731
+    assert rows(looking).max() > rows(plain).max()
