@@ -6,9 +6,9 @@ model raycast from the last good pose. It fails on a singular system, a non-rigi
 fitness < MIN_FITNESS, inlier RMSE > MAX_INLIER_RMSE or a step beyond MAX_STEP_TRANSLATION /
 MAX_STEP_ROTATION (limits per FRAME_INTERVAL, scaled by the time since the last good frame, so a
 dropped frame is not a failure). When the configured point-to-plane term fails a check and the
-hybrid (depth + colour) term from the same prediction passes them, the frame is "tracking" and the
-tracker keeps the hybrid term from then on (`term`): on smooth, rippled real depth the
-depth-only term slides. Otherwise the frame is re-tracked from the last good pose with the hybrid
+hybrid (depth + colour) term from the same prediction passes them, the frame is "tracking" (on
+smooth, rippled real depth the depth-only term slides); the next frame tries the configured
+term first again. Otherwise the frame is re-tracked from the last good pose with the hybrid
 term and wide, coarse settings ("recovered"), else global relocalisation
 (core.reconstruction.relocalise) tries the keyframes most like it, or it is "lost" (the last
 good pose is kept and each following frame is tried the same way). A well-tracked pose is moved
@@ -260,7 +260,6 @@ class Tracker:
                 info2["first_try"] = info.get("reason")
                 info = info2
                 if T is not None:
-                    self.term = hybrid
                     info["term"] = "hybrid"
             if T is not None:
                 return "tracking", self.anchored(src, depth_low, self.pose @ T, info), info
