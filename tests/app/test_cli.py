@@ -64,12 +64,12 @@ def test_unknown_scene_lists_known(tmp_path):
 
 
 @pytest.mark.slow
-def test_synth_list_names_seven():
+def test_synth_list_names_the_seven_and_the_emitter_sequence():
     rc, out, err = _run("synth", "--list")
     assert rc == 0
     names = out.split()
     assert names == ["static", "light-move", "cam-move", "both-move", "dynamic", "handheld",
-                     "light-switch"]
+                     "light-switch", "emitter"]
 
 
 @pytest.mark.parametrize("argv,option", [
