@@ -36,17 +36,26 @@ def nearest_transfer(points: np.ndarray, normals: np.ndarray, is_virtual: np.nda
         theirs = np.flatnonzero(np.asarray(previous.is_virtual, bool) == kind)
         if len(mine) == 0 or len(theirs) == 0:
             continue
+        nrm = np.asarray(previous.normals, np.float32)[theirs]
         tree = cKDTree(np.asarray(previous.points, np.float32)[theirs])
+        # the nearest neighbour first; the NEIGHBOURS nearest only where its normal disagrees
+        dist, j = tree.query(points[mine], k=1, distance_upper_bound=max_distance)
+        jj = np.minimum(j, len(theirs) - 1)
+        found = np.isfinite(dist) & ((nrm[jj] * normals[mine]).sum(-1) >= MIN_NORMAL_COS)
+        pick = jj.copy()
+        retry = np.flatnonzero(np.isfinite(dist) & ~found)
         k = min(NEIGHBOURS, len(theirs))
-        dist, j = tree.query(points[mine], k=k, distance_upper_bound=max_distance)
-        dist, j = dist.reshape(len(mine), k), j.reshape(len(mine), k)
-        src = theirs[np.minimum(j, len(theirs) - 1)]
-        cos = (np.asarray(previous.normals, np.float32)[src] * normals[mine][:, None, :]).sum(-1)
-        ok = np.isfinite(dist) & (cos >= MIN_NORMAL_COS)
-        first = np.argmax(ok, axis=1)  # the nearest acceptable neighbour (query returns them sorted)
-        found = ok[np.arange(len(mine)), first]
-        pick = src[np.arange(len(mine)), first][found]
-        T_real[mine[found]] = np.asarray(previous.T_real, np.float32)[pick]
-        T_full[mine[found]] = np.asarray(previous.T_full, np.float32)[pick]
+        if len(retry) and k > 1:
+            d4, j4 = tree.query(points[mine[retry]], k=k, distance_upper_bound=max_distance)
+            j4 = np.minimum(j4, len(theirs) - 1)
+            ok = np.isfinite(d4) & ((nrm[j4] * normals[mine[retry]][:, None, :]).sum(-1) >= MIN_NORMAL_COS)
+            first = np.argmax(ok, axis=1)  # the nearest acceptable one (query returns them sorted)
+            got = ok[np.arange(len(retry)), first]
+            pick[retry[got]] = j4[np.arange(len(retry)), first][got]
+            found[retry[got]] = True
+        src = theirs[pick[found]]
+        T_real[mine[found]] = np.asarray(previous.T_real, np.float32)[src]
+        T_full[mine[found]] = np.asarray(previous.T_full, np.float32)[src]
         known[mine[found]] = True
     return T_real, T_full, known
+
