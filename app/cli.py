@@ -84,7 +84,7 @@ def _add_method(p):
 def _add_schedule(p):
     p.add_argument("--schedule", metavar="S",
                    help="which stages run on which frame: every-frame alternate stagger3 stagger6 "
-                        "(default stagger3; docs/DESIGN.md)")
+                        "(default: the config's, every-frame; docs/DESIGN.md)")
 
 
 def _add_range(p):

@@ -3,13 +3,10 @@ A wrong value is an error naming it (ConfigError, UserError), before anything ru
 
 from __future__ import annotations
 
-import dataclasses
-import tomllib
 from pathlib import Path
 
 from app.errors import UserError
 from core.config import (
-    DEFAULT_LIVE_SCHEDULE,
     Config,
     get_method,
     get_schedule,
@@ -23,23 +20,13 @@ from core.scene.spec import load_scene_spec
 
 def load_cfg(args) -> Config:
     """The configuration: config/default.toml < --config FILE < --set KEY=VALUE < --method and
-    --schedule. The commands with a --schedule option (live, play, demo) run DEFAULT_LIVE_SCHEDULE
-    unless the option, --set or the --config file names one."""
+    --schedule (live, play, demo)."""
     ov = parse_overrides(getattr(args, "set", []) or [])
     if getattr(args, "method", None):
         ov["method"] = get_method(args.method).name  # ConfigError listing the known presets
     if getattr(args, "schedule", None):
         ov["schedule"] = get_schedule(args.schedule).name
-    cfg = load_config(getattr(args, "config", None), ov)
-    if hasattr(args, "schedule") and "schedule" not in ov and not _file_sets(args, "schedule"):
-        cfg = dataclasses.replace(cfg, schedule=DEFAULT_LIVE_SCHEDULE)
-    return cfg
-
-
-def _file_sets(args, key: str) -> bool:
-    """Whether the --config file (already read and checked by load_config) sets top-level `key`."""
-    path = getattr(args, "config", None)
-    return bool(path) and key in tomllib.loads(Path(path).read_text())
+    return load_config(getattr(args, "config", None), ov)
 
 
 def open_source(args, path=None) -> FrameSource:

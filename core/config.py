@@ -530,8 +530,6 @@ SCHEDULES: dict[str, Schedule] = {
                  move_deg=15.0),
     )
 }
-#: the schedule `live`, `play` and `demo` use unless told otherwise.
-DEFAULT_LIVE_SCHEDULE = "stagger3"
 
 
 def get_schedule(name: str | Schedule) -> Schedule:

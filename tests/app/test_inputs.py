@@ -8,7 +8,6 @@ import pytest
 
 from app.cli import build_parser
 from app.inputs import load_cfg
-from core.config import DEFAULT_LIVE_SCHEDULE
 from core.errors import ConfigError
 
 
@@ -17,26 +16,23 @@ def _cfg(*argv):
 
 
 @pytest.mark.parametrize("command", [["play", "REC"], ["demo"], ["live"]])
-def test_live_commands_default_to_the_live_schedule(command):
-    assert DEFAULT_LIVE_SCHEDULE != "every-frame"
-    assert _cfg(*command).schedule == DEFAULT_LIVE_SCHEDULE
-    assert _cfg(*command, "--schedule", "every-frame").schedule == "every-frame"
+def test_live_commands_take_a_schedule(command):
+    assert _cfg(*command).schedule == "every-frame"  # config/default.toml's
+    assert _cfg(*command, "--schedule", "Stagger3").schedule == "stagger3"
     assert _cfg(*command, "--set", "schedule=alternate").schedule == "alternate"
-
-
-def test_measuring_commands_keep_the_every_frame_loop():
-    assert _cfg("estimate", "REC").schedule == "every-frame"
-    assert _cfg("track", "REC").schedule == "every-frame"
+    # the option wins over --set
+    assert _cfg(*command, "--set", "schedule=alternate", "--schedule", "stagger6").schedule == "stagger6"
 
 
 def test_a_config_file_schedule_is_kept(tmp_path):
     f = tmp_path / "my.toml"
     f.write_text('schedule = "stagger6"\n')
     assert _cfg("play", "REC", "--config", str(f)).schedule == "stagger6"
-    f.write_text('method = "REG8"\n')
-    assert _cfg("play", "REC", "--config", str(f)).schedule == DEFAULT_LIVE_SCHEDULE
+    assert _cfg("estimate", "REC", "--config", str(f)).schedule == "stagger6"
 
 
 def test_an_unknown_schedule_lists_the_known_ones():
     with pytest.raises(ConfigError, match="unknown schedule 'turbo'; known: every-frame, alternate"):
         load_cfg(argparse.Namespace(schedule="turbo", set=[], config=None, method=None))
+    with pytest.raises(ConfigError, match="command line: key 'schedule' unknown schedule 'turbo'"):
+        _cfg("play", "REC", "--set", "schedule=turbo")
