@@ -1,7 +1,7 @@
 """The numbers scripts/gpu_check.sh collects on an NVIDIA machine, into one JSON (argv[1]):
 the GPU (nvidia-smi), the GL renderer moderngl gets headless, the GL tests' result on it, the
 reconstruction's ATE and ms per frame on CUDA:0 and on CPU:0 (the synthetic cam-move sequence,
-640x480), and bench_live's rows (serial and clocked; every-frame and the live schedule). Each part
+640x480), and bench_live's rows (serial and clocked; every-frame and stagger3). Each part
 that fails is recorded with its error and the others still run."""
 
 from __future__ import annotations
@@ -71,10 +71,8 @@ def reconstruction(frames: int = FRAMES, size=(640, 480)) -> dict:
 
 def bench_live() -> dict:
     from benchmarks import bench_live
-    from core.config import DEFAULT_LIVE_SCHEDULE
-
     rows = []
-    for s in ("every-frame", DEFAULT_LIVE_SCHEDULE):
+    for s in ("every-frame", "stagger3"):
         for m in ("serial", "clocked"):
             from core.synth import ensure_sequence
 
