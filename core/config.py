@@ -471,14 +471,17 @@ METHODS: dict[str, MethodConfig] = _load_registry()
 PRESET_ORDER = ("RM", "REG4", "REG8", "ART1", "ART4", "ART8")
 
 
+def _lookup(registry: dict, name, kind: str):
+    """`registry[name]` with the name matched case-insensitively; a ConfigError listing the known names."""
+    for k, v in registry.items():
+        if k.lower() == str(name).lower():
+            return v
+    raise ConfigError(f"unknown {kind} {name!r}; known: {', '.join(registry)}")
+
+
 def get_method(name: str | MethodConfig) -> MethodConfig:
     """The preset named `name` (case-insensitive), or `name` itself when already a MethodConfig."""
-    if isinstance(name, MethodConfig):
-        return name
-    for k, m in METHODS.items():
-        if k.lower() == str(name).lower():
-            return m
-    raise ConfigError(f"unknown method preset {name!r}; known: {', '.join(METHODS)}")
+    return name if isinstance(name, MethodConfig) else _lookup(METHODS, name, "method preset")
 
 
 @dataclass(frozen=True)
@@ -534,12 +537,7 @@ SCHEDULES: dict[str, Schedule] = {
 
 def get_schedule(name: str | Schedule) -> Schedule:
     """The schedule named `name` (case-insensitive), or `name` itself when already a Schedule."""
-    if isinstance(name, Schedule):
-        return name
-    for k, v in SCHEDULES.items():
-        if k.lower() == str(name).lower():
-            return v
-    raise ConfigError(f"unknown schedule {name!r}; known: {', '.join(SCHEDULES)}")
+    return name if isinstance(name, Schedule) else _lookup(SCHEDULES, name, "schedule")
 
 
 def register_method(m: MethodConfig) -> None:

@@ -9,10 +9,8 @@ import functools
 import http.server
 import json
 import shutil
-import subprocess
 import threading
 
-import cv2
 import numpy as np
 import pytest
 
@@ -21,6 +19,7 @@ from app.lightfile import write_envmap
 from app.web import page, vendor
 from core.light import export as sh_export
 from core.light import sh as shm
+from tests.support import chromium
 
 SIZE = (256, 192)
 #: mean |difference| over the view, 8-bit levels (measured: see the test's print).
@@ -83,18 +82,6 @@ def served(tmp_path):
     srv.server_close()
 
 
-def _chromium(url, out_png, size):
-    exe = shutil.which("chromium") or shutil.which("chromium-browser")
-    if exe is None:
-        pytest.skip("chromium not installed (scripts/setup.sh installs Debian's chromium)")
-    cmd = [exe, "--headless", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-           "--hide-scrollbars", "--no-first-run", f"--window-size={size[0]},{size[1]}",
-           "--virtual-time-budget=8000", f"--screenshot={out_png}", url]
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
-    assert out_png.is_file(), f"chromium wrote no screenshot (rc {p.returncode}): {p.stderr[-2000:]}"
-    return cv2.imread(str(out_png), cv2.IMREAD_COLOR)[..., ::-1]
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ["equirect", "cube"])
 def test_threejs_loads_the_exported_maps_the_right_way_round(served, kind):
@@ -124,7 +111,7 @@ def test_threejs_loads_the_exported_maps_the_right_way_round(served, kind):
         "w": SIZE[0], "h": SIZE[1], "fov": page.FOV_Y_DEG,
         "position": view.position.tolist(), "target": view.target.tolist()}))
     (root / "index.html").write_text(PAGE)
-    shot = _chromium(f"{base}/index.html", root / "shot.png", SIZE)
+    shot = chromium.screenshot(f"{base}/index.html", root / "shot.png", SIZE)
     expect = page.background(l, view)
     diff = np.abs(shot.astype(int) - expect.astype(int)).max(-1)
     print(f"{kind}: three.js vs the map along the camera's rays: mean {diff.mean():.2f} levels, "

@@ -5,8 +5,6 @@ agrees with the project's own render of the same view (reference.png)."""
 from __future__ import annotations
 
 import json
-import shutil
-import subprocess
 
 import cv2
 import numpy as np
@@ -20,6 +18,7 @@ from core.light import sh as shm
 from core.scene.catalogue import CATALOGUE
 from core.scene.mesh import Material
 from tests.fixtures_gl import save_triplet
+from tests.support import chromium
 
 #: agreement of the page's piece pixels with reference.png (8-bit sRGB levels, max over channels),
 #: the silhouette (2 pixels, where MSAA and three.js's antialiasing differ) left out: the mean
@@ -71,18 +70,6 @@ def test_page_data_frames_and_shadow(tmp_path):
     assert env.shape == (128, 256, 4) and env[..., :3].min() >= 0 and np.all(env[..., 3] == 1)
 
 
-def _chromium_screenshot(index, out_png, size):
-    exe = shutil.which("chromium") or shutil.which("chromium-browser")
-    if exe is None:
-        pytest.skip("chromium not installed (scripts/setup.sh installs Debian's chromium)")
-    cmd = [exe, "--headless", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-           "--hide-scrollbars", "--no-first-run", f"--window-size={size[0]},{size[1]}",
-           "--virtual-time-budget=4000", f"--screenshot={out_png}", index.resolve().as_uri() + "#bare"]
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
-    assert out_png.is_file(), f"chromium wrote no screenshot (rc {p.returncode}): {p.stderr[-2000:]}"
-    return cv2.imread(str(out_png), cv2.IMREAD_COLOR)[..., ::-1]
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("piece", ["sofa", "table"])  # fabric (specular 0.03), varnish (0.25)
 def test_page_in_chromium_agrees_with_the_project_render(tmp_path, gl_ctx, piece, monkeypatch):
@@ -96,7 +83,7 @@ def test_page_in_chromium_agrees_with_the_project_render(tmp_path, gl_ctx, piece
     out = tmp_path / "page"
     az = _azimuth(d, up, piece)
     page.write_page(out, l, d, c, up, piece=piece, size=SIZE, source="test", ctx=gl_ctx, azimuth_deg=az)
-    shot = _chromium_screenshot(out / "index.html", tmp_path / "shot.png", SIZE)
+    shot = chromium.screenshot((out / "index.html").resolve().as_uri() + "#bare", tmp_path / "shot.png", SIZE, budget_ms=4000)
     ref = cv2.imread(str(out / "reference.png"), cv2.IMREAD_COLOR)[..., ::-1]
     mask = cv2.imread(str(out / "reference_mask.png"), cv2.IMREAD_GRAYSCALE) > 0
     assert shot.shape == ref.shape == (SIZE[1], SIZE[0], 3)
