@@ -57,6 +57,16 @@ def model_points(maps, cap: int = FLOOR_POINTS) -> np.ndarray:
     return pts[:: len(pts) // cap] if len(pts) > cap else pts
 
 
+def model_normals(maps, cap: int = FLOOR_POINTS) -> np.ndarray | None:
+    """The normals of `model_points(maps, cap)`, (P, 3) float32 world, or None when the maps have
+    none."""
+    normals = getattr(maps, "normals", None)
+    if normals is None:
+        return None
+    n = normals[maps.valid]
+    return n[:: len(n) // cap] if len(n) > cap else n
+
+
 def floor_due(frame_index: int) -> bool:
     """Whether the floor is looked for at frame `frame_index` (every frame up to
     FLOOR_EVERY_FRAME, then every FLOOR_RETRY-th)."""
@@ -197,7 +207,8 @@ class Placement:
         pts = model_points(maps)
         if len(pts) >= FLOOR_MIN_POINTS:
             self.tracker.observe(detect_floor(pts, up_hint=self.up_hint,
-                                              camera_centre=world_from_camera[:3, 3]), frame_index)
+                                              camera_centre=world_from_camera[:3, 3],
+                                              normals=model_normals(maps)), frame_index)
         best = self.tracker.floor
         if best is None or self.spec is None:
             return

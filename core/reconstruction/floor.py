@@ -40,6 +40,9 @@ SAME_PLANE_OFFSET = 0.04
 MAX_PLANES = 6
 #: points kept after random subsampling (RANSAC cost), count.
 MAX_POINTS = 60000
+#: with normals given, only points whose normal is within this angle of the up hint go to RANSAC,
+#: degrees: MAX_TILT_DEG plus a margin for the normals' noise.
+NORMAL_PREFILTER_DEG = MAX_TILT_DEG + 15.0
 
 
 @dataclass(frozen=True)
@@ -72,54 +75,72 @@ def detect_floor(
     up_hint: np.ndarray | None = None,
     camera_centre: np.ndarray | None = None,
     seed: int = 0,
+    normals: np.ndarray | None = None,
 ) -> FloorPlane | None:
     """Find the floor in `points` (N, 3) float world metres (0 rows and non-finite rows ignored).
 
     up_hint : (3,) rough up direction, default (0, -1, 0) (the first camera's -y: OpenCV y points
         down in an upright camera).
     camera_centre : (3,) optional; the returned normal then points to the camera's side.
+    normals : (N, 3) optional unit normals of `points` facing the camera (the raycast's). Only
+        points whose normal is within NORMAL_PREFILTER_DEG of the up hint then go to RANSAC, so
+        walls and ceilings cost nothing; the size thresholds still count all points. Without
+        them, every point is a candidate (the reference path; the two agree, tested).
     Returns None when no large plane near horizontal is found.
     """
     p = np.asarray(points, dtype=np.float64)
     check_shape("points", p, (None, 3))
-    p = p[np.all(np.isfinite(p), axis=1) & np.any(p != 0, axis=1)]
+    keep = np.all(np.isfinite(p), axis=1) & np.any(p != 0, axis=1)
+    nrm = None
+    if normals is not None:
+        nrm = np.asarray(normals, dtype=np.float64)
+        check_shape("normals", nrm, (len(p), 3))
+        keep &= np.all(np.isfinite(nrm), axis=1)
+        nrm = nrm[keep]
+    p = p[keep]
     up = np.array([0.0, -1.0, 0.0]) if up_hint is None else np.asarray(up_hint, np.float64)
     up = up / np.linalg.norm(up)
     if len(p) < MIN_INLIERS:
         return None
     rng = np.random.default_rng(seed)
     if len(p) > MAX_POINTS:
-        p = p[rng.choice(len(p), MAX_POINTS, replace=False)]
+        sel = rng.choice(len(p), MAX_POINTS, replace=False)
+        p = p[sel]
+        nrm = None if nrm is None else nrm[sel]
     n_total = len(p)
+    # RANSAC draws its planes from the candidates; each plane is then refitted on, and removes,
+    # all remaining points near it, so its fit and inlier count are the reference's.
+    cand = np.ones(len(p), bool) if nrm is None else nrm @ up >= np.cos(np.radians(NORMAL_PREFILTER_DEG))
     o3d.utility.random.seed(seed)
     rest = p
+    need = max(MIN_INLIERS, MIN_FRACTION * n_total)
     cos_max = np.cos(np.radians(MAX_TILT_DEG))
     best: FloorPlane | None = None
     for _ in range(MAX_PLANES):
-        if len(rest) < max(MIN_INLIERS, MIN_FRACTION * n_total):
+        pool = np.flatnonzero(cand)
+        if len(pool) < MIN_INLIERS or len(rest) < need:
             break
-        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rest))
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rest[pool]))
         _, idx = pcd.segment_plane(PLANE_DISTANCE, 3, 500)
-        idx = np.asarray(idx, dtype=np.int64)
-        if len(idx) < max(MIN_INLIERS, MIN_FRACTION * n_total):
-            break
-        inl = rest[idx]
-        n, off, _ = _fit(inl)
+        idx = pool[np.asarray(idx, dtype=np.int64)]
+        n, off, _ = _fit(rest[idx])
         # refit on the points within the distance of the refined plane (drops RANSAC's slack)
         near = np.abs(rest @ n - off) < PLANE_DISTANCE
+        # the plane's support: RANSAC's inliers, or without all points in its pool, the points near it
+        if (len(idx) if nrm is None else int(near.sum())) < need:
+            break
         n, off, rms = _fit(rest[near])
         if n @ up < 0:
             n, off = -n, -off
         if n @ up >= cos_max:
-            cand = FloorPlane(n, off, int(near.sum()), rms)
+            plane = FloorPlane(n, off, int(near.sum()), rms)
             # the floor is the lowest horizontal plane (smallest offset along up) the camera is above
-            if (camera_centre is None or camera_above(cand, camera_centre)) and (
-                    best is None or cand.offset < best.offset - PLANE_DISTANCE):
-                best = cand
-        keep = np.ones(len(rest), bool)
-        keep[idx] = False
-        keep &= ~near
-        rest = rest[keep]
+            if (camera_centre is None or camera_above(plane, camera_centre)) and (
+                    best is None or plane.offset < best.offset - PLANE_DISTANCE):
+                best = plane
+        gone = near.copy()
+        gone[idx] = True
+        rest, cand = rest[~gone], cand[~gone]
     return best
 
 

@@ -16,6 +16,7 @@ from core.reconstruction.floor import (
     camera_above,
     detect_floor,
 )
+from core.reconstruction.normals import normals_from_points
 from tests.support.box_room import BoxRoom, look_pose
 
 #: acceptance of the issue: floor normal within 2 degrees, offset within 1 cm.
@@ -55,6 +56,53 @@ def test_floor_in_first_camera_world_and_normal_faces_camera():
     n_true = world_from_room[:3, :3] @ np.array([0, -1.0, 0])
     assert np.degrees(np.arccos(min(1.0, fl.normal @ n_true))) < ANGLE_TOL_DEG
     assert fl.height(np.zeros((1, 3)))[0] > 0.3
+
+
+def _room_points_normals(noise: float):
+    """The rendered room's points and their camera-facing normals (the raycast's kind)."""
+    room = BoxRoom()
+    intr = Intrinsics(131.25, 131.25, 79.5, 59.5, 160, 120)
+    P = look_pose((0.1, -0.2, -0.3))
+    depth, _ = room.render(P, intr, noise=noise, rng=np.random.default_rng(3))
+    pts = transform_points(P, backproject(depth, intr)).astype(np.float32)
+    nrm, ok = normals_from_points(pts, depth > 0, P[:3, 3])
+    ok &= depth > 0
+    return pts[ok], nrm[ok], room, P
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.0015])
+def test_normal_prefilter_agrees_with_the_reference(noise):
+    """With normals, RANSAC sees only the upward-facing points; the floor is the reference's
+    (all points) within 0.5 degrees and 3 mm, and both within the acceptance of the true floor."""
+    pts, nrm, room, P = _room_points_normals(noise)
+    ref = detect_floor(pts, camera_centre=P[:3, 3])
+    fast = detect_floor(pts, camera_centre=P[:3, 3], normals=nrm)
+    assert ref is not None and fast is not None
+    assert np.degrees(np.arccos(min(1.0, ref.normal @ fast.normal))) < 0.5
+    assert abs(ref.offset - fast.offset) < 0.003
+    assert abs(fast.offset + room.floor_y()) < OFFSET_TOL
+
+
+def test_normal_prefilter_gives_ransac_nothing_in_a_wall_only_view(rng, monkeypatch):
+    """Walls face sideways: with their normals no point reaches RANSAC (the cost of looking for a
+    floor while the camera sees only walls); without them it runs and still finds no floor."""
+    import core.reconstruction.floor as floor
+
+    calls = []
+    real = floor.o3d.geometry.PointCloud.segment_plane
+    monkeypatch.setattr(floor.o3d.geometry.PointCloud, "segment_plane",
+                        lambda self, *a: calls.append(len(self.points)) or real(self, *a))
+    n = 3000
+    wall = np.column_stack([rng.uniform(-1, 1, n), rng.uniform(-1, 1, n), np.full(n, 2.0)])
+    side = np.column_stack([np.full(n, 1.0), rng.uniform(-1, 1, n), rng.uniform(0, 2, n)])
+    pts = np.concatenate([wall, side])
+    nrm = np.concatenate([np.tile([0.0, 0.0, -1.0], (n, 1)), np.tile([-1.0, 0.0, 0.0], (n, 1))])
+    assert detect_floor(pts, camera_centre=np.zeros(3), normals=nrm) is None
+    assert calls == []
+    assert detect_floor(pts, camera_centre=np.zeros(3)) is None
+    assert len(calls) >= 1
+    with pytest.raises(ValueError):
+        detect_floor(pts, normals=nrm[:10])
 
 
 def test_no_floor_in_a_wall_only_cloud(rng):
