@@ -29,9 +29,14 @@ def read_light(path) -> tuple[dict, np.ndarray, str, Path]:
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise UserError(f"{p}: not JSON ({str(e).splitlines()[0]})") from None
     frames = doc.get("frames") if isinstance(doc, dict) else None
-    if not frames:
-        raise UserError(f"{p}: no frames (key 'frames' missing or empty)")
+    if isinstance(frames, dict):
+        raise UserError(f"{p}: a recording's ground-truth light (frames keyed by index), not an "
+                        f"estimate JSON: run `probeless estimate {p.parent}` and give its light.json")
+    if not frames or not isinstance(frames, list):
+        raise UserError(f"{p}: no frames (key 'frames' missing, empty or not a list)")
     f = frames[-1]
+    if not isinstance(f, dict):
+        raise UserError(f"{p}: frame {len(frames) - 1}: not an object")
     for key, shape in (("sh", (16, 3)), ("dominant_direction", (3,)), ("dominant_color", (3,))):
         try:
             a = np.asarray(f[key], dtype=np.float64)

@@ -116,7 +116,6 @@ class Tracker:
         self.lost_frames = 0
         self.timestamp: float | None = None  # of the last good frame, seconds
         self.prev_timestamp: float | None = None  # of the good frame before it
-        self.term = self.method  # the odometry term in use (see the module docstring)
         self.keyframes = KeyframeDB(c.relocalise_keyframes)
         self.anchors = AnchorSet(c.anchors if c.anchor_blend > 0 else 0)
 
@@ -248,14 +247,17 @@ class Tracker:
         hybrid = METHODS["hybrid"]
         rec_method = hybrid if self.cfg.odometry == "point_to_plane" else self.method
         if was_lost:
-            T, info = self.checked(src, depth_low, init, True, rec_method, gap * (1 + self.lost_frames))
+            # the limits grow with the time since the last good frame (the lost frames' count
+            # without timestamps)
+            lost_gap = gap if timestamp is not None and self.timestamp is not None else 1.0 + self.lost_frames
+            T, info = self.checked(src, depth_low, init, True, rec_method, lost_gap)
             info["first_try"] = f"the {self.lost_frames} frame(s) before it were lost"
             if T is not None:
                 return "recovered", self.pose @ T, info
         else:
-            T, info = self.checked(src, depth_low, init, False, self.term, gap)
-            if T is None and self.term != hybrid and self.method != hybrid:
-                # the depth-only term failed: the hybrid term from the same prediction
+            T, info = self.checked(src, depth_low, init, False, self.method, gap)
+            if T is None and rec_method is not self.method:
+                # point-to-plane failed a check: the hybrid term from the same prediction
                 T, info2 = self.checked(src, depth_low, init, False, hybrid, gap)
                 info2["first_try"] = info.get("reason")
                 info = info2
@@ -285,7 +287,7 @@ class Tracker:
         if a is None:
             return pose
         T, inf = self.odometry(src, depth_low, np.linalg.inv(a.pose) @ pose, coarse=False,
-                               method=self.term, target=self.anchors.target(a),
+                               method=self.method, target=self.anchors.target(a),
                                iterations=ANCHOR_ITERATIONS)
         if T is None:
             info["anchor_skip"] = f"frame {a.frame}: {inf.get('reason')}"

@@ -76,6 +76,11 @@ CASES = [
     ("play --out is a file", lambda t: ((t / "f").write_text("x"),
                                         ["play", str(SAMPLE), "--headless", "--out", str(t / "f")])[1],
      ["--out", "is a file"]),
+    ("export-web of a recording", lambda t: ["export-web", str(SAMPLE), "--out", str(t / "w")],
+     ["light.json", "ground-truth light", "probeless estimate"]),
+    ("export-web, frames not objects", lambda t: ((t / "l.json").write_text('{"frames": [1, 2]}'),
+                                                  ["export-web", str(t / "l.json"), "--out", str(t / "w")])[1],
+     ["l.json", "frame 1", "not an object"]),
 ]
 
 

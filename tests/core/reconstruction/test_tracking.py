@@ -72,6 +72,23 @@ def test_prediction_scales_with_the_gap():
     assert np.allclose(tr.predict(3 / 30), np.eye(4))  # no motion model after a lost frame
 
 
+def test_after_lost_frames_the_limits_follow_the_elapsed_time(monkeypatch):
+    """The first try after lost frames allows the motion of the time since the last good frame
+    (not that time again per lost frame); without timestamps, one interval per lost frame more."""
+    tr = Reconstruction(_cfg(), INTR_M).tracker
+    tr.pose, tr.timestamp, tr.lost_frames = np.eye(4), 10.0, 2
+    factors = []
+    monkeypatch.setattr(tr, "checked", lambda *a: factors.append(a[-1]) or (None, {}))
+    monkeypatch.setattr(tr, "relocalise", lambda *a: None)
+    depth = np.ones((120, 160), np.float32)
+    colour = np.zeros((120, 160, 3), np.float32)
+    state, _, _ = tr.track(depth, colour, timestamp=10.0 + 3 / 30)
+    assert state == "lost" and factors == [pytest.approx(3.0)]
+    tr.timestamp, factors[:] = None, []
+    tr.track(depth, colour, timestamp=None)
+    assert factors == [3.0]
+
+
 @pytest.mark.slow
 def test_fast_camera_with_a_dropped_frame_keeps_tracking():
     """A camera sliding 9 cm every 33 ms (near the 30 Hz limit of 15 cm) whose recording drops a
