@@ -14,13 +14,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from app.placement import LOOKING, Placement
+from app.placement import Placement
 from app.render import Renderer, create_context
 from core.config import Config, MethodConfig, Schedule, get_method, get_schedule
 from core.frames import SRGB8_TO_LINEAR, Intrinsics, RGBDFrame
 from core.geometry import rotation_angle
 from core.light.estimator import LightEstimator
-from core.reconstruction.floor import FloorTracker
 from core.reconstruction.reconstruction import Reconstruction
 from core.scene.mesh import VirtualScene, raycast_virtual_buffers
 from core.scene.spec import SceneSpec
@@ -281,8 +280,7 @@ class Pipeline:
         """"looking for the floor", "placed" or "floor found, no spot in view" (app.placement);
         "placed" for a scene given with its poses."""
         if self.scene_spec is None:
-            return "placed" if self.scene is not None else (
-                LOOKING if self.placement.confident_floor is None else "floor found")
+            return "placed" if self.scene is not None else self.placement.tracker.state
         return self.placement.state
 
     def piece_moved(self) -> None:
@@ -310,7 +308,9 @@ class Pipeline:
                                                self.cfg.reconstruction.voxel_size)
         self._forget_results()
         self.estimator = LightEstimator(self.cfg.light)
-        self.placement.tracker = FloorTracker()  # the floors seen were in the old world
+        self.placement.reset()
+        if self.scene_spec is not None:
+            self.floor, self.scene = self.placement.floor, self.placement.scene
         self.frame_count = 0
 
     def close(self) -> None:

@@ -83,20 +83,11 @@ def project(points: np.ndarray, intr: Intrinsics, world_from_camera: np.ndarray)
     return uv, z
 
 
-def seen_whole(scene: VirtualScene, intr: Intrinsics, world_from_camera: np.ndarray,
-               maps=None, margin: float = VIEW_MARGIN) -> float:
-    """The fraction of the first visible piece's vertices the camera sees: in front of it, inside
-    the image by `margin` of its size and, with `maps` (the model's raycast from this camera), not
-    behind the real surface by more than HIDDEN_DEPTH (1.0: the camera sees it whole)."""
-    objs = scene.visible_objects()
-    if not objs:
-        return 0.0
-    return seen_fraction(objs[0].world_vertices(), intr, world_from_camera, maps, margin)
-
-
 def seen_fraction(vertices: np.ndarray, intr: Intrinsics, world_from_camera: np.ndarray,
                   maps=None, margin: float = VIEW_MARGIN) -> float:
-    """`seen_whole` of a piece given by its (V, 3) world vertices."""
+    """The fraction of a piece's (V, 3) world vertices the camera sees: in front of it, inside the
+    image by `margin` of its size and, with `maps` (the model's raycast from this camera), not
+    behind the real surface by more than HIDDEN_DEPTH (1.0: the camera sees it whole)."""
     uv, z = project(vertices, intr, world_from_camera)
     mx, my = margin * intr.width, margin * intr.height
     inside = ((z > 0.1) & (uv[:, 0] >= mx - 0.5) & (uv[:, 0] <= intr.width - 0.5 - mx)
@@ -143,7 +134,7 @@ def view_spots(floor: FloorPlane, intr: Intrinsics, world_from_camera: np.ndarra
 def place_on(spec: SceneSpec, floor: FloorPlane, maps, world_from_camera: np.ndarray,
              intr: Intrinsics) -> VirtualScene | None:
     """The scene `spec` built on `floor` where the camera sees its first piece whole: inside the
-    image (`seen_whole`) on a spot free of real geometry (`spot_free`), the first such spot with
+    image (`seen_fraction`) on a spot free of real geometry (`spot_free`), the first such spot with
     SEEN_FRACTION of it not behind real surfaces, else the least hidden one. Spots tried: the free
     floor spots nearest a spot straight ahead (core.scene.placement.free_floor_spots), the default
     spot, then floor points across the lower image (`view_spots`). None when no spot qualifies.
@@ -190,6 +181,14 @@ class Placement:
         self.scene: VirtualScene | None = None
         self.moved = False
         self.state = LOOKING
+
+    def reset(self) -> None:
+        """A new world (the reconstruction was reset, its next frame is the new first camera): the
+        floors seen are forgotten; a scene the user has not moved is placed again on the new
+        world's floor, a moved one stays as the user left it."""
+        self.tracker = FloorTracker()
+        if not self.moved:
+            self.floor, self.scene, self.state = None, None, LOOKING
 
     @property
     def settled(self) -> bool:

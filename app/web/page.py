@@ -43,7 +43,7 @@ from core.scene.mesh import VirtualMesh, VirtualScene, vertex_normals
 
 HERE = Path(__file__).parent
 #: the page's files besides the vendored three.js.
-PAGE_FILES = ("index.html", "probeless-page.js", "probeless-light.js", "reference.png")
+PAGE_FILES = ("index.html", "probeless-page.js", "probeless-light.js", "reference.png", "reference_mask.png")
 #: environment map on the page, pixels (width x width / 2).
 ENV_WIDTH = 256
 #: vertical field of view of the page's camera, degrees.

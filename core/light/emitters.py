@@ -63,13 +63,12 @@ def brighter_than_diffuse(
     light: np.ndarray,
     albedo_max: np.ndarray,
     ratio: float,
-    saturation: float,
 ) -> np.ndarray:
     """(m,) bool: rows whose luminance exceeds `ratio` times the brightest a diffuse surface with
     their normal could show under `light` (16, 3), with albedo at most `albedo_max` (3,) per
     channel and no occlusion, and `ratio` times half the brightest any of these rows' surfaces
-    could show. A clipped row (every channel above `saturation`) is at least as
-    bright as observed, so the same test holds for it. colour, normals (m, 3); normals unit."""
+    could show. A clipped row needs no case of its own: its true luminance is at least the observed.
+    colour, normals (m, 3); normals unit."""
     c = np.asarray(colour, np.float64)
     n = np.asarray(normals, np.float64)
     if len(c) == 0:

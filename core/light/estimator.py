@@ -252,8 +252,7 @@ class LightEstimator:
         n = N[idx].astype(np.float64)
         n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
         out[idx] = em.brighter_than_diffuse(colour[idx] / self.gain, n, self.l,
-                                            self.albedo[seen].max(0), cfg.emitter_ratio,
-                                            cfg.saturation)
+                                            self.albedo[seen].max(0), cfg.emitter_ratio)
         # an emitter's clipped pixels that face the light pass the test less clearly: clipped
         # candidates next to a flagged row belong to it
         clipped = cand & (colour > cfg.saturation).all(1) & ~out

@@ -51,26 +51,16 @@ def default_spot(floor_normal: np.ndarray, floor_offset: float, world_from_camer
     return foot + fwd * dist
 
 
-def free_floor_spot(points: np.ndarray, floor_normal: np.ndarray, floor_offset: float,
-                    world_from_camera: np.ndarray, radius: float, cell: float = 0.05,
-                    clearance: float = 0.03, min_known: float = 0.5) -> np.ndarray | None:
-    """A spot on the floor where a piece of footprint `radius` (metres) stands free: inside the
-    disk no real geometry rises more than `clearance` above the floor, and at least `min_known` of
-    the disk is seen floor (not unknown space). Of those, the one nearest `default_spot`.
-
-    points : (N, 3) float world points of the real scene (e.g. the raycast maps' valid points).
-    Returns a (3,) world point on the floor, or None when no such spot is in view.
-    """
-    spots = free_floor_spots(points, floor_normal, floor_offset, world_from_camera, radius, cell,
-                             clearance, min_known)
-    return spots[0] if len(spots) else None
-
-
 def free_floor_spots(points: np.ndarray, floor_normal: np.ndarray, floor_offset: float,
                      world_from_camera: np.ndarray, radius: float, cell: float = 0.05,
                      clearance: float = 0.03, min_known: float = 0.5) -> np.ndarray:
-    """Every free spot `free_floor_spot` considers (one per `cell`), nearest `default_spot` first:
-    (K, 3) float64 world points on the floor, K = 0 when none."""
+    """Spots on the floor where a piece of footprint `radius` (metres) stands free, one per `cell`:
+    inside the disk no real geometry rises more than `clearance` above the floor, and at least
+    `min_known` of the disk is seen floor (not unknown space); nearest `default_spot` first.
+
+    points : (N, 3) float world points of the real scene (e.g. the raycast maps' valid points).
+    Returns (K, 3) float64 world points on the floor, K = 0 when none.
+    """
     n = np.asarray(floor_normal, dtype=np.float64)
     p = np.asarray(points, dtype=np.float64)
     p = p[np.all(np.isfinite(p), axis=1)]

@@ -58,7 +58,7 @@ def test_nothing_placed_until_the_floor_is_seen_then_on_the_floor():
             assert place.scene is None and place.state == placement.LOOKING, i
         if place.scene is not None and placed_at is None:
             placed_at = i
-            assert placement.seen_whole(place.scene, INTR, wfc) == 1.0
+            assert placement.seen_fraction(place.scene.visible_objects()[0].world_vertices(), INTR, wfc) == 1.0
     assert placed_at is not None and placed_at >= 4 + CONFIRM_FRAMES - 1, placed_at
     assert place.state == placement.PLACED
     up_true = world_from_room[:3, :3] @ np.array([0.0, -1.0, 0.0])
@@ -115,6 +115,27 @@ def test_a_lower_floor_replaces_the_scene_until_the_user_moves_a_piece(monkeypat
     for i in later:
         p.step(_Maps(), np.eye(4), 100 + i)
     assert built == [0.7, 1.4] and -p.floor.offset == 1.4
+
+
+def test_reset_forgets_the_old_worlds_floor_and_places_again(monkeypatch):
+    """After a reset (a new world) the floor is looked for afresh and the scene placed again on
+    the new floor; a scene the user has moved stays as it is."""
+    seen = iter([_floor(1.4)] * CONFIRM_FRAMES + [_floor(1.1)] * CONFIRM_FRAMES)
+    monkeypatch.setattr(placement, "detect_floor", lambda *a, **k: next(seen))
+    monkeypatch.setattr(placement, "place_on", lambda spec, floor, *a: placement.VirtualScene([]))
+    p = placement.Placement(load_scene_spec("shop"), INTR)
+    for i in range(CONFIRM_FRAMES):
+        p.step(_Maps(), np.eye(4), i)
+    assert p.state == placement.PLACED and -p.floor.offset == 1.4
+    p.reset()
+    assert (p.floor, p.scene, p.confident_floor, p.state) == (None, None, None, placement.LOOKING)
+    for i in range(CONFIRM_FRAMES):
+        p.step(_Maps(), np.eye(4), i)
+    assert p.state == placement.PLACED and -p.floor.offset == 1.1
+    p.moved = True
+    kept = p.scene
+    p.reset()
+    assert p.scene is kept and p.state == placement.PLACED and p.tracker.floor is None
 
 
 def test_summary_in_the_first_camera_frame():

@@ -50,7 +50,7 @@ def test_detector_flags_the_lamp_not_the_lit_surfaces():
     c = np.concatenate([o.colour, lc]).astype(np.float64)
     n = np.concatenate([o.normals, ln]).astype(np.float64)
     amax = np.full(3, 0.5)  # room_observations' uniform albedo is 0.5
-    flag = em.brighter_than_diffuse(c, n, l, amax, ratio=2.0, saturation=0.95)
+    flag = em.brighter_than_diffuse(c, n, l, amax, ratio=2.0)
     assert not flag[: len(o.colour)].any()
     assert flag[len(o.colour):].mean() > 0.9
 
