@@ -205,7 +205,7 @@ class LightEstimator:
             return self._output(diag, t0, samples_used=0, reason="tracking lost (frame not used)")
 
         keep, censored, diag["rejected"] = self._filter(colour, T, P, N, cc, hint)
-        emit = self._emitter_rows(colour, N, P, keep | censored)
+        emit, emit_groups = self._emitter_rows(colour, N, P, keep | censored)
         keep &= ~emit
         censored &= ~emit
         diag["rejected"]["emitter"] = int(emit.sum())
@@ -227,7 +227,7 @@ class LightEstimator:
             return self._output(diag, t0, samples_used=0, reason=None, g=g,
                                 gain_source=gain_source, hold=True)
         resid, cond, info, bands = self._accumulate(*frame)
-        self._emitters = self._find_emitters(P[emit], Pk)
+        self._emitters = self._find_emitters([P[g] for g in emit_groups], Pk)
         self.frames_since_reset += 1
         diag.update(residual=resid, condition_number=cond, band_info=info.tolist(),
                     dark_fraction=self.dark_fraction)
@@ -236,18 +236,19 @@ class LightEstimator:
 
     # ------------------------------------------------------------------ the steps
     def _emitter_rows(self, colour, N, P, cand):
-        """(M,) bool: candidate rows (cand) brighter than any diffuse surface of the scene's
-        albedos could be under the current fit (core.light.emitters.brighter_than_diffuse, at
-        the last frame's gain), with the clipped rows next to them, in groups that make an
-        emitter (core.light.emitters.group); none before there is a model, with light.emitters
-        off, or when too many rows pass (a light change)."""
+        """(rows (M,) bool, groups: a list of (k,) int64 row indices, largest first): candidate
+        rows (cand) brighter than any diffuse surface of the scene's albedos could be under the
+        current fit (core.light.emitters.brighter_than_diffuse, at the last frame's gain), with
+        the clipped rows next to them, in groups that make an emitter
+        (core.light.emitters.group); none before there is a model, with light.emitters off, or
+        when too many rows pass (a light change)."""
         cfg = self.cfg
         out = np.zeros(len(colour), dtype=bool)
         if not cfg.emitters or not self.has_model or not cand.any():
-            return out
+            return out, []
         seen = self.seen > 0
         if not seen.any():
-            return out
+            return out, []
         idx = np.flatnonzero(cand)
         n = N[idx].astype(np.float64)
         n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
@@ -266,20 +267,20 @@ class LightEstimator:
         # mixed colour, stays in it under the robust weights as before)
         idx = np.flatnonzero(out)
         out[:] = False
-        for ix in em.group(P[idx], cfg.emitter_radius, cfg.emitter_min_samples):
-            out[idx[ix]] = True
-        return out
+        groups = [idx[ix] for ix in em.group(P[idx], cfg.emitter_radius, cfg.emitter_min_samples)]
+        for g in groups:
+            out[g] = True
+        return out, groups
 
-    def _find_emitters(self, P_emit, P_diffuse):
-        """The emitters of this frame from its emitter rows' points (e, 3), seen from the median
-        of the diffuse samples' points (m, 3), bounded by the fit's light."""
-        cfg = self.cfg
-        if len(P_emit) == 0 or len(P_diffuse) == 0:
+    def _find_emitters(self, groups, P_diffuse):
+        """The emitters of this frame from its emitter groups' points (a list of (k, 3)), seen
+        from the median of the diffuse samples' points (m, 3), bounded by the fit's light."""
+        if len(groups) == 0 or len(P_diffuse) == 0:
             return []
         centre = np.median(np.asarray(P_diffuse, np.float64), axis=0)
         out = []
-        for ix in em.group(P_emit, cfg.emitter_radius, cfg.emitter_min_samples):
-            e = em.emitter_from_samples(P_emit[ix], centre, self.l)
+        for pts in groups:
+            e = em.emitter_from_samples(pts, centre, self.l)
             if e is not None and np.all(np.isfinite(e.colour)):
                 out.append(e)
         return out

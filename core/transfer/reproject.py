@@ -21,6 +21,23 @@ MIN_NORMAL_COS = 0.8
 NEIGHBOURS = 4
 
 
+def _index(previous) -> dict:
+    """Per kind (False: real, True: virtual): (rows of `previous`, their normals, a cKDTree of their
+    points). Built once per `previous` and kept on it: the sampler's last result serves every
+    frame until the sampler runs again."""
+    index = getattr(previous, "_reuse_index", None)
+    if index is None:
+        index = {}
+        kinds = np.asarray(previous.is_virtual, bool)
+        for kind in (False, True):
+            theirs = np.flatnonzero(kinds == kind)
+            if len(theirs):
+                index[kind] = (theirs, np.asarray(previous.normals, np.float32)[theirs],
+                               cKDTree(np.asarray(previous.points, np.float32)[theirs]))
+        previous._reuse_index = index
+    return index
+
+
 def nearest_transfer(points: np.ndarray, normals: np.ndarray, is_virtual: np.ndarray, previous,
                      max_distance: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For each sample (points, normals (M, 3) world, is_virtual (M,)), the transfer of the nearest
@@ -31,13 +48,12 @@ def nearest_transfer(points: np.ndarray, normals: np.ndarray, is_virtual: np.nda
     T_real = np.zeros((m, 16), np.float32)
     T_full = np.zeros((m, 16), np.float32)
     known = np.zeros(m, bool)
+    index = _index(previous)
     for kind in (False, True):
         mine = np.flatnonzero(is_virtual == kind)
-        theirs = np.flatnonzero(np.asarray(previous.is_virtual, bool) == kind)
-        if len(mine) == 0 or len(theirs) == 0:
+        if len(mine) == 0 or kind not in index:
             continue
-        nrm = np.asarray(previous.normals, np.float32)[theirs]
-        tree = cKDTree(np.asarray(previous.points, np.float32)[theirs])
+        theirs, nrm, tree = index[kind]
         # the nearest neighbour first; the NEIGHBOURS nearest only where its normal disagrees
         dist, j = tree.query(points[mine], k=1, distance_upper_bound=max_distance)
         jj = np.minimum(j, len(theirs) - 1)

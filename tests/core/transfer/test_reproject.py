@@ -83,3 +83,31 @@ def test_nearest_transfer_keeps_kinds_and_normals_apart():
     assert known.tolist() == [True, True, True, False]
     assert np.array_equal(Tr[:3], Prev.T_real[[0, 2, 1]]) and np.array_equal(Tf[:3], Prev.T_full[[0, 2, 1]])
     assert not Tr[3].any()
+
+
+def test_the_previous_results_index_is_built_once(rng, monkeypatch):
+    """Frames that reuse one sampler result query one set of trees, built on the first of them;
+    the answers are those of a fresh build."""
+    import core.transfer.reproject as rp
+
+    class Prev:
+        points = rng.uniform(-1, 1, (500, 3)).astype(np.float32)
+        normals = np.tile(np.array([0, 1, 0], np.float32), (500, 1))
+        is_virtual = rng.random(500) < 0.3
+        T_real = rng.normal(size=(500, 16)).astype(np.float32)
+        T_full = rng.normal(size=(500, 16)).astype(np.float32)
+
+    built = []
+    real_tree = rp.cKDTree
+    monkeypatch.setattr(rp, "cKDTree", lambda pts: built.append(len(pts)) or real_tree(pts))
+    p = rng.uniform(-1, 1, (200, 3)).astype(np.float32)
+    n = np.tile(np.array([0, 1, 0], np.float32), (200, 1))
+    kind = rng.random(200) < 0.3
+    first = nearest_transfer(p, n, kind, Prev, max_distance=0.2)
+    assert len(built) == 2  # one tree per kind
+    second = nearest_transfer(p + 0.01, n, kind, Prev, max_distance=0.2)
+    assert len(built) == 2
+    del Prev._reuse_index
+    fresh = nearest_transfer(p + 0.01, n, kind, Prev, max_distance=0.2)
+    assert all(np.array_equal(a, b) for a, b in zip(second, fresh, strict=True))
+    assert first[2].any()
