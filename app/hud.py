@@ -86,9 +86,21 @@ def inset_width(width: int) -> int:
     return max(128, width // 5)
 
 
+#: the last inset made (its light, width and up as bytes, the image): a held light is not redrawn.
+_last_inset: list = [None, None]
+
+
 def env_inset(light, width=128, floor_normal=None) -> np.ndarray:
     """(width // 2, width, 3) uint8 sRGB equirectangular preview of the light, scaled so that its
     99th percentile is white (`core.light.envmap.percentile_preview`), of the non-negative map
-    (`core.light.envmap.radiance_equirect`)."""
-    e = envmap.radiance_equirect(np.asarray(light.sh), width, width // 2, up=floor_normal)
-    return envmap.percentile_preview(e, 99)
+    (`core.light.envmap.radiance_equirect`). Read-only: the same array comes back while the light,
+    width and up stay the same."""
+    sh = np.asarray(light.sh)
+    up = None if floor_normal is None else np.asarray(floor_normal)
+    key = (sh.tobytes(), sh.shape, sh.dtype.str, int(width), None if up is None else (up.tobytes(), up.dtype.str))
+    if _last_inset[0] != key:
+        e = envmap.radiance_equirect(sh, width, width // 2, up=up)
+        img = envmap.percentile_preview(e, 99)
+        img.flags.writeable = False
+        _last_inset[:] = [key, img]
+    return _last_inset[1]

@@ -89,24 +89,51 @@ def seen_fraction(vertices: np.ndarray, intr: Intrinsics, world_from_camera: np.
     image by `margin` of its size and, with `maps` (the model's raycast from this camera), not
     behind the real surface by more than HIDDEN_DEPTH (1.0: the camera sees it whole)."""
     uv, z = project(vertices, intr, world_from_camera)
+    inside = _inside(uv, z, intr, margin)
+    return float((inside if maps is None else _unhidden(inside, uv, z, intr, maps)).mean())
+
+
+def _inside(uv: np.ndarray, z: np.ndarray, intr: Intrinsics, margin: float) -> np.ndarray:
     mx, my = margin * intr.width, margin * intr.height
-    inside = ((z > 0.1) & (uv[:, 0] >= mx - 0.5) & (uv[:, 0] <= intr.width - 0.5 - mx)
-              & (uv[:, 1] >= my - 0.5) & (uv[:, 1] <= intr.height - 0.5 - my))
-    if maps is not None and inside.any():
+    return ((z > 0.1) & (uv[:, 0] >= mx - 0.5) & (uv[:, 0] <= intr.width - 0.5 - mx)
+            & (uv[:, 1] >= my - 0.5) & (uv[:, 1] <= intr.height - 0.5 - my))
+
+
+def _unhidden(inside: np.ndarray, uv: np.ndarray, z: np.ndarray, intr: Intrinsics, maps) -> np.ndarray:
+    """`inside` less the vertices more than HIDDEN_DEPTH behind the model's surface in `maps`."""
+    out = inside.copy()
+    if inside.any():
         u = np.clip(np.rint(uv[inside, 0]).astype(np.int64), 0, intr.width - 1)
         v = np.clip(np.rint(uv[inside, 1]).astype(np.int64), 0, intr.height - 1)
         d = np.where(maps.valid[v, u], maps.depth[v, u], 0.0)
-        inside[np.flatnonzero(inside)] = (d <= 0) | (z[inside] <= d + HIDDEN_DEPTH)
-    return float(inside.mean())
+        out[np.flatnonzero(inside)] = (d <= 0) | (z[inside] <= d + HIDDEN_DEPTH)
+    return out
 
 
-def spot_free(points: np.ndarray, floor: FloorPlane, spot: np.ndarray, radius: float) -> bool:
-    """Whether no real geometry stands on the floor within `radius` metres of `spot` (3,)."""
+def obstacles(points: np.ndarray, floor: FloorPlane) -> np.ndarray:
+    """The real points (N, 3) that stand CLEARANCE to 2 m above `floor`, dropped onto it: (K, 3)
+    float64 world, what `spot_free` counts."""
     p = np.asarray(points, np.float64)
     h = p @ floor.normal - floor.offset
-    flat = (p - spot) - np.outer(h - (spot @ floor.normal - floor.offset), floor.normal)
-    near = np.linalg.norm(flat, axis=1) < radius
-    return int(np.count_nonzero(near & (h > CLEARANCE) & (h < 2.0))) < FREE_MAX_POINTS
+    tall = (h > CLEARANCE) & (h < 2.0)
+    return p[tall] - np.outer(h[tall], floor.normal)
+
+
+def spot_free(obstacle_points: np.ndarray, floor: FloorPlane, spot: np.ndarray, radius: float) -> bool:
+    """Whether fewer than FREE_MAX_POINTS of `obstacles` (K, 3) lie within `radius` metres of `spot`
+    (3,) along the floor: no real geometry stands there."""
+    s = np.asarray(spot, np.float64)
+    s = s - (s @ floor.normal - floor.offset) * floor.normal
+    near = np.einsum("ij,ij->i", obstacle_points - s, obstacle_points - s) < radius * radius
+    return int(np.count_nonzero(near)) < FREE_MAX_POINTS
+
+
+def _seen(vertices: np.ndarray, intr: Intrinsics, world_from_camera: np.ndarray, maps) -> tuple[float, float]:
+    """(`seen_fraction` without maps, with them) from one projection."""
+    uv, z = project(vertices, intr, world_from_camera)
+    inside = _inside(uv, z, intr, VIEW_MARGIN)
+    whole = float(inside.mean())
+    return whole, float(_unhidden(inside, uv, z, intr, maps).mean())
 
 
 def view_spots(floor: FloorPlane, intr: Intrinsics, world_from_camera: np.ndarray) -> list[np.ndarray]:
@@ -134,7 +161,7 @@ def view_spots(floor: FloorPlane, intr: Intrinsics, world_from_camera: np.ndarra
 def place_on(spec: SceneSpec, floor: FloorPlane, maps, world_from_camera: np.ndarray,
              intr: Intrinsics) -> VirtualScene | None:
     """The scene `spec` built on `floor` where the camera sees its first piece whole: inside the
-    image (`seen_fraction`) on a spot free of real geometry (`spot_free`), the first such spot with
+    image (`seen_fraction`) on a spot free of real geometry (`spot_free` of the `obstacles`), the first such spot with
     SEEN_FRACTION of it not behind real surfaces, else the least hidden one. Spots tried: the free
     floor spots nearest a spot straight ahead (core.scene.placement.free_floor_spots), the default
     spot, then floor points across the lower image (`view_spots`). None when no spot qualifies.
@@ -152,12 +179,14 @@ def place_on(spec: SceneSpec, floor: FloorPlane, maps, world_from_camera: np.nda
     if not objs:
         return None
     v0 = objs[0].world_vertices().astype(np.float64) - spots[0]
+    obst = obstacles(pts, floor)
     best, best_seen = None, -1.0
     for spot in spots:
-        v = v0 + spot
-        if seen_fraction(v, intr, world_from_camera) < 1.0 or not spot_free(pts, floor, spot, radius):
+        if not spot_free(obst, floor, spot, radius):
             continue
-        seen = seen_fraction(v, intr, world_from_camera, maps)
+        whole, seen = _seen(v0 + spot, intr, world_from_camera, maps)
+        if whole < 1.0:
+            continue
         if seen > best_seen:
             best, best_seen = spot, seen
         if seen >= SEEN_FRACTION:

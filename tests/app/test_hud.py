@@ -52,3 +52,22 @@ def test_floor_state_line():
     # one line more: the last line (the ms) moves down
     rows = lambda a: np.flatnonzero(a.max(axis=(1, 2)) > 0)  # noqa: E731
     assert rows(looking).max() > rows(plain).max()
+
+
+def test_env_inset_is_made_again_only_when_the_light_changes(monkeypatch):
+    """A held light (the schedule keeps it between estimator runs) is not redrawn: the same
+    read-only array comes back; another light, width or up makes a new one."""
+    import app.hud as hud_mod
+
+    made = []
+    real = envmap.radiance_equirect
+    monkeypatch.setattr(hud_mod.envmap, "radiance_equirect", lambda *a, **k: made.append(1) or real(*a, **k))
+    l = shm.directional_light(np.array([0.0, -1.0, 0.0]), 2.0)
+    a = env_inset(SimpleNamespace(sh=l), 64)
+    b = env_inset(SimpleNamespace(sh=l.copy()), 64)
+    assert a is b and len(made) == 1 and not a.flags.writeable
+    c = env_inset(SimpleNamespace(sh=l * 2), 64)
+    assert c is not a and len(made) == 2
+    env_inset(SimpleNamespace(sh=l * 2), 32)
+    env_inset(SimpleNamespace(sh=l * 2), 32, np.array([0.0, 0.0, 1.0]))
+    assert len(made) == 4

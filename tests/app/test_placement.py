@@ -175,3 +175,33 @@ def test_real_room_tum_never_a_floor_above_the_camera(shared_data):
         else:
             for o in place.scene.visible_objects():
                 assert abs(o.world_from_object[:3, 3] @ place.floor.normal - place.floor.offset) < 0.01
+
+
+def _spot_free_reference(points, floor, spot, radius):
+    """spot_free straight from its definition: real points 3 cm to 2 m above the floor within
+    `radius` of `spot` along the floor."""
+    p = np.asarray(points, np.float64)
+    h = p @ floor.normal - floor.offset
+    flat = (p - spot) - np.outer(h - (spot @ floor.normal - floor.offset), floor.normal)
+    near = np.linalg.norm(flat, axis=1) < radius
+    return int(np.count_nonzero(near & (h > placement.CLEARANCE) & (h < 2.0))) < placement.FREE_MAX_POINTS
+
+
+def test_spot_free_of_the_obstacles_agrees_with_the_reference(rng):
+    """A tilted floor with a box-shaped cluster standing on it and noise at floor level: every
+    spot gets the reference's answer, and both see the box as taken and open floor as free."""
+    n = np.array([0.1, -0.98, 0.15])
+    n /= np.linalg.norm(n)
+    fl = FloorPlane(n, -1.3, 5000, 0.004)
+    t1 = np.cross(n, [1.0, 0, 0])
+    t1 /= np.linalg.norm(t1)
+    t2 = np.cross(n, t1)
+    on = lambda a, b, h: (fl.offset + h) * n + a * t1 + b * t2  # noqa: E731
+    floor_pts = np.array([on(a, b, h) for a, b, h in rng.uniform([-2, -2, -0.01], [2, 2, 0.01], (3000, 3))])
+    box = np.array([on(a, b, h) for a, b, h in rng.uniform([0.4, 0.4, 0.05], [0.8, 0.8, 0.6], (400, 3))])
+    pts = np.concatenate([floor_pts, box])
+    obst = placement.obstacles(pts, fl)
+    spots = [on(a, b, 0.0) for a, b in rng.uniform(-1.5, 1.5, (200, 2))] + [on(0.6, 0.6, 0.0), on(-1, -1, 0.02)]
+    got = [placement.spot_free(obst, fl, s, 0.25) for s in spots]
+    assert got == [_spot_free_reference(pts, fl, s, 0.25) for s in spots]
+    assert got[-2] is False and got[-1] is True and 0 < sum(got) < len(got)
