@@ -36,7 +36,7 @@ VIEW_COLUMNS, VIEW_ROWS, VIEW_ROWS_FROM = 7, 6, 0.45
 #: piece's footprint radius (a few noisy points are not furniture).
 FREE_MAX_POINTS = 20
 CLEARANCE = 0.03
-#: free floor spots tried at most per placement (each costs a scene build and a projection).
+#: free floor spots tried at most per placement (each costs a projection of the piece).
 MAX_FREE_SPOTS = 200
 #: a piece's vertex is hidden when the model is nearer than it by more than this, metres.
 HIDDEN_DEPTH = 0.05
@@ -259,7 +259,7 @@ def placement_summary(pipe_floor_state: str, placement: Placement, scene: Virtua
                       first_from_world: np.ndarray | None = None) -> dict:
     """summary.json's floor and pieces (docs/DESIGN.md, section 5), in the first camera's frame
     (`first_from_world` (4, 4) turns the pipeline's world into it; None: they are the same):
-    "floor_state"; "floor": {"normal", "offset", "frame", "seen_in_frames", "camera_height"} once
+    "floor_state"; "floor": {"normal", "offset", "frame", "seen_in_frames", "first_camera_height"} once
     one is confident; "pieces": [{"name", "world_from_object" (4, 4)}] once placed."""
     F = np.eye(4) if first_from_world is None else np.asarray(first_from_world, np.float64)
     out: dict = {"floor_state": pipe_floor_state}

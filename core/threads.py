@@ -35,9 +35,8 @@ def single_thread_blas():
     """Run the block with one BLAS thread in the calling thread (restored afterwards). The
     frame loop's matrix products are small (the sampler's (M, 3) x (3, N) and (M, N) x (N, 16),
     the light fit's normal equations): threaded OpenBLAS only adds wake-up cost, and on a loaded
-    2-core machine its spinning threads made a (18k, 3) x (3, 81) product 13 ms instead of 0.4 ms
-    (and the light estimate over a second instead of about 25 ms). No effect without numpy's
-    bundled OpenBLAS."""
+    2-core machine its spinning threads slow them by an order of magnitude or more (docs/NOTES.md).
+    No effect without numpy's bundled OpenBLAS."""
     if _BLAS_LOCAL is None:
         yield
         return

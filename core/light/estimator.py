@@ -54,6 +54,7 @@ from core.light import fit
 from core.light import sh as shm
 from core.light.albedo import AlbedoClusters, FloorCluster, WorldLabels
 from core.light.smoothing import AdaptiveSmoother
+from core.threads import single_thread_blas
 from core.tolerances import TOL
 
 _LUM = shm.LUMINANCE
@@ -186,7 +187,14 @@ class LightEstimator:
         samples, change detection, accumulate and solve, output. colour_linear (M, 3) linear
         RGB, T_real (M, 16), points and normals (M, 3) world, camera_centre (3,) world, exposure
         the recorded exposure (any unit, None = unknown), cluster_hint (M, 3) key colours (the
-        TSDF's fused colour) or None, lost: tracking lost (the frame is not used)."""
+        TSDF's fused colour) or None, lost: tracking lost (the frame is not used). Runs with one
+        BLAS thread (core.threads.single_thread_blas): its products are small."""
+        with single_thread_blas():
+            return self._update(frame_index, colour_linear, T_real, points, normals, camera_centre,
+                                exposure, cluster_hint, lost)
+
+    def _update(self, frame_index, colour_linear, T_real, points, normals, camera_centre, exposure,
+                cluster_hint, lost) -> LightEstimate:
         t0 = time.perf_counter()
         colour, T, P, N, cc, hint = _check_inputs(
             colour_linear, T_real, points, normals, camera_centre, cluster_hint

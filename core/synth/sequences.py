@@ -1,5 +1,6 @@
-"""The seven synthetic sequences (docs/DESIGN.md section 4, `probeless synth`): what each one's
-camera, light and geometry do over time, and where generated sequences are cached.
+"""The synthetic sequences (the seven of docs/DESIGN.md section 4, and `emitter`; `probeless
+synth`): what each one's camera, light and geometry do over time, and where generated sequences
+are cached.
 
 `SEQUENCES` names them (name -> one-line description), `ALBEDOS` the two albedo variants;
 `camera_pose(name, frame)` is a sequence's (4, 4) float64 world_from_camera (identity at frame 0),
@@ -24,7 +25,7 @@ from core.synth import room as SS
 #: bump when the generator's output changes (invalidates cached sequences).
 VERSION = 3
 
-#: the seven sequences: name -> one-line description (camera / light / geometry).
+#: the sequences: name -> one-line description (camera / light / geometry).
 SEQUENCES: dict[str, str] = {
     "static": "still camera, still light, static geometry (for flicker)",
     "light-move": "still camera, area light circling, static geometry",

@@ -24,7 +24,8 @@ from core.synth.sequences import _SPEC, _check, cache_root, has_lamp, light_scal
 
 def light_sh(name: str, frame: int, frames: int, albedo: str = "uniform") -> np.ndarray:
     """(16, 3) float64 ground-truth SH light (world frame) at `frame` of a `frames`-long sequence.
-    Scaled per albedo variant so the brightest diffuse surface is BRIGHTEST linear."""
+    Scaled per albedo variant as `light_scale` says (the brightest diffuse surface BRIGHTEST linear,
+    BRIGHTEST_LAMP with a lamp)."""
     _check(name, albedo)
     return _project_cached(light_spec(name, frame, frames), light_scale(albedo, name)).copy()
 

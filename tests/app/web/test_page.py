@@ -23,8 +23,7 @@ from tests.support import chromium
 #: agreement of the page's piece pixels with reference.png (8-bit sRGB levels, max over channels),
 #: the silhouette (2 pixels, where MSAA and three.js's antialiasing differ) left out: the mean
 #: difference, and the share of pixels within PAGE_LEVEL (the rest: the creases between faces, which
-#: the two antialias differently). Measured at 320x240 (SwiftShader): mean 0.45, 95.8 % within
-#: 1 level, 98.8 % within 4.
+#: the two antialias differently).
 PAGE_MEAN_LEVELS = 2.0
 PAGE_LEVEL = 4
 PAGE_WITHIN = 0.95
