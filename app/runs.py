@@ -37,6 +37,18 @@ def before_it(n: int) -> str:
 SUSTAINED_FROM = 10
 
 
+def frame_timing(frame_ends) -> tuple[float, dict] | None:
+    """(sustained FPS: the frames after frame SUSTAINED_FROM over their wall time, {"p50", "p90"}
+    of the ms between them) from the time.perf_counter() at which each frame was done; None with
+    SUSTAINED_FROM + 1 frames or fewer."""
+    if len(frame_ends) <= SUSTAINED_FROM + 1:
+        return None
+    t = np.asarray(frame_ends[SUSTAINED_FROM:], dtype=float)
+    dt = np.diff(t) * 1e3
+    return (len(t) - 1) / max(t[-1] - t[0], 1e-9), {"p50": float(np.median(dt)),
+                                                     "p90": float(np.percentile(dt, 90))}
+
+
 def summarise(results_ms: list[dict], states: list[str], light=None, extra=None,
               frame_ends: list[float] | None = None) -> dict:
     """Median ms per stage, FPS, tracking states and the final light direction. frame_ends : the
@@ -48,11 +60,9 @@ def summarise(results_ms: list[dict], states: list[str], light=None, extra=None,
     out = {"frames": len(results_ms)}
     if "total" in med and med["total"] > 0:
         out["fps"] = 1000.0 / med["total"]
-    if frame_ends is not None and len(frame_ends) > SUSTAINED_FROM + 1:
-        t = np.asarray(frame_ends[SUSTAINED_FROM:], dtype=float)
-        out["sustained_fps"] = (len(t) - 1) / max(t[-1] - t[0], 1e-9)
-        dt = np.diff(t) * 1e3
-        out["frame_ms"] = {"p50": float(np.median(dt)), "p90": float(np.percentile(dt, 90))}
+    timing = frame_timing(frame_ends) if frame_ends is not None else None
+    if timing is not None:
+        out["sustained_fps"], out["frame_ms"] = timing
     out["median_ms"] = med
     out["states"] = {s: states.count(s) for s in sorted(set(states))}
     if light is not None:

@@ -31,6 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from app import args as argtypes  # noqa: E402
 from app.capture import ClockedFrames, ProcessGrabber, ThreadGrabber  # noqa: E402
 from app.pipeline import Pipeline  # noqa: E402
+from app.runs import SUSTAINED_FROM, frame_timing  # noqa: E402
 from core.config import METHODS, SCHEDULES, load_config  # noqa: E402
 from core.io.recordings import open_recording  # noqa: E402
 from core.scene.spec import load_scene_spec  # noqa: E402
@@ -39,8 +40,6 @@ from core.scene.spec import load_scene_spec  # noqa: E402
 MODES = ("serial", "clocked", "thread", "process")
 
 
-#: frames before the sustained FPS is counted (shader compilation, the model's warm-up)
-SUSTAINED_FROM = 10
 
 
 def run(mode: str, path: str, frames: int, method: str, schedule: str = "every-frame") -> dict:
@@ -74,13 +73,10 @@ def run(mode: str, path: str, frames: int, method: str, schedule: str = "every-f
     if isinstance(grab, ProcessGrabber):
         grab.close()
     med = {k: float(np.median([m.get(k, 0.0) for m in mss])) for k in mss[0]} if mss else {}
-    e = np.asarray(ends[SUSTAINED_FROM:])
-    dt = np.diff(e) * 1e3 if len(e) > 2 else np.zeros(1)
-    sustained = (len(e) - 1) / (e[-1] - e[0]) if len(e) > 2 else done / wall
+    sustained, dt = frame_timing(ends) or (done / wall, {"p50": 0.0, "p90": 0.0})
     return {"mode": mode, "schedule": schedule, "processed": done, "offered": n - 1,
             "dropped": getattr(grab, "dropped", 0), "fps": sustained, "fps_all": done / wall,
-            "p50_ms": float(np.median(dt)), "p90_ms": float(np.percentile(dt, 90)),
-            "wall_s": wall, "median_ms": med}
+            "p50_ms": dt["p50"], "p90_ms": dt["p90"], "wall_s": wall, "median_ms": med}
 
 
 def main(argv=None):

@@ -29,6 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from app import args as argtypes  # noqa: E402
 from app.pipeline import Pipeline  # noqa: E402
+from app.runs import SUSTAINED_FROM, frame_timing  # noqa: E402
 from core import metrics as M  # noqa: E402
 from core.config import METHODS, SCHEDULES, load_config  # noqa: E402
 from core.io.recordings import open_recording  # noqa: E402
@@ -36,7 +37,6 @@ from core.light import sh  # noqa: E402
 from core.scene.spec import load_scene_spec  # noqa: E402
 from core.synth import ALBEDOS, SEQUENCES, ensure_sequence  # noqa: E402
 
-SUSTAINED_FROM = 10
 SCORED_FROM = 5
 
 
@@ -57,12 +57,11 @@ def run_one(path: str, method: str, schedule: str) -> dict:
             dots.append(float(np.dot(r.light.dominant_direction, sh.dominant_direction(f.light))))
             irr.append(M.irradiance_error(r.light.sh, f.light))
     pipe.close()
-    e = np.asarray(ends[SUSTAINED_FROM:])
-    dt = np.diff(e)
+    fps, dt = frame_timing(ends)
     gt0 = np.linalg.inv(gt[0])
     return {
-        "fps": float((len(e) - 1) / (e[-1] - e[0])),
-        "p90_over_p50": float(np.percentile(dt, 90) / np.median(dt)),
+        "fps": float(fps),
+        "p90_over_p50": dt["p90"] / dt["p50"],
         "dot": float(np.mean(dots)), "irr_err": float(np.median(irr)),
         "ate_mm": 1e3 * M.ate(np.array([gt0 @ g for g in gt]), np.array(est))["rmse"],
         "_ar": ars, "_mask": masks,
