@@ -61,10 +61,10 @@ def state_reason(state: str, info: dict) -> str:
     if state == "recovered":
         if "relocalised_from" in info:
             parts.append(f"relocalised from keyframe {info['relocalised_from']}")
-        elif first and "were lost" not in first:
-            parts.append("re-tracked with wide settings")
-        elif first:
+        elif info.get("after_lost"):
             parts.append("tracked again with wide settings")
+        elif first:
+            parts.append("re-tracked with wide settings")
     else:
         if info.get("reason") and info.get("reason") != first:
             parts.append(f"then {info['reason']}")

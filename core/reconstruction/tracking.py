@@ -252,6 +252,7 @@ class Tracker:
             lost_gap = gap if timestamp is not None and self.timestamp is not None else 1.0 + self.lost_frames
             T, info = self.checked(src, depth_low, init, True, rec_method, lost_gap)
             info["first_try"] = f"the {self.lost_frames} frame(s) before it were lost"
+            info["after_lost"] = self.lost_frames
             if T is not None:
                 return "recovered", self.pose @ T, info
         else:

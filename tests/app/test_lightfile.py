@@ -57,5 +57,5 @@ def test_envmap_up_is_the_floor_else_the_sensors_gravity(tmp_path):
 
 
 def test_a_frame_recovered_after_lost_ones_says_so():
-    rec = light_record(_res("recovered", {"first_try": "the 2 frame(s) before it were lost"}))
+    rec = light_record(_res("recovered", {"first_try": "the 2 frame(s) before it were lost", "after_lost": 2}))
     assert rec["reason"] == "the 2 frame(s) before it were lost; tracked again with wide settings"

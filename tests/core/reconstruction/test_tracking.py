@@ -82,8 +82,8 @@ def test_after_lost_frames_the_limits_follow_the_elapsed_time(monkeypatch):
     monkeypatch.setattr(tr, "relocalise", lambda *a: None)
     depth = np.ones((120, 160), np.float32)
     colour = np.zeros((120, 160, 3), np.float32)
-    state, _, _ = tr.track(depth, colour, timestamp=10.0 + 3 / 30)
-    assert state == "lost" and factors == [pytest.approx(3.0)]
+    state, _, info = tr.track(depth, colour, timestamp=10.0 + 3 / 30)
+    assert state == "lost" and factors == [pytest.approx(3.0)] and info["after_lost"] == 2
     tr.timestamp, factors[:] = None, []
     tr.track(depth, colour, timestamp=None)
     assert factors == [3.0]
