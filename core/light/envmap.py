@@ -109,24 +109,10 @@ _CHECK_DIRS = 4096
 def radiance_sh(sh: np.ndarray, bands: int = shm.N_BANDS) -> tuple[np.ndarray, float]:
     """sh : (16, 3) estimate -> (windowed (16, 3), t): the SH for radiance maps, smoothed by the
     smallest heat-kernel strength t >= sh.RINGING_FREE_T (bisection to 1e-4) at which every
-    channel is non-negative on _CHECK_DIRS directions. A channel whose mean (band 0) is negative
-    cannot be made non-negative: t stops at 20 (band 0 alone) and the writers clip it to 0."""
-    l = _check_sh(sh)
-    Y = _check_basis()
-
-    def ok(t):
-        return (Y @ shm.windowed(l, t, bands)).min() >= 0.0
-
-    lo = shm.RINGING_FREE_T
-    if ok(lo):
-        return shm.windowed(l, lo, bands), lo
-    hi = 20.0
-    if not ok(hi):
-        return shm.windowed(l, hi, bands), hi
-    while hi - lo > 1e-4:
-        mid = 0.5 * (lo + hi)
-        lo, hi = (lo, mid) if ok(mid) else (mid, hi)
-    return shm.windowed(l, hi, bands), hi
+    channel is non-negative on _CHECK_DIRS directions (core.light.sh.nonnegative_window). A channel
+    whose mean (band 0) is negative cannot be made non-negative: t stops at sh.MAX_WINDOW_T (band 0
+    alone) and the writers clip it to 0."""
+    return shm.nonnegative_window(_check_sh(sh), _check_basis(), bands, shm.RINGING_FREE_T)
 
 
 @functools.cache

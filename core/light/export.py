@@ -174,19 +174,9 @@ def engine_sh(l: np.ndarray) -> tuple[np.ndarray, float]:
     if l.shape != (16, 3):
         raise ValueError(f"light: expected (16, 3), got {l.shape}")
     P = shm.unoccluded_transfer(fibonacci_sphere(4096).astype(np.float64))
-
-    def ok(t):
-        return (P @ shm.windowed(l, t, 3)).min() >= 0.0
-
-    if ok(0.0):
+    if (P @ shm.windowed(l, 0.0, 3)).min() >= 0.0:
         return l, 0.0
-    lo, hi = 0.0, 20.0
-    if not ok(hi):
-        return shm.windowed(l, hi, 3), hi
-    while hi - lo > 1e-4:
-        mid = 0.5 * (lo + hi)
-        lo, hi = (lo, mid) if ok(mid) else (mid, hi)
-    return shm.windowed(l, hi, 3), hi
+    return shm.nonnegative_window(l, P, 3)
 
 
 def export_json(l: np.ndarray, up: np.ndarray | None = None) -> dict:

@@ -144,3 +144,29 @@ def windowed(l: np.ndarray, t: float, bands: int = N_BANDS) -> np.ndarray:
     """(16, C) light -> (16, C) light smoothed by `heat_window(t, bands)`."""
     l = np.asarray(l, dtype=np.float64)
     return l * heat_window(t, bands)[:, None] if l.ndim == 2 else l * heat_window(t, bands)
+
+
+#: the strongest smoothing `nonnegative_window` tries: band 0 alone, to float precision.
+MAX_WINDOW_T = 20.0
+
+
+def nonnegative_window(l: np.ndarray, P: np.ndarray, bands: int, t_min: float = 0.0
+                       ) -> tuple[np.ndarray, float]:
+    """(windowed(l, t, bands), t) for the smallest t >= t_min (bisection to 1e-4) at which
+    P @ windowed(l, t, bands) is non-negative in every entry; P (K, 16) maps SH to the values that
+    must not be negative (the basis at check directions for radiance, the unoccluded transfer
+    for irradiance). When even MAX_WINDOW_T does not make it so (a negative band 0), t is
+    MAX_WINDOW_T."""
+    def ok(t):
+        return (P @ windowed(l, t, bands)).min() >= 0.0
+
+    lo = float(t_min)
+    if ok(lo):
+        return windowed(l, lo, bands), lo
+    hi = MAX_WINDOW_T
+    if not ok(hi):
+        return windowed(l, hi, bands), hi
+    while hi - lo > 1e-4:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if ok(mid) else (mid, hi)
+    return windowed(l, hi, bands), hi
