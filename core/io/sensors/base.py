@@ -64,6 +64,16 @@ def gravity_from_accel(accel, camera_from_imu=None) -> np.ndarray:
     return -(R @ a)
 
 
+def mean_gravity(readings, last, camera_from_imu=None) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """(mean, gravity): the mean of the accelerometer readings since the last frame (a list of
+    (3,) m/s^2 in the IMU's axes), or `last` when none came; and its gravity in the camera's axes
+    (`gravity_from_accel`), None before any reading (or a reading of 0)."""
+    mean = np.mean(np.asarray(readings, np.float64), axis=0) if len(readings) else last
+    if mean is None or np.linalg.norm(mean) < 1e-6:
+        return mean, None
+    return mean, gravity_from_accel(mean, camera_from_imu)
+
+
 @dataclass(frozen=True)
 class SensorSettings:
     """The keys every backend's settings have (config/sensors/<name>.toml): the colour image size,

@@ -36,8 +36,8 @@ from core.io.sensors.base import (
     SensorError,
     SensorSettings,
     check_intrinsics,
-    gravity_from_accel,
     load_settings,
+    mean_gravity,
     require,
 )
 
@@ -331,11 +331,8 @@ class DepthAISensor(LiveSource):
             for pk in msg.packets:
                 a = pk.acceleroMeter
                 got.append((a.x, a.y, a.z))
-        if got:
-            self._accel = np.mean(np.asarray(got, np.float64), axis=0)
-        if self._accel is None or np.linalg.norm(self._accel) < 1e-6:
-            return None
-        return gravity_from_accel(self._accel, self._camera_from_imu)
+        self._accel, g = mean_gravity(got, self._accel, self._camera_from_imu)
+        return g
 
     def _lock(self, last: RawFrame | None) -> None:
         dai, s = self._dai, self.settings

@@ -32,8 +32,8 @@ from core.io.sensors.base import (
     SensorError,
     SensorSettings,
     check_intrinsics,
-    gravity_from_accel,
     load_settings,
+    mean_gravity,
     require,
 )
 
@@ -289,11 +289,8 @@ class RealSenseSensor(LiveSource):
             return None
         with self._accel_lock:
             got, self._accel = self._accel, []
-        if got:
-            self._accel_mean = np.mean(np.asarray(got, np.float64), axis=0)
-        if self._accel_mean is None or np.linalg.norm(self._accel_mean) < 1e-6:
-            return None
-        return gravity_from_accel(self._accel_mean, self._camera_from_imu)
+        self._accel_mean, g = mean_gravity(got, self._accel_mean, self._camera_from_imu)
+        return g
 
     def _grab(self) -> RawFrame:
         im = self._rs.capture_frame(True, True)
