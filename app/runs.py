@@ -75,9 +75,15 @@ def summarise(results_ms: list[dict], states: list[str], light=None, extra=None,
 
 
 def print_summary(summary: dict) -> None:
-    """One `key: value` line per entry; a dict value as `key: a=1.00, b=2.00`."""
+    """One `key: value` line per entry; a dict value as `key: a=1.00, b=2.00`; placed pieces
+    ({"name", "world_from_object"}) as `name at (x, y, z) m`."""
     for k, v in summary.items():
-        if isinstance(v, dict):
+        if isinstance(v, list) and v and all(isinstance(p, dict) and {"name", "world_from_object"} <= p.keys()
+                                             for p in v):
+            print(f"{k}: " + ", ".join(
+                f"{p['name']} at ({', '.join(f'{row[3]:+.2f}' for row in p['world_from_object'][:3])}) m"
+                for p in v))
+        elif isinstance(v, dict):
             print(f"{k}: " + ", ".join(f"{a}={_fmt(b)}" for a, b in v.items()))
         else:
             print(f"{k}: {_fmt(v)}")
