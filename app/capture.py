@@ -1,4 +1,6 @@
-"""Live capture apart from processing: the newest frame wins, stale frames are dropped.
+"""Capture apart from processing. `ReadAhead` reads a recording's frames ahead, every one in
+order (playback as fast as possible). For live capture the newest frame wins and stale frames
+are dropped:
 
 `ThreadGrabber` reads a frame source in a thread; `ProcessGrabber` in a child process (frames
 come back through a pipe). Both keep only the latest frame, so a slow pipeline never works on an
@@ -12,10 +14,66 @@ of the per-frame work is Python: benchmarks/bench_live.py measures the two again
 from __future__ import annotations
 
 import multiprocessing as mp
+import queue
 import threading
 import time
 
 import numpy as np
+
+
+class ReadAhead:
+    """Iterate every frame of `frames` (an iterator of RGBDFrame) in order, the next `depth` read
+    and decoded in a thread while the caller works on the current one (OpenCV's decoding releases
+    the GIL). An error the reader meets is raised where it happened: after the frames read before
+    it. `close()` (or leaving the loop) stops the reader; plain iteration of `frames` is the
+    reference (tests/app/test_capture.py)."""
+
+    _END = object()
+
+    def __init__(self, frames, depth: int = 2):
+        self._it = iter(frames)
+        self._q: queue.Queue = queue.Queue(max(1, int(depth)))
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, name="read-ahead", daemon=True)
+        self._t.start()
+
+    def _put(self, item) -> bool:
+        while not self._stop.is_set():
+            try:
+                self._q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def _run(self):
+        try:
+            for f in self._it:
+                if not self._put((f, None)):
+                    return
+        except BaseException as e:  # surfaced to the consumer at this point of the sequence
+            self._put((None, e))
+            return
+        self._put((self._END, None))
+
+    def __iter__(self):
+        try:
+            while True:
+                try:
+                    f, err = self._q.get(timeout=0.5)
+                except queue.Empty:
+                    continue
+                if err is not None:
+                    raise err
+                if f is self._END:
+                    return
+                yield f
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._t.join(timeout=5)
 
 
 class ThreadGrabber:

@@ -3,6 +3,9 @@
 
 from __future__ import annotations
 
+import contextlib
+
+from app.capture import ReadAhead
 from app.inputs import check_scene, load_cfg, open_source
 from app.lightfile import LightRecords, envmap_files, final_light, warn_if_unusable
 from app.pipeline import Pipeline
@@ -51,8 +54,9 @@ def estimate_recording(source, cfg: Config, out_json="light.json", poses="track"
         records.write(out_json, cfg.method, stopped=reason)
         return f"{before_it(len(records.frames))} in {out_json} (\"complete\": false)"
 
-    with keep_partial(save_partial, bar):
-        for frame in source.frames(start=start, count=n):
+    reader = ReadAhead(source.frames(start=start, count=n))
+    with keep_partial(save_partial, bar), contextlib.closing(reader):
+        for frame in reader:
             res = pipe.step(frame)
             records.add(frame, res)
             mss.append(res.ms)

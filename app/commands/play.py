@@ -3,12 +3,14 @@ headless (AR frames as MP4 and PNG, the estimate JSON, optionally the final ligh
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from pathlib import Path
 
 import numpy as np
 
+from app.capture import ReadAhead
 from app.display import has_display
 from app.inputs import check_scene, load_cfg, open_source
 from app.lightfile import LightRecords, envmap_files, final_light, warn_if_unusable
@@ -104,8 +106,10 @@ def play(source, cfg: Config, scene=None, headless=True, out_dir=None, start=0, 
         return (f"{before_it(len(records.frames))} in {out_dir} (ar.mp4, frames/, "
                 f"light.json with \"complete\": false)")
 
-    with keep_partial(save_partial, bar):
-        for frame in source.frames(start=start, count=n, realtime=realtime):
+    frames = source.frames(start=start, count=n, realtime=realtime)
+    reader = None if realtime else ReadAhead(frames)  # realtime: read when due, as recorded
+    with keep_partial(save_partial, bar), contextlib.closing(reader or frames):
+        for frame in reader or frames:
             res = pipe.step(frame)
             mss.append(res.ms)
             states.append(res.state)

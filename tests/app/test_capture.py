@@ -1,11 +1,12 @@
-"""Capture apart from processing: the newest frame wins, nothing queues, errors surface."""
+"""Capture apart from processing: the newest frame wins, nothing queues, errors surface; read-ahead
+keeps every frame in order."""
 
 import functools
 import time
 
 import pytest
 
-from app.capture import ClockedFrames, ProcessGrabber, ThreadGrabber, paced
+from app.capture import ClockedFrames, ProcessGrabber, ReadAhead, ThreadGrabber, paced
 from core.io.recordings import open_recording
 from tests.conftest import ROOT
 
@@ -104,3 +105,43 @@ def test_clocked_frames_loop_and_range_errors():
     assert got.count(0) >= 2  # started over
     with pytest.raises(IndexError):
         ClockedFrames(src, start=5)
+
+
+def test_read_ahead_gives_every_frame_in_order_as_plain_reading_does():
+    """The bundled recording through ReadAhead with a slow consumer: the same frames, bitwise,
+    in the same order, as iterating the recording."""
+    src = open_recording(ROOT / "recordings" / "sample")
+    plain = list(src.frames(count=6))
+    got = _slow_consumer(ReadAhead(src.frames(count=6)), 0.02)
+    assert [f.index for f in got] == [f.index for f in plain]
+    assert all((a.color == b.color).all() and (a.depth == b.depth).all() for a, b in zip(got, plain, strict=True))
+
+
+def test_read_ahead_raises_the_readers_error_after_the_frames_before_it():
+    def frames():
+        yield from range(5)
+        raise ValueError("frame 5: broken.png: not an image")
+
+    got = []
+    with pytest.raises(ValueError, match="frame 5"):
+        for f in ReadAhead(frames()):
+            got.append(f)
+    assert got == [0, 1, 2, 3, 4]
+
+
+def test_read_ahead_stops_reading_when_closed():
+    """Leaving the loop early: the reader stops within `depth` frames of the consumer."""
+    read = []
+
+    def frames():
+        for i in range(1000):
+            read.append(i)
+            yield i
+
+    r = ReadAhead(frames(), depth=2)
+    for f in r:
+        if f == 3:
+            break
+    r.close()
+    assert not r._t.is_alive()
+    assert len(read) <= 3 + 1 + 2 + 1  # the frame handed over, the queue, one in the reader's hand
