@@ -306,10 +306,13 @@ class Renderer:
             t0 = self._tick("shading", t0)
             self._upsample(view, samples, transfer)
             t0 = self._tick("upsampling", t0)
-        self._composite_real()
+        # multisampling only where there are virtual edges to smooth: a frame without visible
+        # virtual content composites straight into the resolved image (bitwise the same, tested)
+        msaa = bool(self.samples) and bool(view.objects)
+        self._composite_real(msaa)
         self._composite_virtual(view, light, light_bytes)
         t0 = self._tick("compositing", t0)
-        self._encode()
+        self._encode(msaa)
         t0 = self._tick("encode", t0)
         out = self._read_back()
         self._tick("readback", t0)
@@ -433,11 +436,13 @@ class Renderer:
             self.programs.draw_fullscreen(pu)
         ctx.scissor = None
 
-    def _composite_real(self) -> None:
-        """Clear the compositing target and draw every pixel as a real one (camera x ratio)."""
+    def _composite_real(self, msaa: bool) -> None:
+        """Clear the compositing target (the multisampled one with `msaa`, else the resolved
+        image) and draw every pixel as a real one (camera x ratio)."""
         im = self.images
-        im.fbo_composite.use()
-        im.fbo_composite.clear(0.0, 0.0, 0.0, 1.0, depth=1.0)
+        fbo = im.fbo_composite if msaa else im.fbo_resolved
+        fbo.use()
+        fbo.clear(0.0, 0.0, 0.0, 1.0, depth=1.0)
         im.camera.use(0)
         im.up_real.use(1)
         im.up_full.use(2)
@@ -464,10 +469,10 @@ class Renderer:
         self._meshes.draw(pv, view.objects, view.clip_from_world, view.camera_centre, per_mesh)
         ctx.disable(moderngl.DEPTH_TEST)
 
-    def _encode(self) -> None:
-        """MSAA resolve, then exposure and sRGB into fbo_output."""
+    def _encode(self, msaa: bool) -> None:
+        """MSAA resolve (with `msaa`), then exposure and sRGB into fbo_output."""
         im = self.images
-        if self.samples:
+        if msaa:
             self.ctx.copy_framebuffer(im.fbo_resolved, im.fbo_composite)
         im.fbo_output.use()
         im.linear.use(0)

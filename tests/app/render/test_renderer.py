@@ -366,6 +366,33 @@ def test_golden_box_on_floor(renderer, box_case):
     check_golden("box_on_floor", out)
 
 
+def test_a_frame_without_virtual_content_skips_multisampling_bitwise(gl_ctx, box_case):
+    """With nothing virtual in view the composite goes straight into the resolved image: the
+    same bytes as the multisampled path and as a renderer without MSAA, with no resolve."""
+    c = box_case
+    tr = Transfer(c.transfer.spacing, c.transfer.grid_T_real, c.transfer.grid_T_real.copy(), c.transfer.grid_valid)
+    outs = {}
+    for msaa in (0, 4):
+        r = Renderer(gl_ctx, W, H, RenderConfig(msaa=msaa))
+        gb = r.gbuffer(VirtualScene([]), c.intr, c.world_from_camera, c.real.depth)
+        outs[msaa] = r.render(c.camera, gb, tr, c.light, c.real)
+        if msaa:
+            resolves = []
+            real_copy = r.ctx.copy_framebuffer
+            r.ctx.copy_framebuffer = lambda *a, _n=resolves, _f=real_copy: _n.append(1) or _f(*a)
+            try:
+                assert np.array_equal(r.render(c.camera, gb, tr, c.light, c.real), outs[msaa])
+                assert resolves == []
+                r._composite_real(True)  # the multisampled path, forced
+                r._composite_virtual(r._view, c.light, np.ascontiguousarray(c.light.sh).tobytes())
+                r._encode(True)
+                assert resolves == [1] and np.array_equal(r._read_back(), outs[msaa])
+            finally:
+                r.ctx.copy_framebuffer = real_copy
+        r.release()
+    assert np.array_equal(outs[0], outs[4])
+
+
 def test_msaa_smooths_virtual_edges(gl_ctx, box_case):
     c = box_case
     tr = Transfer(c.transfer.spacing, c.transfer.grid_T_real, c.transfer.grid_T_real.copy(), c.transfer.grid_valid)
