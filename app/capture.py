@@ -62,7 +62,14 @@ class ReadAhead:
                 try:
                     f, err = self._q.get(timeout=0.5)
                 except queue.Empty:
-                    continue
+                    if self._stop.is_set():
+                        return  # closed
+                    if self._t.is_alive():
+                        continue
+                    try:  # the reader ended: what it put last, else nothing more comes
+                        f, err = self._q.get_nowait()
+                    except queue.Empty:
+                        return
                 if err is not None:
                     raise err
                 if f is self._END:

@@ -216,13 +216,14 @@ class Placement:
         floors seen are forgotten; a scene the user has not moved is placed again on the new
         world's floor, a moved one stays as the user left it."""
         self.tracker = FloorTracker()
+        self.floor = None  # the new world's floor is looked for; a moved scene stays on no floor
         if not self.moved:
-            self.floor, self.scene, self.state = None, None, LOOKING
+            self.scene, self.state = None, LOOKING
 
     @property
     def settled(self) -> bool:
-        """Nothing more to do: placed and moved by the user (or no scene to place)."""
-        return self.scene is not None and self.moved
+        """Nothing more to do: placed, moved by the user and standing on a known floor."""
+        return self.scene is not None and self.moved and self.floor is not None
 
     def step(self, maps, world_from_camera: np.ndarray, frame_index: int) -> None:
         """Look for the floor on this frame when due (`floor_due`; once placed, every
@@ -240,8 +241,9 @@ class Placement:
         best = self.tracker.floor
         if best is None or self.spec is None:
             return
-        if self.scene is not None and same_plane(best, self.floor):
-            self.floor = best  # the same floor, better known: the pieces stay where they are
+        if self.scene is not None and (self.moved or same_plane(best, self.floor)):
+            # the same floor better known, or a moved scene's floor after a reset: the pieces stay
+            self.floor = best
             return
         scene = place_on(self.spec, best, maps, world_from_camera, self.intr)
         if scene is not None:

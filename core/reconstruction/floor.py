@@ -95,8 +95,8 @@ def detect_floor(
     if normals is not None:
         nrm = np.asarray(normals, dtype=np.float64)
         check_shape("normals", nrm, (len(p), 3))
-        keep &= np.all(np.isfinite(nrm), axis=1)
-        nrm = nrm[keep]
+        # a point without a finite normal still counts, it is only not a RANSAC candidate
+        nrm = np.where(np.all(np.isfinite(nrm), axis=1)[:, None], nrm, 0.0)[keep]
     p = p[keep]
     up = np.array([0.0, -1.0, 0.0]) if up_hint is None else np.asarray(up_hint, np.float64)
     up = up / np.linalg.norm(up)
@@ -123,12 +123,17 @@ def detect_floor(
         pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rest[pool]))
         _, idx = pcd.segment_plane(PLANE_DISTANCE, 3, 500)
         idx = pool[np.asarray(idx, dtype=np.int64)]
+        if len(idx) < 3 or (nrm is None and len(idx) < need):
+            break  # no plane left, or (all points in the pool) the biggest one left is too small
         n, off, _ = _fit(rest[idx])
         # refit on the points within the distance of the refined plane (drops RANSAC's slack)
         near = np.abs(rest @ n - off) < PLANE_DISTANCE
-        # the plane's support: RANSAC's inliers, or without all points in its pool, the points near it
-        if (len(idx) if nrm is None else int(near.sum())) < need:
-            break
+        gone = near.copy()
+        gone[idx] = True
+        if near.sum() < max(3, need if nrm is not None else 0):
+            # the biggest upward-facing plane is small among all points: set aside, try the next
+            rest, cand = rest[~gone], cand[~gone]
+            continue
         n, off, rms = _fit(rest[near])
         if n @ up < 0:
             n, off = -n, -off
@@ -138,8 +143,6 @@ def detect_floor(
             if (camera_centre is None or camera_above(plane, camera_centre)) and (
                     best is None or plane.offset < best.offset - PLANE_DISTANCE):
                 best = plane
-        gone = near.copy()
-        gone[idx] = True
         rest, cand = rest[~gone], cand[~gone]
     return best
 

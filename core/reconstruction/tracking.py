@@ -248,8 +248,9 @@ class Tracker:
         rec_method = hybrid if self.cfg.odometry == "point_to_plane" else self.method
         if was_lost:
             # the limits grow with the time since the last good frame (the lost frames' count
-            # without timestamps)
-            lost_gap = gap if timestamp is not None and self.timestamp is not None else 1.0 + self.lost_frames
+            # without timestamps), up to MAX_GAP_FACTOR intervals; relocalisation takes the rest
+            lost_gap = (gap if timestamp is not None and self.timestamp is not None
+                        else min(1.0 + self.lost_frames, MAX_GAP_FACTOR))
             T, info = self.checked(src, depth_low, init, True, rec_method, lost_gap)
             info["first_try"] = f"the {self.lost_frames} frame(s) before it were lost"
             info["after_lost"] = self.lost_frames

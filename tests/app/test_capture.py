@@ -145,3 +145,10 @@ def test_read_ahead_stops_reading_when_closed():
     r.close()
     assert not r._t.is_alive()
     assert len(read) <= 3 + 1 + 2 + 1  # the frame handed over, the queue, one in the reader's hand
+
+
+def test_read_ahead_iterated_again_ends_instead_of_waiting():
+    r = ReadAhead(iter(range(3)))
+    assert list(r) == [0, 1, 2]
+    t = time.perf_counter()
+    assert list(r) == [] and time.perf_counter() - t < 2.0

@@ -60,6 +60,7 @@ def test_env_inset_is_made_again_only_when_the_light_changes(monkeypatch):
     import app.hud as hud_mod
 
     made = []
+    monkeypatch.setattr(hud_mod, "_last_inset", [None, None])  # cold, whatever ran before
     real = envmap.radiance_equirect
     monkeypatch.setattr(hud_mod.envmap, "radiance_equirect", lambda *a, **k: made.append(1) or real(*a, **k))
     l = shm.directional_light(np.array([0.0, -1.0, 0.0]), 2.0)

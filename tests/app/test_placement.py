@@ -120,7 +120,7 @@ def test_a_lower_floor_replaces_the_scene_until_the_user_moves_a_piece(monkeypat
 def test_reset_forgets_the_old_worlds_floor_and_places_again(monkeypatch):
     """After a reset (a new world) the floor is looked for afresh and the scene placed again on
     the new floor; a scene the user has moved stays as it is."""
-    seen = iter([_floor(1.4)] * CONFIRM_FRAMES + [_floor(1.1)] * CONFIRM_FRAMES)
+    seen = iter([_floor(1.4)] * CONFIRM_FRAMES + [_floor(1.1)] * CONFIRM_FRAMES + [_floor(0.9)] * CONFIRM_FRAMES)
     monkeypatch.setattr(placement, "detect_floor", lambda *a, **k: next(seen))
     monkeypatch.setattr(placement, "place_on", lambda spec, floor, *a: placement.VirtualScene([]))
     p = placement.Placement(load_scene_spec("shop"), INTR)
@@ -135,7 +135,11 @@ def test_reset_forgets_the_old_worlds_floor_and_places_again(monkeypatch):
     p.moved = True
     kept = p.scene
     p.reset()
-    assert p.scene is kept and p.state == placement.PLACED and p.tracker.floor is None
+    # the moved scene stays; the old world's floor is not handed on, the new one is looked for
+    assert p.scene is kept and p.state == placement.PLACED and p.confident_floor is None
+    for i in range(CONFIRM_FRAMES):
+        p.step(_Maps(), np.eye(4), placement.FLOOR_RETRY * (i + 1))
+    assert p.scene is kept and -p.floor.offset == 0.9 and p.settled
 
 
 def test_summary_in_the_first_camera_frame():

@@ -105,6 +105,40 @@ def test_normal_prefilter_gives_ransac_nothing_in_a_wall_only_view(rng, monkeypa
         detect_floor(pts, normals=nrm[:10])
 
 
+def test_normal_prefilter_finds_a_floor_whose_normals_are_mostly_missing(rng):
+    """A floor of 12,000 points of which 3 % have an (upward) normal, a wall, and a table top with
+    good normals that is the biggest candidate plane but too small among all points (600 against
+    the 618 needed): the table is set aside and the floor found, as the reference finds it.
+    Points with non-finite normals still count."""
+    floor = np.column_stack([rng.uniform(-2, 2, 12000), np.full(12000, 1.3), rng.uniform(0.5, 4, 12000)])
+    wall = np.column_stack([rng.uniform(-2, 2, 8000), rng.uniform(-1, 0.5, 8000), np.full(8000, 4.0)])
+    table = np.column_stack([rng.uniform(0.0, 0.6, 600), np.full(600, 0.8), rng.uniform(1, 1.6, 600)])
+    pts = np.concatenate([floor, wall, table])
+    nrm = np.zeros_like(pts)
+    nrm[:, 0] = 1.0  # sideways: not candidates
+    good = np.concatenate([rng.random(12000) < 0.03, np.zeros(8000, bool), np.ones(600, bool)])
+    nrm[good] = (0.0, -1.0, 0.0)
+    ref = detect_floor(pts, camera_centre=np.zeros(3))
+    fast = detect_floor(pts, camera_centre=np.zeros(3), normals=nrm)
+    assert ref is not None and fast is not None
+    assert abs(ref.offset - fast.offset) < 0.003 and abs(fast.height(np.zeros((1, 3)))[0] - 1.3) < 0.005
+    # half the floor without a finite normal: those points still support the floor
+    nrm[:12000][~good[:12000] & (rng.random(12000) < 0.5)] = np.nan
+    nan = detect_floor(pts, camera_centre=np.zeros(3), normals=nrm)
+    assert nan is not None and abs(nan.inliers - ref.inliers) < 0.02 * ref.inliers
+
+
+def test_degenerate_points_give_no_floor_on_both_paths(rng):
+    """Points on a line (no plane through them) give None without normals; with normals, a line of
+    upward-facing candidates beside a floor whose normals face sideways gives None, no error."""
+    line = np.column_stack([np.linspace(-1, 1, 300), np.full(300, 0.5), np.full(300, 2.0)])
+    assert detect_floor(line) is None
+    floor = np.column_stack([rng.uniform(-2, 2, 12000), np.full(12000, 1.3), rng.uniform(0.5, 4, 12000)])
+    pts = np.concatenate([floor, line])
+    nrm = np.concatenate([np.tile([1.0, 0, 0], (12000, 1)), np.tile([0.0, -1.0, 0.0], (300, 1))])
+    assert detect_floor(pts, camera_centre=np.zeros(3), normals=nrm) is None
+
+
 def test_no_floor_in_a_wall_only_cloud(rng):
     wall = np.column_stack([rng.uniform(-1, 1, 3000), rng.uniform(-1, 1, 3000), np.full(3000, 2.0)])
     assert detect_floor(wall) is None

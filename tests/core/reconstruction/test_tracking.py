@@ -87,6 +87,9 @@ def test_after_lost_frames_the_limits_follow_the_elapsed_time(monkeypatch):
     tr.timestamp, factors[:] = None, []
     tr.track(depth, colour, timestamp=None)
     assert factors == [3.0]
+    tr.lost_frames, factors[:] = 10, []  # at most MAX_GAP_FACTOR intervals either way
+    tr.track(depth, colour, timestamp=None)
+    assert factors == [tracking.MAX_GAP_FACTOR]
 
 
 @pytest.mark.slow
