@@ -117,9 +117,8 @@ class Pipeline:
         self.sampler = RadianceTransferSampler(self.method, cfg.visibility, cfg.reconstruction.voxel_size)
         self.estimator = LightEstimator(cfg.light)
         self.scene_spec = scene if isinstance(scene, SceneSpec) else None
-        self.scene = scene if isinstance(scene, VirtualScene) else None
+        self._given_scene = scene if isinstance(scene, VirtualScene) else None
         self.placement = Placement(self.scene_spec, intrinsics)
-        self.floor = None  # the floor the placed scene stands on (app.placement.Placement.floor)
         self.gravity_up = None  # up from the sensor's IMU, world (3,), None without one
         self.renderer = None
         if render:
@@ -272,8 +271,18 @@ class Pipeline:
         if self.scene_spec is None or tr.state == "lost" or self.placement.settled:
             return
         self.placement.step(tr.maps, tr.world_from_camera, self.frame_count)
-        if self.placement.scene is not None:
-            self.floor, self.scene = self.placement.floor, self.placement.scene
+
+    @property
+    def scene(self) -> VirtualScene | None:
+        """The virtual content: the scene given with its poses, else the one placed from the scene
+        spec (app.placement.Placement.scene; None until a floor is confident)."""
+        return self.placement.scene if self.scene_spec is not None else self._given_scene
+
+    @property
+    def floor(self):
+        """The floor the placed scene stands on (app.placement.Placement.floor), None before and
+        for a scene given with its poses."""
+        return self.placement.floor
 
     @property
     def floor_state(self) -> str:
@@ -309,8 +318,6 @@ class Pipeline:
         self._forget_results()
         self.estimator = LightEstimator(self.cfg.light)
         self.placement.reset()
-        if self.scene_spec is not None:
-            self.floor, self.scene = self.placement.floor, self.placement.scene
         self.frame_count = 0
 
     def close(self) -> None:

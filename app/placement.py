@@ -201,10 +201,10 @@ class Placement:
     `scene` (VirtualScene or None), `moved` (the user has moved a piece: no automatic re-placing
     from then on) and `state` (LOOKING, PLACED or NO_SPOT)."""
 
-    def __init__(self, spec: SceneSpec | None, intr: Intrinsics, up_hint: np.ndarray | None = None):
+    def __init__(self, spec: SceneSpec | None, intr: Intrinsics):
         self.spec = spec
         self.intr = intr
-        self.up_hint = up_hint
+        self.up_hint: np.ndarray | None = None  # world up from the sensor's gravity (the pipeline sets it)
         self.tracker = FloorTracker()
         self.floor: FloorPlane | None = None
         self.scene: VirtualScene | None = None

@@ -44,12 +44,11 @@ MIN_WINDOW_WIDTH = 960
 SCREEN_SHARE = 0.9
 
 
-def window_size(image_size: tuple[int, int], screen: tuple[int, int] | None = None,
-                min_width: int = MIN_WINDOW_WIDTH) -> tuple[int, int]:
+def window_size(image_size: tuple[int, int], screen: tuple[int, int] | None = None) -> tuple[int, int]:
     """(width, height) the window opens at for an image of image_size: scaled (aspect kept) to at
-    least min_width wide, then down to SCREEN_SHARE of the screen (width, height) when known."""
+    least MIN_WINDOW_WIDTH wide, then down to SCREEN_SHARE of the screen (width, height) when known."""
     w, h = image_size
-    k = max(1.0, min_width / w)
+    k = max(1.0, MIN_WINDOW_WIDTH / w)
     if screen is not None and screen[0] > 0 and screen[1] > 0:
         k = min(k, SCREEN_SHARE * screen[0] / w, SCREEN_SHARE * screen[1] / h)
     return max(1, round(w * k)), max(1, round(h * k))

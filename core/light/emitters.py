@@ -129,9 +129,9 @@ def emitter_from_samples(points: np.ndarray, centre: np.ndarray, light: np.ndarr
     return Emitter(d, omega, colour, pos, len(P))
 
 
-def emitter_sh(e: Emitter, bands=(3,)) -> np.ndarray:
+def emitter_sh(e: Emitter) -> np.ndarray:
     """(16, 3) SH of emitter `e` as a small cap of its radiance and solid angle (Ω · Y(d) ·
-    colour), keeping only the coefficients of `bands`."""
+    colour), band 3 only (the fit's bands 0-2 already hold its light on the lit surfaces)."""
     y = shm.basis(np.asarray(e.direction, np.float64)[None])[0] * e.solid_angle
-    keep = np.isin(shm.BAND_OF, list(bands))
+    keep = shm.BAND_OF == 3
     return np.where(keep[:, None], y[:, None] * np.asarray(e.colour)[None, :], 0.0)
