@@ -100,6 +100,10 @@ class ReconstructionConfig:
     #: a raycast that has not returned after this many seconds ends the process with its stack
     #: on stderr (core.reconstruction.watchdog: Open3D's ray_cast can hang); 0 = wait for ever.
     raycast_timeout_s: float = 60.0
+    #: on frames that fuse nothing (schedules other than every-frame), the last raycast warped
+    #: to the new pose instead of a new one while the camera stays within 10 cm / 10 degrees of
+    #: where it was cast (core.reconstruction.warp); false = a raycast on every frame.
+    carry_raycast: bool = True
 
     def validate(self, src: str) -> None:
         _require(self.voxel_size >= TOL.voxel_size_min, src, "voxel_size",

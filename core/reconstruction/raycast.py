@@ -45,6 +45,7 @@ from core.reconstruction.device import k_tensor
 from core.reconstruction.fusion import TSDFVolume
 from core.reconstruction.kernels import normals_from_points, points_from_depth, refine_hits
 from core.reconstruction.tsdf import OPEN3D_VOXEL_OFFSET, BlockLookup, trilinear_blocks
+from core.reconstruction.warp import warp_view
 from core.reconstruction.watchdog import guard
 
 #: low-res depth neighbours further apart than this (in voxels) are an edge: nearest upsampling
@@ -84,6 +85,17 @@ class RaycastMaps:
     normals: np.ndarray
     valid: np.ndarray
     colors: np.ndarray | None = None
+
+
+@dataclass
+class CastView:
+    """A raycast kept for `Raycaster.carry`: its full-resolution maps, the pose it was cast from,
+    the model's integration count then and the frame number."""
+
+    maps: RaycastMaps
+    pose: np.ndarray
+    integrated: int
+    frame: int
 
 
 def range_map_factor(width: int, height: int) -> int:
@@ -211,6 +223,19 @@ class Raycaster:
         n[~valid] = 0
         color[~valid] = 0
         return depth, n.astype(np.float32, copy=False), color, valid
+
+    def carry(self, view: CastView, world_from_camera: np.ndarray) -> RaycastMaps:
+        """`view`'s maps warped to `world_from_camera` at the frame's resolution
+        (core.reconstruction.warp.warp_view: each pixel keeps the normal and colour of the
+        surface point it shows), without a raycast."""
+        m = view.maps
+        col = m.colors if m.colors is not None else np.zeros(m.depth.shape + (3,), np.float32)
+        d, n, c, v = warp_view(m.depth, m.normals, col, view.pose, world_from_camera,
+                               self.rays_full, self.intrinsics,
+                               UPSAMPLE_DEPTH_JUMP * self.cfg.voxel_size, self.cfg.depth_min)
+        R = world_from_camera[:3, :3].astype(np.float32)
+        C = world_from_camera[:3, 3].astype(np.float32)
+        return RaycastMaps(d, points_from_depth(d, self.rays_full, R, C), n, v, c)
 
     def ray_cast_blocks(self, keys, extr, w: int, h: int, attrs: list[str], K=None, factor=None):
         """Open3D's ray_cast of the blocks `keys` into a w x h view (extr: camera_from_world

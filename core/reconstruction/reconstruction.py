@@ -12,6 +12,7 @@ poses are given; tracking works on the frame downsampled to `tracking_scale`.
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,13 +23,14 @@ import open3d as o3d
 
 from core.config import ReconstructionConfig
 from core.frames import SRGB8_TO_LINEAR, FrameError, Intrinsics, RGBDFrame
-from core.geometry import is_rigid
+from core.geometry import is_rigid, rotation_angle
 from core.reconstruction.device import ReconstructionError, resolve_device
 from core.reconstruction.floor import detect_floor
 from core.reconstruction.fusion import TSDFVolume
-from core.reconstruction.raycast import UPSAMPLE_DEPTH_JUMP, Raycaster, RaycastMaps
+from core.reconstruction.raycast import UPSAMPLE_DEPTH_JUMP, CastView, Raycaster, RaycastMaps
 from core.reconstruction.tracking import Tracker
 from core.reconstruction.tsdf import TSDFView
+from core.reconstruction.warp import CARRY_MAX_ROTATION_DEG, CARRY_MAX_TRANSLATION
 
 #: a frame needs at least this fraction of valid depth pixels to be tracked or integrated.
 MIN_VALID_DEPTH_FRACTION = 0.02
@@ -107,6 +109,7 @@ class Reconstruction:
         self.frames = 0
         self.integrated = 0
         self.last_integrated = -1  # the frame number (`frames`) last fused into the model
+        self._view: CastView | None = None  # the last raycast (carry_raycast)
         self._mesh = None
         self._mesh_wanted = False
         self._mesh_frame = -1
@@ -170,7 +173,7 @@ class Reconstruction:
             self.tracker.reject(state, world_from_camera)
 
         t = time.perf_counter()
-        maps = self._raycast(new_target=use)
+        maps = self._raycast(new_target=use, info=info)
         ms["raycast"] = _ms_since(t)
 
         self.frames += 1
@@ -230,13 +233,32 @@ class Reconstruction:
             return "lost", self.pose.copy(), info
         return self.tracker.track(depth_low, color_low, frame.timestamp)
 
-    def _raycast(self, new_target: bool) -> RaycastMaps:
+    def _raycast(self, new_target: bool, info: dict) -> RaycastMaps:
         """The model seen from the last good pose, at the frame's resolution; with `new_target`
-        its low-resolution raycast becomes the next frame's odometry target."""
-        dl, nl, cl, vl = self.raycaster.raycast_low(self.pose)
+        its low-resolution raycast becomes the next frame's odometry target. When nothing was
+        fused since the last raycast, with `carry_raycast`, that raycast's maps warped to the
+        pose (core.reconstruction.warp) while the camera is near where it was cast; the tracker
+        keeps its target, seen from there (info["raycast_from"]: the frame it was cast on)."""
+        pose, view = self.pose, self._view
+        if self._carry_ok(view, pose):
+            if new_target:
+                self.tracker.hold_target(view.pose)
+            info["raycast_from"] = view.frame
+            return self.raycaster.carry(view, pose)
+        dl, nl, cl, vl = self.raycaster.raycast_low(pose)
         if new_target:
             self.tracker.set_target(dl, cl, vl)
-        return self.raycaster.upsample(dl, nl, cl, vl, self.pose)
+        maps = self.raycaster.upsample(dl, nl, cl, vl, pose)
+        self._view = CastView(maps, pose.copy(), self.integrated, self.frames)
+        return maps
+
+    def _carry_ok(self, view: CastView | None, pose: np.ndarray) -> bool:
+        """Whether the last raycast can stand in for one from `pose` (see `_raycast`)."""
+        if not self.cfg.carry_raycast or view is None or view.integrated != self.integrated:
+            return False
+        step = np.linalg.inv(view.pose) @ pose
+        return bool(np.linalg.norm(step[:3, 3]) <= CARRY_MAX_TRANSLATION
+                    and math.degrees(rotation_angle(step[:3, :3])) <= CARRY_MAX_ROTATION_DEG)
 
     # -- the model --------------------------------------------------------------------------------
     def _mesh_due(self) -> bool:
