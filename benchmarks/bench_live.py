@@ -32,7 +32,7 @@ from app import args as argtypes  # noqa: E402
 from app.capture import ClockedFrames, ProcessGrabber, ThreadGrabber  # noqa: E402
 from app.pipeline import Pipeline  # noqa: E402
 from app.runs import SUSTAINED_FROM, frame_timing  # noqa: E402
-from core.config import METHODS, SCHEDULES, load_config  # noqa: E402
+from core.config import METHODS, SCHEDULES, load_config, parse_overrides  # noqa: E402
 from core.io.recordings import open_recording  # noqa: E402
 from core.scene.spec import load_scene_spec  # noqa: E402
 
@@ -42,10 +42,12 @@ MODES = ("serial", "clocked", "thread", "process")
 
 
 
-def run(mode: str, path: str, frames: int, method: str, schedule: str = "every-frame") -> dict:
+def run(mode: str, path: str, frames: int, method: str, schedule: str = "every-frame",
+        overrides: dict | None = None) -> dict:
     src = open_recording(path)
     n = min(frames, len(src))
-    pipe = Pipeline(load_config(overrides={"method": method, "schedule": schedule}), src.intrinsics,
+    cfg = load_config(overrides={**(overrides or {}), "method": method, "schedule": schedule})
+    pipe = Pipeline(cfg, src.intrinsics,
                     load_scene_spec("single"), poses="track", render=True)
     pipe.step(src[0])  # warm-up: shader compilation, first allocation
     mss = []
@@ -87,6 +89,8 @@ def main(argv=None):
     ap.add_argument("--size", type=argtypes.size, default="640x480")
     ap.add_argument("--modes", type=argtypes.names(MODES, "mode"), default=",".join(MODES))
     ap.add_argument("--schedules", type=argtypes.names(tuple(SCHEDULES), "schedule"), default="every-frame")
+    ap.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                    help="config override, e.g. --set reconstruction.carry_raycast=false (repeatable)")
     ap.add_argument("--json")
     a = ap.parse_args(argv)
     path = a.rec
@@ -94,7 +98,8 @@ def main(argv=None):
         from core.synth import ensure_sequence
 
         path = str(ensure_sequence("cam-move", "varied", max(a.frames, 40), a.size, 0))
-    rows = [run(m, path, a.frames, a.method, s) for s in a.schedules for m in a.modes]
+    overrides = parse_overrides(a.set)
+    rows = [run(m, path, a.frames, a.method, s, overrides) for s in a.schedules for m in a.modes]
     stages = ("track", "integrate", "raycast", "gbuffer", "rt", "light", "render", "total")
     print(f"recording {path}, {a.method}; FPS sustained from frame {SUSTAINED_FROM}, stage ms medians")
     print(f"{'schedule':<12}{'mode':<9}{'FPS':>6}{'p50':>6}{'p90':>6}{'proc':>6}{'drop':>6} "

@@ -31,7 +31,7 @@ from app import args as argtypes  # noqa: E402
 from app.pipeline import Pipeline  # noqa: E402
 from app.runs import SUSTAINED_FROM, frame_timing  # noqa: E402
 from core import metrics as M  # noqa: E402
-from core.config import METHODS, SCHEDULES, load_config  # noqa: E402
+from core.config import METHODS, SCHEDULES, load_config, parse_overrides  # noqa: E402
 from core.io.recordings import open_recording  # noqa: E402
 from core.light import sh  # noqa: E402
 from core.scene.spec import load_scene_spec  # noqa: E402
@@ -40,10 +40,11 @@ from core.synth import ALBEDOS, SEQUENCES, ensure_sequence  # noqa: E402
 SCORED_FROM = 5
 
 
-def run_one(path: str, method: str, schedule: str) -> dict:
-    """One pass over the recording at `path`; returns the scores and the AR frames."""
+def run_one(path: str, method: str, schedule: str, overrides: dict | None = None) -> dict:
+    """One pass over the recording at `path` (config `overrides` on top of the method and the
+    schedule); returns the scores and the AR frames."""
     src = open_recording(path)
-    cfg = load_config(overrides={"method": method, "schedule": schedule})
+    cfg = load_config(overrides={**(overrides or {}), "method": method, "schedule": schedule})
     pipe = Pipeline(cfg, src.intrinsics, load_scene_spec("single"), poses="track", render=True)
     ends, dots, irr, est, gt, ars, masks = [], [], [], [], [], [], []
     for f in src.frames():
@@ -77,11 +78,15 @@ def main(argv=None):
     ap.add_argument("--method", default="ART4", choices=sorted(METHODS))
     ap.add_argument("--frames", type=argtypes.count, default=40)
     ap.add_argument("--size", type=argtypes.size, default="320x240")
+    ap.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                    help="config override for the schedules' runs (not the RM reference), e.g. "
+                         "--set reconstruction.carry_raycast=false (repeatable)")
     ap.add_argument("--json", metavar="FILE")
     ap.add_argument("--plot", metavar="PNG")
     a = ap.parse_args(argv)
     if a.frames <= SUSTAINED_FROM + 2:
         raise SystemExit(f"bench_schedules: --frames must be above {SUSTAINED_FROM + 2} (FPS counts from frame {SUSTAINED_FROM})")
+    overrides = parse_overrides(a.set)
     rows = []
     print(f"{a.method}, {a.size[0]}x{a.size[1]}, {a.frames} frames, tracked; quality vs RM every-frame")
     print(f"{'sequence':<13}{'albedo':<9}{'schedule':<13}{'FPS':>6}{'p90/p50':>8}{'dot':>7}{'irr err':>8}"
@@ -91,7 +96,7 @@ def main(argv=None):
             path = str(ensure_sequence(seq, alb, a.frames, a.size, 0, progress=False))
             ref = run_one(path, "RM", "every-frame")
             for s in a.schedules:
-                r = run_one(path, a.method, s)
+                r = run_one(path, a.method, s, overrides)
                 q = [M.quality(x, y, m | n) for x, y, m, n in
                      zip(r["_ar"], ref["_ar"], r["_mask"], ref["_mask"])]
                 row = {"sequence": seq, "albedo": alb, "schedule": s, "method": a.method,
