@@ -237,12 +237,13 @@ class Reconstruction:
         """The model seen from the last good pose, at the frame's resolution; with `new_target`
         its low-resolution raycast becomes the next frame's odometry target. When nothing was
         fused since the last raycast, with `carry_raycast`, that raycast's maps warped to the
-        pose (core.reconstruction.warp) while the camera is near where it was cast; the tracker
-        keeps its target, seen from there (info["raycast_from"]: the frame it was cast on)."""
+        pose (core.reconstruction.warp) while the camera is near where it was cast, and the
+        target warped to the tracking resolution (info["raycast_from"]: the frame it was cast on)."""
         pose, view = self.pose, self._view
         if self._carry_ok(view, pose):
             if new_target:
-                self.tracker.hold_target(view.pose)
+                dl, _, cl, vl = self.raycaster.carry_low(view, pose)
+                self.tracker.set_target(dl, cl, vl)
             info["raycast_from"] = view.frame
             return self.raycaster.carry(view, pose)
         dl, nl, cl, vl = self.raycaster.raycast_low(pose)

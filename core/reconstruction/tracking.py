@@ -112,32 +112,16 @@ class Tracker:
         c = self.cfg
         self.pose: np.ndarray | None = None  # last good world_from_camera
         self.prev_pose: np.ndarray | None = None  # the good pose before it (motion model)
-        self.target = None  # low-res raycast (depth, colour): the odometry target ...
-        self.target_pose: np.ndarray | None = None  # ... seen from this pose (None: self.pose)
+        self.target = None  # low-res raycast (depth, colour) from self.pose: odometry target
         self.lost_frames = 0
         self.timestamp: float | None = None  # of the last good frame, seconds
         self.prev_timestamp: float | None = None  # of the good frame before it
         self.keyframes = KeyframeDB(c.relocalise_keyframes)
         self.anchors = AnchorSet(c.anchors if c.anchor_blend > 0 else 0)
 
-    def set_target(self, depth_l: np.ndarray, color_l: np.ndarray, valid_l: np.ndarray,
-                   pose: np.ndarray | None = None) -> None:
-        """The model's low-res raycast from `pose` (None: from `self.pose`, wherever it moves
-        next) becomes the next frame's odometry target. A target cast from a fixed pose stays
-        right while the model does not change (frames that fuse nothing): the frames after it
-        are tracked against it from that pose."""
+    def set_target(self, depth_l: np.ndarray, color_l: np.ndarray, valid_l: np.ndarray) -> None:
+        """The model's low-res raycast from `pose` becomes the next frame's odometry target."""
         self.target = as_target(depth_l, color_l, valid_l)
-        self.target_pose = None if pose is None else np.array(pose, np.float64)
-
-    def hold_target(self, pose: np.ndarray) -> None:
-        """The stored target stays the next frame's, seen from `pose` (where it was cast)."""
-        self.target_pose = np.array(pose, np.float64)
-
-    def _target_from_pose(self) -> np.ndarray | None:
-        """target_pose⁻¹ · pose, or None when the target is seen from the last good pose."""
-        if self.target_pose is None or self.pose is None:
-            return None
-        return np.linalg.inv(self.target_pose) @ self.pose
 
     def accept(self, pose: np.ndarray, state: str, depth_low: np.ndarray, color_low: np.ndarray,
                frame: int, relocalised: bool, tracked: bool, timestamp: float | None = None) -> None:
@@ -240,15 +224,8 @@ class Tracker:
                 and rotation_angle(T[:3, :3]) <= MAX_STEP_ROTATION * factor)
 
     def checked(self, src, depth_low, init, coarse, method, factor) -> tuple[np.ndarray | None, dict]:
-        """`odometry` plus the plausible-motion check (`plausible` with `factor`). init and the
-        result are pose_from_source (the step from the last good pose), also when the target
-        was cast from an older pose (`set_target`)."""
-        G = self._target_from_pose()
-        if G is None:
-            T, info = self.odometry(src, depth_low, init, coarse=coarse, method=method)
-        else:
-            T, info = self.odometry(src, depth_low, G @ init, coarse=coarse, method=method)
-            T = None if T is None else np.linalg.solve(G, T)
+        """`odometry` plus the plausible-motion check (`plausible` with `factor`)."""
+        T, info = self.odometry(src, depth_low, init, coarse=coarse, method=method)
         if T is not None and not self.plausible(T, factor):
             info["reason"] = (f"implausible motion {np.linalg.norm(T[:3, 3]) * 100:.1f} cm / "
                               f"{math.degrees(rotation_angle(T[:3, :3])):.1f} deg "

@@ -1,13 +1,14 @@
-"""The last low-resolution raycast carried to a new pose: a forward warp (z-buffered splat) of its
-surface points into the new view, then one pass that closes the cracks a splat leaves.
+"""The last raycast carried to a new pose: a forward warp (z-buffered splat) of its surface points
+into the new view, then one pass that closes the cracks a splat leaves.
 
 On frames that fuse nothing the model is the one the last raycast saw, so the model seen from the
 new pose is that raycast's surface re-projected, apart from what the new view uncovers (left
 empty: no surface known there, as beyond the model's edge). core.reconstruction.reconstruction uses
 it in place of a raycast on such frames (`reconstruction.carry_raycast`) when the camera moved
-less than `CARRY_MAX_TRANSLATION` / `CARRY_MAX_ROTATION_DEG`.
+less than `CARRY_MAX_TRANSLATION` / `CARRY_MAX_ROTATION_DEG`: the frame-resolution maps warped at
+the same intrinsics, and the tracking target warped from them to the tracking resolution.
 
-Data form as core.reconstruction.raycast's low-resolution maps: depth (h, w) float32 metres along
+Data form as core.reconstruction.raycast's maps: depth (h, w) float32 metres along
 the optical axis (0 = none), normals (h, w, 3) float32 world, colour (h, w, 3) float32, valid
 (h, w) bool; poses world_from_camera (4, 4) float64; rays (h, w, 3) camera rays with z = 1 through
 the pixel centres (core.geometry.camera_rays), so pixel (x, y) is centred on u = fx X/Z + cx = x.
@@ -59,6 +60,7 @@ def _splat_kernel(depth, rays, R0, C0, R1t, C1, fx, fy, cx, cy, zmin, out_z, out
     """z-buffer of the source points' own depths, and the winning source pixel (y * w + x) per
     target pixel (-1: none). Serial: the z-test is a read-modify-write."""
     h, w = depth.shape
+    ho, wo = out_z.shape
     for y in range(h):
         for x in range(w):
             if not depth[y, x] > 0:
@@ -68,7 +70,7 @@ def _splat_kernel(depth, rays, R0, C0, R1t, C1, fx, fy, cx, cy, zmin, out_z, out
                 continue
             u = math.floor(fx * qx / qz + cx + 0.5)
             v = math.floor(fy * qy / qz + cy + 0.5)
-            if u < 0 or v < 0 or u >= w or v >= h:
+            if u < 0 or v < 0 or u >= wo or v >= ho:
                 continue
             z = np.float32(qz)
             if out_src[v, u] >= 0 and out_z[v, u] <= z:
@@ -83,12 +85,13 @@ def _resolve_kernel(src, depth, normals, color, rays, R0, C0, R1t, C1, fx, fy, c
     """Each target pixel's depth where its ray meets the winning point's tangent plane (the
     point's own depth without a normal, at a grazing ray, or beyond `jump`), normal and colour."""
     h, w = src.shape
+    ws = depth.shape[1]
     for v in prange(h):
         for u in range(w):
             k = src[v, u]
             if k < 0:
                 continue
-            y, x = k // w, k % w
+            y, x = k // ws, k % ws
             qx, qy, qz = _to_camera(depth, rays, y, x, R0, C0, R1t, C1)
             n0, n1, n2 = normals[y, x, 0], normals[y, x, 1], normals[y, x, 2]
             nx = R1t[0, 0] * n0 + R1t[0, 1] * n1 + R1t[0, 2] * n2
@@ -145,19 +148,22 @@ def _intr(K) -> tuple[float, float, float, float]:
     return float(K.fx), float(K.fy), float(K.cx), float(K.cy)
 
 
-def warp_view(depth, normals, color, from_pose, to_pose, rays, intr, jump: float, zmin: float):
-    """The maps (depth, normals, colour) raycast from `from_pose`, seen from `to_pose`: (depth,
-    normals, colour, valid) at the same intrinsics `intr` (rays: its camera rays). jump: the
-    crack pass's depth tolerance (and the largest plane correction), metres; zmin: points nearer
-    than this are dropped."""
-    h, w = depth.shape
+def warp_view(depth, normals, color, from_pose, to_pose, rays, intr, jump: float, zmin: float,
+              out_intr=None):
+    """The maps (depth, normals, colour) raycast from `from_pose` at intrinsics `intr` (rays: its
+    camera rays), seen from `to_pose`: (depth, normals, colour, valid) at `out_intr` (None: the
+    same `intr`; a coarser one gives fewer pixels, each the nearest point that falls in it).
+    jump: the crack pass's depth tolerance (and the largest plane correction), metres; zmin:
+    points nearer than this are dropped."""
+    oi = intr if out_intr is None else out_intr
+    h, w = oi.height, oi.width
     depth = np.ascontiguousarray(depth, np.float32)
     normals = np.ascontiguousarray(normals, np.float32)
     color = np.ascontiguousarray(color, np.float32)
     rays = np.ascontiguousarray(rays, np.float32)
     P0, P1 = np.asarray(from_pose, np.float64), np.asarray(to_pose, np.float64)
     geo = (np.ascontiguousarray(P0[:3, :3]), np.ascontiguousarray(P0[:3, 3]),
-           np.ascontiguousarray(P1[:3, :3].T), np.ascontiguousarray(P1[:3, 3]), *_intr(intr))
+           np.ascontiguousarray(P1[:3, :3].T), np.ascontiguousarray(P1[:3, 3]), *_intr(oi))
     z = np.zeros((h, w), np.float32)
     src = np.full((h, w), -1, np.int64)
     _splat_kernel(depth, rays, *geo, float(zmin), z, src)
@@ -171,11 +177,12 @@ def warp_view(depth, normals, color, from_pose, to_pose, rays, intr, jump: float
 
 
 def warp_view_reference(depth, normals, color, from_pose, to_pose, rays, intr, jump: float,
-                        zmin: float):
+                        zmin: float, out_intr=None):
     """numpy reference of `warp_view` (the same splat, plane correction and crack pass, whole-array
     operations)."""
-    h, w = depth.shape
-    fx, fy, cx, cy = _intr(intr)
+    oi = intr if out_intr is None else out_intr
+    h, w = oi.height, oi.width
+    fx, fy, cx, cy = _intr(oi)
     P0, P1 = np.asarray(from_pose, np.float64), np.asarray(to_pose, np.float64)
     ok = depth > 0
     d = depth[ok].astype(np.float64)

@@ -1,6 +1,7 @@
 """core.reconstruction.warp: the last raycast carried to a new pose (reconstruction.carry_raycast).
-The compiled warp against its numpy reference, the warp against a real raycast from the new pose,
-the tracker's target held at an older pose, and the reconstruction's choice of when to carry."""
+The compiled warp against its numpy reference, the warp against a real raycast from the new pose
+(at the frame's resolution and, as the tracking target, at the tracking resolution), tracking
+against the carried target, and the reconstruction's choice of when to carry."""
 
 from __future__ import annotations
 
@@ -35,7 +36,9 @@ DEPTH_P95_FACTOR = 1.3
 NORMAL_MEDIAN_DEG = 6.0
 #: ... and it may leave out, or add, this share of the raycast's pixels (measured 0.5-1.1 % not
 #: covered: the border the step uncovers; 1.4-1.8 % more: hits the raycast's weight threshold
-#: drops).
+#: drops). At the tracking resolution (the target) the warp is the closer of the two: median
+#: 1.2 mm against the low raycast's 1.5-1.6, 95th percentile 10.1-11.3 against 10.8-11.6 mm,
+#: 0.4-0.5 % not covered.
 MISSING_TOL = 0.03
 
 
@@ -85,11 +88,14 @@ def _step(t, deg, axis=(0.0, 1.0, 0.0)):
     return P
 
 
-def test_compiled_warp_matches_the_numpy_reference(rng):
+@pytest.mark.parametrize("coarser", [False, True])
+def test_compiled_warp_matches_the_numpy_reference(rng, coarser):
     intr, rays, depth, normals, color = _random_view(rng)
+    out = Intrinsics(35.0, 35.0, 19.5, 14.5, 40, 30) if coarser else None  # half the resolution
     for P1 in (_step((0.02, -0.01, 0.03), 2.0), _step((-0.05, 0.0, -0.04), 4.0, (1, 0.3, 0)), np.eye(4)):
-        fast = warp_view(depth, normals, color, np.eye(4), P1, rays, intr, JUMP, 0.1)
-        ref = warp_view_reference(depth, normals, color, np.eye(4), P1, rays, intr, JUMP, 0.1)
+        fast = warp_view(depth, normals, color, np.eye(4), P1, rays, intr, JUMP, 0.1, out_intr=out)
+        ref = warp_view_reference(depth, normals, color, np.eye(4), P1, rays, intr, JUMP, 0.1, out_intr=out)
+        assert fast[0].shape == ((30, 40) if coarser else (60, 80))
         assert np.array_equal(fast[3], ref[3])
         assert np.allclose(fast[0], ref[0], atol=1e-6)
         assert np.allclose(fast[1], ref[1]) and np.allclose(fast[2], ref[2])
@@ -154,6 +160,17 @@ def test_warp_is_nearly_as_close_to_the_room_as_a_raycast_from_the_new_pose(room
         cos = np.sum(a.normals[both] * b.normals[both], axis=-1)
         assert np.median(cos) > np.cos(np.radians(NORMAL_MEDIAN_DEG))
         assert np.allclose(a.points[ok], _points(a.depth, P1)[ok], atol=1e-5)
+        # the tracking target: the same maps warped to the tracking resolution
+        dl, nl, _, vl = rc.carry_low(view, P1)
+        dr, _, _, vr = rc.raycast_low(P1)
+        il = rc.intr_low
+        truth_l, _ = box_room.render(room_from_world @ P1, il)
+        ew = np.abs(dl - truth_l)[vl & (truth_l > 0)]
+        er = np.abs(dr - truth_l)[vr & (truth_l > 0)]
+        assert dl.shape == (il.height, il.width)
+        assert np.median(ew) < np.median(er) + DEPTH_MEDIAN_EXTRA
+        assert np.percentile(ew, 95) < DEPTH_P95_FACTOR * np.percentile(er, 95)
+        assert (vr & ~vl).sum() < MISSING_TOL * vr.sum()
 
 
 def _poses(frames, carry: bool, fuse_every: int):
