@@ -85,7 +85,7 @@ class ReconstructionConfig:
     weight_cap: float = 20.0
     #: image scale for tracking and raycasting (1 = full, 0.5 = half resolution).
     tracking_scale: float = 0.5
-    #: refresh the visibility mesh every M frames.
+    #: refresh the visibility mesh after every M fused frames.
     mesh_every: int = 10
     #: odometry method: "point_to_plane", "hybrid" or "intensity".
     odometry: str = "point_to_plane"
@@ -501,7 +501,7 @@ class Schedule:
     `move_m` metres or `move_deg` degrees since it last ran, and whenever it has no result yet.
     Fusion runs on every one of the first `warmup` frames: tracking against a model made of one
     or two frames loses centimetres that later fusion does not give back. The visibility mesh is
-    extracted (every `reconstruction.mesh_every` frames) only on its slots' frames, one without
+    extracted (after every `reconstruction.mesh_every` fused frames) only on its slots' frames, one without
     another slow stage where the schedule has one.
     """
 

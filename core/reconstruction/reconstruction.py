@@ -112,7 +112,7 @@ class Reconstruction:
         self._view: CastView | None = None  # the last raycast (carry_raycast)
         self._mesh = None
         self._mesh_wanted = False
-        self._mesh_frame = -1
+        self._mesh_integrated = -1  # `integrated` when the mesh was last extracted
         self.mesh_version = 0
         self.last_mesh_ms = 0.0
 
@@ -263,19 +263,21 @@ class Reconstruction:
 
     # -- the model --------------------------------------------------------------------------------
     def _mesh_due(self) -> bool:
-        """Whether `mesh()` was asked for and the mesh is `mesh_every` frames old."""
-        return self._mesh_wanted and self.frames - self._mesh_frame >= self.cfg.mesh_every
+        """Whether `mesh()` was asked for and `mesh_every` frames were fused since it was
+        extracted (the model changes only by fusion: a frame that fuses nothing would give the
+        same mesh again)."""
+        return self._mesh_wanted and self.integrated - self._mesh_integrated >= self.cfg.mesh_every
 
     def _extract_mesh(self) -> None:
         t = time.perf_counter()
         self._mesh = self.volume.extract_mesh()
-        self._mesh_frame = self.frames
+        self._mesh_integrated = self.integrated
         self.mesh_version += 1
         self.last_mesh_ms = (time.perf_counter() - t) * 1e3
 
     def mesh(self, refresh: bool = True) -> o3d.t.geometry.TriangleMesh:
-        """Triangle mesh of the model (world), refreshed every `mesh_every` processed frames from
-        the first call on (extraction time in `last_mesh_ms` and in `TrackResult.ms["mesh"]`);
+        """Triangle mesh of the model (world), refreshed after every `mesh_every` fused frames
+        from the first call on (extraction time in `last_mesh_ms` and in `TrackResult.ms["mesh"]`);
         with `refresh` False a due refresh waits (the first extraction does not)."""
         self._mesh_wanted = True
         if self._mesh is None or refresh and self._mesh_due():

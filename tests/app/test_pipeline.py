@@ -42,7 +42,7 @@ def every(cam_move):
 @pytest.mark.slow
 def test_every_frame_runs_every_stage(every):
     assert all(tuple(s for s in r.ran if s != "mesh") == SCHEDULED for r in every)
-    assert [i for i, r in enumerate(every) if "mesh" in r.ran] == [0, 10]  # the first, then mesh_every 10 later
+    assert [i for i, r in enumerate(every) if "mesh" in r.ran] == [0, 10]  # the first, then mesh_every 10 fused frames later
     assert all(r.ages == {"model": 0, "transfer": 0, "light": 0} for r in every)
 
 
@@ -67,7 +67,8 @@ def test_stagger3_spreads_the_stages_and_says_how_old_they_are(cam_move, every):
     # after the warm-up no frame runs more than one slow stage (the mesh with the light, the
     # cheapest), and frames without the sampler reuse its result
     assert all(len([s for s in r.ran if s != "mesh"]) <= 1 for r in got[SCHEDULES["stagger3"].warmup:])
-    assert [i for i, r in enumerate(got) if "mesh" in r.ran] == [0, 11]  # due at 10, on the light's slot
+    # due after 10 more fused frames (frames 1-9 and 12), on the light's slot
+    assert [i for i, r in enumerate(got) if "mesh" in r.ran] == [0, 14]
     reused = [r for r in got if "rt" not in r.ran]
     assert reused and all(r.transfer.rays_traced == 0 and "reused" in r.transfer.stats for r in reused)
     # close to the reference loop

@@ -355,9 +355,14 @@ def test_mesh_refresh_and_tsdf_view_on_known_plane():
     assert v0 == 1 and m.triangle.indices.shape[0] > 100
     verts = m.vertex.positions.numpy()
     assert np.abs(verts @ n - 0.7).mean() < 0.1 * VS
-    for _ in range(3):
+    # frames that fuse nothing leave the model, so the mesh, as it was
+    for _ in range(4):
+        r = rec.process(f, pose=np.eye(4), integrate=False)
+    assert rec.mesh_version == v0 and r.ms["mesh"] == 0
+    for i in range(3):
         r = rec.process(f, pose=np.eye(4))
-    assert rec.mesh_version == v0 + 1 and r.ms["mesh"] > 0
+        assert rec.mesh_version == v0 + (i == 2)  # after mesh_every fused frames
+    assert r.ms["mesh"] > 0
     view = rec.tsdf_view()
     assert view.voxel_offset == 0.0 and view.block_resolution == rec.cfg.block_resolution
     # sampling on the plane gives ~0, one voxel in front gives ~ +voxel (projective, along z)
