@@ -6,7 +6,9 @@ loop, on the synthetic sequences with their true light and poses.
         [--size 320x240] [--json out.json] [--plot out.png]
 
 Per schedule and sequence (tracked poses, the whole pipeline with the renderer and one piece of
-furniture placed, serial): sustained FPS (frames after the 10th over their wall time), the
+furniture, serial; the piece goes where RM's run placed it on the floor, so that the quality
+compares the shading, not the spot: which spot is chosen can flip with the run-to-run noise of
+Open3D's threads, 5 cm on both-move, quality 81 instead of 99): sustained FPS (frames after the 10th over their wall time), the
 90th-percentile over the median time between frames, the light's dominant-direction dot product
 against the truth (mean from frame 5 on) and the irradiance error (median; core.metrics.light), the
 ATE (RMSE, Umeyama-aligned), and the AR frames' quality against RM's every-frame loop at the same
@@ -40,12 +42,15 @@ from core.synth import ALBEDOS, SEQUENCES, ensure_sequence  # noqa: E402
 SCORED_FROM = 5
 
 
-def run_one(path: str, method: str, schedule: str, overrides: dict | None = None) -> dict:
+def run_one(path: str, method: str, schedule: str, overrides: dict | None = None,
+            scene=None) -> dict:
     """One pass over the recording at `path` (config `overrides` on top of the method and the
-    schedule); returns the scores and the AR frames."""
+    schedule), the piece placed on the floor it finds or, with `scene` (a VirtualScene), where
+    `scene` has it; returns the scores, the AR frames and the scene it ended with."""
     src = open_recording(path)
     cfg = load_config(overrides={**(overrides or {}), "method": method, "schedule": schedule})
-    pipe = Pipeline(cfg, src.intrinsics, load_scene_spec("single"), poses="track", render=True)
+    pipe = Pipeline(cfg, src.intrinsics, load_scene_spec("single") if scene is None else scene,
+                    poses="track", render=True)
     ends, dots, irr, est, gt, ars, masks = [], [], [], [], [], [], []
     for f in src.frames():
         r = pipe.step(f)
@@ -65,7 +70,7 @@ def run_one(path: str, method: str, schedule: str, overrides: dict | None = None
         "p90_over_p50": dt["p90"] / dt["p50"],
         "dot": float(np.mean(dots)), "irr_err": float(np.median(irr)),
         "ate_mm": 1e3 * M.ate(np.array([gt0 @ g for g in gt]), np.array(est))["rmse"],
-        "_ar": ars, "_mask": masks,
+        "_ar": ars, "_mask": masks, "_scene": pipe.scene,
     }
 
 
@@ -96,7 +101,7 @@ def main(argv=None):
             path = str(ensure_sequence(seq, alb, a.frames, a.size, 0, progress=False))
             ref = run_one(path, "RM", "every-frame")
             for s in a.schedules:
-                r = run_one(path, a.method, s, overrides)
+                r = run_one(path, a.method, s, overrides, scene=ref["_scene"])
                 q = [M.quality(x, y, m | n) for x, y, m, n in
                      zip(r["_ar"], ref["_ar"], r["_mask"], ref["_mask"])]
                 row = {"sequence": seq, "albedo": alb, "schedule": s, "method": a.method,
