@@ -261,6 +261,9 @@ class LightConfig:
     als_iterations: int = 8
     #: normal spread 1 - |mean normal| below which a cluster cannot separate albedo from light.
     min_spread: float = 0.05
+    #: the darkest albedo cluster at least the brightest / this, per channel (0 = no bound; off:
+    #: a room with black surfaces beside white ones breaks it, docs/NOTES.md issue 31)
+    albedo_ratio_max: float = 0.0
     #: camera gain: "auto" (recorded exposure when given, else estimated), "exposure", "fixed".
     gain_mode: str = "auto"
     #: estimated gain changes smaller than this (|log ratio|) are ignored (no random walk).
@@ -313,6 +316,8 @@ class LightConfig:
                  "must be in [0, 1]")
         _require(self.als_iterations >= 1, src, "als_iterations", "must be >= 1")
         _require(0 <= self.min_spread <= 1, src, "min_spread", "must be in [0, 1]")
+        _require(self.albedo_ratio_max == 0 or self.albedo_ratio_max >= 1, src, "albedo_ratio_max",
+                 "must be 0 (off) or >= 1")
         _require(
             self.gain_mode in ("auto", "exposure", "fixed"),
             src,

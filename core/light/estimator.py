@@ -644,7 +644,7 @@ class LightEstimator:
                                                   a, A)
         wts = np.maximum(self.seen[ks], 1.0)
         l, a, s_tot, cond = fit.solve(A, b, st.s[ks], a, prior, rho, reg, wts, cfg.mean_albedo,
-                                      cfg.als_iterations)
+                                      cfg.als_iterations, cfg.albedo_ratio_max)
         if not np.all(np.isfinite(l)):
             return cond
         self.l[:] = 0.0

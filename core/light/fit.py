@@ -245,12 +245,14 @@ def light_step(A: np.ndarray, b: np.ndarray, a: np.ndarray, reg: np.ndarray):
         return np.stack([np.linalg.lstsq(H[c], r[c], rcond=None)[0] for c in range(3)], 1), H
 
 
-def solve(A, b, S, a, prior, rho, reg, wts, mean_albedo: float, iterations: int):
+def solve(A, b, S, a, prior, rho, reg, wts, mean_albedo: float, iterations: int,
+          ratio_max: float = 0.0):
     """Light and albedos of the active clusters: the joint solve (when not degenerate) starts the
     albedos, `iterations` alternations refine them, and a last light step ends it. A (k, nb, nb),
     b (k, nb, 3), S (k, 3) as in ClusterStats; a (k, 3) the current albedos; prior (k, 3) and rho
     (k,) the albedo prior and its weight relative to the data term; reg (nb, nb) from
-    `regulariser`; wts (k,) the weights of the mean-albedo scale. Returns (l (nb, 3), a (k, 3),
+    `regulariser`; wts (k,) the weights of the mean-albedo scale; ratio_max > 0: after each
+    albedo step no albedo is below the brightest / ratio_max, per channel. Returns (l (nb, 3), a (k, 3),
     s_tot (3,) the scale applied to the albedos, so the other clusters can follow it, cond: the
     condition number of the light step's regularised normal matrix, luminance-weighted)."""
     s_tot = np.ones(3)
@@ -258,6 +260,8 @@ def solve(A, b, S, a, prior, rho, reg, wts, mean_albedo: float, iterations: int)
     joint = joint_linear(A, b, S, reg, prior, rho, wts, mean_albedo)
     if joint is not None:
         a = joint[1]
+    if ratio_max > 0:
+        a = np.maximum(a, a.max(0) / ratio_max)
     for _ in range(iterations):
         l = light_step(A, b, a, reg)[0]
         # albedo step
@@ -267,6 +271,8 @@ def solve(A, b, S, a, prior, rho, reg, wts, mean_albedo: float, iterations: int)
         mu = rho[:, None] * d + 1e-9 * scale
         a_new = (e + mu * prior) / (d + mu)
         a = np.where(np.isfinite(a_new) & (a_new > 0), a_new, a)
+        if ratio_max > 0:
+            a = np.maximum(a, a.max(0) / ratio_max)
         # global scale: weighted mean albedo = mean_albedo per channel
         mean = (wts @ a) / wts.sum()
         s = np.where(mean > 0, mean_albedo / mean, 1.0)
