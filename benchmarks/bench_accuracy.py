@@ -105,6 +105,8 @@ def use_true_normals(pipe: Pipeline) -> None:
         tr = process(frame, pose=pose, **kw)
         _, n, hit = surface_truth(pipe.intrinsics, frame.world_from_camera)
         v = tr.maps.valid & hit
+        # a copy: the maps may be the reconstruction's kept raycast (carried to later frames)
+        tr.maps.normals = tr.maps.normals.copy()
         tr.maps.normals[v] = n[v]
         return tr
 

@@ -8,7 +8,8 @@ loop, on the synthetic sequences with their true light and poses.
 Per schedule and sequence (tracked poses, the whole pipeline with the renderer and one piece of
 furniture, serial; the piece goes where RM's run placed it on the floor, so that the quality
 compares the shading, not the spot: which spot is chosen can flip with the run-to-run noise of
-Open3D's threads, 5 cm on both-move, quality 81 instead of 99): sustained FPS (frames after the 10th over their wall time), the
+Open3D's threads, 5 cm on both-move, quality 81 instead of 99; scored from the frame after RM's
+run last placed or moved it): sustained FPS (frames after the 10th over their wall time), the
 90th-percentile over the median time between frames, the light's dominant-direction dot product
 against the truth (mean from frame 5 on) and the irradiance error (median; core.metrics.light), the
 ATE (RMSE, Umeyama-aligned), and the AR frames' quality against RM's every-frame loop at the same
@@ -52,8 +53,14 @@ def run_one(path: str, method: str, schedule: str, overrides: dict | None = None
     pipe = Pipeline(cfg, src.intrinsics, load_scene_spec("single") if scene is None else scene,
                     poses="track", render=True)
     ends, dots, irr, est, gt, ars, masks = [], [], [], [], [], [], []
+    placed_at, last = -1, None  # the last frame the piece appeared or moved on
     for f in src.frames():
         r = pipe.step(f)
+        now = None if pipe.scene is None else [o.world_from_object.copy() for o in pipe.scene.objects]
+        if now is not None and (last is None or len(now) != len(last)
+                                or any(not np.array_equal(x, y) for x, y in zip(now, last))):
+            placed_at = f.index
+        last = now
         ends.append(time.perf_counter())
         est.append(r.world_from_camera)
         gt.append(f.world_from_camera)
@@ -70,7 +77,7 @@ def run_one(path: str, method: str, schedule: str, overrides: dict | None = None
         "p90_over_p50": dt["p90"] / dt["p50"],
         "dot": float(np.mean(dots)), "irr_err": float(np.median(irr)),
         "ate_mm": 1e3 * M.ate(np.array([gt0 @ g for g in gt]), np.array(est))["rmse"],
-        "_ar": ars, "_mask": masks, "_scene": pipe.scene,
+        "_ar": ars, "_mask": masks, "_scene": pipe.scene, "_placed_at": placed_at,
     }
 
 
@@ -100,13 +107,19 @@ def main(argv=None):
         for alb in a.albedo:
             path = str(ensure_sequence(seq, alb, a.frames, a.size, 0, progress=False))
             ref = run_one(path, "RM", "every-frame")
+            # the schedules' runs have the piece from frame 0: score the frames after RM's run
+            # last placed (or moved) it
+            start = max(SCORED_FROM, ref["_placed_at"] + 1)
+            if start >= a.frames:
+                print(f"bench_schedules: {seq}: RM's run placed the piece only at frame "
+                      f"{ref['_placed_at']}; quality left out", file=sys.stderr)
             for s in a.schedules:
                 r = run_one(path, a.method, s, overrides, scene=ref["_scene"])
                 q = [M.quality(x, y, m | n) for x, y, m, n in
                      zip(r["_ar"], ref["_ar"], r["_mask"], ref["_mask"])]
                 row = {"sequence": seq, "albedo": alb, "schedule": s, "method": a.method,
                        **{k: v for k, v in r.items() if not k.startswith("_")},
-                       "quality_vs_rm": float(np.mean(q[SCORED_FROM:]))}
+                       "quality_vs_rm": float(np.mean(q[start:])) if start < len(q) else float("nan")}
                 rows.append(row)
                 print(f"{seq:<13}{alb:<9}{s:<13}{row['fps']:>6.2f}{row['p90_over_p50']:>8.2f}"
                       f"{row['dot']:>7.3f}{row['irr_err']:>8.3f}{row['ate_mm']:>8.1f}"

@@ -232,7 +232,8 @@ class Raycaster:
         col = m.colors if m.colors is not None else np.zeros(m.depth.shape + (3,), np.float32)
         d, n, c, v = warp_view(m.depth, m.normals, col, view.pose, world_from_camera,
                                self.rays_full, self.intrinsics,
-                               UPSAMPLE_DEPTH_JUMP * self.cfg.voxel_size, self.cfg.depth_min)
+                               UPSAMPLE_DEPTH_JUMP * self.cfg.voxel_size, self.cfg.depth_min,
+                               self.cfg.depth_max)
         R = world_from_camera[:3, :3].astype(np.float32)
         C = world_from_camera[:3, 3].astype(np.float32)
         return RaycastMaps(d, points_from_depth(d, self.rays_full, R, C), n, v, c)
@@ -244,7 +245,7 @@ class Raycaster:
         col = m.colors if m.colors is not None else np.zeros(m.depth.shape + (3,), np.float32)
         return warp_view(m.depth, m.normals, col, view.pose, world_from_camera, self.rays_full,
                          self.intrinsics, UPSAMPLE_DEPTH_JUMP * self.cfg.voxel_size,
-                         self.cfg.depth_min, out_intr=self.intr_low)
+                         self.cfg.depth_min, self.cfg.depth_max, out_intr=self.intr_low)
 
     def ray_cast_blocks(self, keys, extr, w: int, h: int, attrs: list[str], K=None, factor=None):
         """Open3D's ray_cast of the blocks `keys` into a w x h view (extr: camera_from_world

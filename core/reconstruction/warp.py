@@ -56,7 +56,7 @@ def _to_camera(depth, rays, y, x, R0, C0, R1t, C1):
 
 
 @njit(cache=True, nogil=True)
-def _splat_kernel(depth, rays, R0, C0, R1t, C1, fx, fy, cx, cy, zmin, out_z, out_src):
+def _splat_kernel(depth, rays, R0, C0, R1t, C1, fx, fy, cx, cy, zmin, zmax, out_z, out_src):
     """z-buffer of the source points' own depths, and the winning source pixel (y * w + x) per
     target pixel (-1: none). Serial: the z-test is a read-modify-write."""
     h, w = depth.shape
@@ -66,7 +66,7 @@ def _splat_kernel(depth, rays, R0, C0, R1t, C1, fx, fy, cx, cy, zmin, out_z, out
             if not depth[y, x] > 0:
                 continue
             qx, qy, qz = _to_camera(depth, rays, y, x, R0, C0, R1t, C1)
-            if not qz > zmin:
+            if not (qz > zmin and qz <= zmax):
                 continue
             u = math.floor(fx * qx / qz + cx + 0.5)
             v = math.floor(fy * qy / qz + cy + 0.5)
@@ -149,12 +149,12 @@ def _intr(K) -> tuple[float, float, float, float]:
 
 
 def warp_view(depth, normals, color, from_pose, to_pose, rays, intr, jump: float, zmin: float,
-              out_intr=None):
+              zmax: float = np.inf, out_intr=None):
     """The maps (depth, normals, colour) raycast from `from_pose` at intrinsics `intr` (rays: its
     camera rays), seen from `to_pose`: (depth, normals, colour, valid) at `out_intr` (None: the
     same `intr`; a coarser one gives fewer pixels, each the nearest point that falls in it).
-    jump: the crack pass's depth tolerance (and the largest plane correction), metres; zmin:
-    points nearer than this are dropped."""
+    jump: the crack pass's depth tolerance (and the largest plane correction), metres; points
+    nearer than zmin or farther than zmax (the raycast's depth range) are dropped."""
     oi = intr if out_intr is None else out_intr
     h, w = oi.height, oi.width
     depth = np.ascontiguousarray(depth, np.float32)
@@ -166,7 +166,7 @@ def warp_view(depth, normals, color, from_pose, to_pose, rays, intr, jump: float
            np.ascontiguousarray(P1[:3, :3].T), np.ascontiguousarray(P1[:3, 3]), *_intr(oi))
     z = np.zeros((h, w), np.float32)
     src = np.full((h, w), -1, np.int64)
-    _splat_kernel(depth, rays, *geo, float(zmin), z, src)
+    _splat_kernel(depth, rays, *geo, float(zmin), float(zmax), z, src)
     sd = np.zeros((h, w), np.float32)
     sn = np.zeros((h, w, 3), np.float32)
     sc = np.zeros((h, w, 3), np.float32)
@@ -177,9 +177,11 @@ def warp_view(depth, normals, color, from_pose, to_pose, rays, intr, jump: float
 
 
 def warp_view_reference(depth, normals, color, from_pose, to_pose, rays, intr, jump: float,
-                        zmin: float, out_intr=None):
+                        zmin: float, zmax: float = np.inf, out_intr=None):
     """numpy reference of `warp_view` (the same splat, plane correction and crack pass, whole-array
     operations)."""
+    # the compiled path's input types (float32 maps and rays)
+    depth, normals, color, rays = (np.asarray(x, np.float32) for x in (depth, normals, color, rays))
     oi = intr if out_intr is None else out_intr
     h, w = oi.height, oi.width
     fx, fy, cx, cy = _intr(oi)
@@ -190,7 +192,7 @@ def warp_view_reference(depth, normals, color, from_pose, to_pose, rays, intr, j
     world = cam0 @ P0[:3, :3].T + P0[:3, 3]
     q = (world - P1[:3, 3]) @ P1[:3, :3]
     nrm, col = normals[ok], color[ok]
-    keep = q[:, 2] > zmin
+    keep = (q[:, 2] > zmin) & (q[:, 2] <= zmax)
     q, nrm, col = q[keep], nrm[keep], col[keep]
     u = np.floor(fx * q[:, 0] / q[:, 2] + cx + 0.5).astype(np.int64)
     v = np.floor(fy * q[:, 1] / q[:, 2] + cy + 0.5).astype(np.int64)
@@ -224,7 +226,9 @@ def warp_view_reference(depth, normals, color, from_pose, to_pose, rays, intr, j
 
 
 def fill_cracks_reference(d, n, c, jump: float, need: int = CRACK_NEIGHBOURS):
-    """numpy reference of the crack pass (see the module docstring)."""
+    """numpy reference of the crack pass (see the module docstring); need >= 1."""
+    if need < 1:
+        raise ValueError(f"fill_cracks_reference: need must be >= 1, got {need}")
     h, w = d.shape
     INF = np.float32(np.inf)
     own = np.where(d > 0, d, INF)

@@ -92,14 +92,20 @@ def _step(t, deg, axis=(0.0, 1.0, 0.0)):
 def test_compiled_warp_matches_the_numpy_reference(rng, coarser):
     intr, rays, depth, normals, color = _random_view(rng)
     out = Intrinsics(35.0, 35.0, 19.5, 14.5, 40, 30) if coarser else None  # half the resolution
+    P0 = _step((0.3, -0.2, 0.1), 7.0, (0.2, 1, 0.4))  # a source pose other than the identity
     for P1 in (_step((0.02, -0.01, 0.03), 2.0), _step((-0.05, 0.0, -0.04), 4.0, (1, 0.3, 0)), np.eye(4)):
-        fast = warp_view(depth, normals, color, np.eye(4), P1, rays, intr, JUMP, 0.1, out_intr=out)
-        ref = warp_view_reference(depth, normals, color, np.eye(4), P1, rays, intr, JUMP, 0.1, out_intr=out)
+        P1 = P0 @ P1
+        fast = warp_view(depth, normals, color, P0, P1, rays, intr, JUMP, 0.1, out_intr=out)
+        ref = warp_view_reference(depth, normals, color, P0, P1, rays, intr, JUMP, 0.1, out_intr=out)
         assert fast[0].shape == ((30, 40) if coarser else (60, 80))
-        assert np.array_equal(fast[3], ref[3])
-        assert np.allclose(fast[0], ref[0], atol=1e-6)
-        assert np.allclose(fast[1], ref[1]) and np.allclose(fast[2], ref[2])
+        for f, r in zip(fast, ref):  # the same float32 inputs and float64 maths: the same bits
+            assert np.array_equal(f, r)
         assert fast[3].mean() > 0.8
+    # the depth range: points beyond zmax are dropped, as the raycast never returns them
+    far = warp_view(depth, normals, color, P0, P0, rays, intr, JUMP, 0.1, zmax=1.0)
+    assert far[3].any() and far[0].max() <= 1.0 + JUMP
+    assert np.array_equal(far[3], warp_view_reference(depth, normals, color, P0, P0, rays, intr,
+                                                      JUMP, 0.1, zmax=1.0)[3])
 
 
 def test_identity_warp_keeps_the_maps_and_closes_single_holes(rng):
