@@ -43,6 +43,9 @@ def light_record(res) -> dict:
         "ms": {k: round(float(v), 3) for k, v in res.ms.items()},
         "ran": list(getattr(res, "ran", ())),
         "ages": dict(getattr(res, "ages", {})),
+        # the frame whose model raycast this frame carried (reconstruction.carry_raycast)
+        **({"raycast_from": int(info["raycast_from"])}
+           if "raycast_from" in (info := getattr(res, "info", None) or {}) else {}),
         "diagnostics": json_safe({k: v for k, v in (getattr(L, "diagnostics", None) or {}).items()
                                   if k in DIAGNOSTIC_KEYS}),
         **({"reason": state_reason(res.state, getattr(res, "info", None) or {})}

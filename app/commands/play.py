@@ -125,6 +125,7 @@ def play(source, cfg: Config, scene=None, headless=True, out_dir=None, start=0, 
     wall = time.perf_counter() - t_start
     extra = {"out": str(out_dir), "wall_s": wall, "schedule": cfg.schedule,
              "ran": {s: sum(s in r["ran"] for r in records.frames) for s in (*SCHEDULED, "mesh")},
+             "raycast_carried": sum("raycast_from" in r for r in records.frames),
              "objects": ", ".join(o.name for o in pipe._visible_objects()) or f"none ({pipe.floor_state})",
              **placement_summary(pipe.floor_state, pipe.placement, pipe.scene, records.first_from_world)}
     last = final_light(records, res, pipe, envmap_dir, extra)

@@ -90,7 +90,7 @@ class RaycastMaps:
 @dataclass
 class CastView:
     """A raycast kept for `Raycaster.carry`: its full-resolution maps, the pose it was cast from,
-    the model's integration count then and the frame number."""
+    the model's integration count then and the index of the frame (RGBDFrame.index)."""
 
     maps: RaycastMaps
     pose: np.ndarray

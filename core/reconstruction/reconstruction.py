@@ -173,7 +173,7 @@ class Reconstruction:
             self.tracker.reject(state, world_from_camera)
 
         t = time.perf_counter()
-        maps = self._raycast(new_target=use, info=info)
+        maps = self._raycast(new_target=use, info=info, index=frame.index)
         ms["raycast"] = _ms_since(t)
 
         self.frames += 1
@@ -233,12 +233,12 @@ class Reconstruction:
             return "lost", self.pose.copy(), info
         return self.tracker.track(depth_low, color_low, frame.timestamp)
 
-    def _raycast(self, new_target: bool, info: dict) -> RaycastMaps:
+    def _raycast(self, new_target: bool, info: dict, index: int) -> RaycastMaps:
         """The model seen from the last good pose, at the frame's resolution; with `new_target`
         its low-resolution raycast becomes the next frame's odometry target. When nothing was
         fused since the last raycast, with `carry_raycast`, that raycast's maps warped to the
         pose (core.reconstruction.warp) while the camera is near where it was cast, and the
-        target warped to the tracking resolution (info["raycast_from"]: the frame it was cast on)."""
+        target warped to the tracking resolution (info["raycast_from"]: the index of the frame it was cast on, `index` being this one's)."""
         pose, view = self.pose, self._view
         if self._carry_ok(view, pose):
             if new_target:
@@ -250,7 +250,7 @@ class Reconstruction:
         if new_target:
             self.tracker.set_target(dl, cl, vl)
         maps = self.raycaster.upsample(dl, nl, cl, vl, pose)
-        self._view = CastView(maps, pose.copy(), self.integrated, self.frames)
+        self._view = CastView(maps, pose.copy(), self.integrated, int(index))
         return maps
 
     def _carry_ok(self, view: CastView | None, pose: np.ndarray) -> bool:

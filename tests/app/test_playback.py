@@ -246,3 +246,7 @@ def test_play_says_which_stages_ran_and_how_fast(synth_seq, tmp_path):
     assert [f["ages"]["light"] for f in frames[:6]] == [0, 1, 0, 1, 2, 0]
     assert doc["ran"]["light"] == sum("light" in f["ran"] for f in frames) == 5
     assert s["ran"] == doc["ran"]
+    # the raycast is carried on the frames after the warm-up that fuse nothing, from the last
+    # frame that did
+    carried = [(i, f["raycast_from"]) for i, f in enumerate(frames) if "raycast_from" in f]
+    assert carried == [(10, 9), (11, 9), (13, 12)] and doc["raycast_carried"] == 3
