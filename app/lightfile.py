@@ -29,6 +29,7 @@ DIAGNOSTIC_KEYS = (
 def light_record(res) -> dict:
     """One frame of the estimate JSON from an app.pipeline.FrameResult."""
     L = res.light
+    info = getattr(res, "info", None) or {}
     return {
         "index": int(res.index),
         "timestamp": float(res.timestamp),
@@ -44,11 +45,10 @@ def light_record(res) -> dict:
         "ran": list(getattr(res, "ran", ())),
         "ages": dict(getattr(res, "ages", {})),
         # the frame whose model raycast this frame carried (reconstruction.carry_raycast)
-        **({"raycast_from": int(info["raycast_from"])}
-           if "raycast_from" in (info := getattr(res, "info", None) or {}) else {}),
+        **({"raycast_from": int(info["raycast_from"])} if "raycast_from" in info else {}),
         "diagnostics": json_safe({k: v for k, v in (getattr(L, "diagnostics", None) or {}).items()
                                   if k in DIAGNOSTIC_KEYS}),
-        **({"reason": state_reason(res.state, getattr(res, "info", None) or {})}
+        **({"reason": state_reason(res.state, info)}
            if res.state in ("recovered", "lost") else {}),
     }
 

@@ -228,12 +228,7 @@ class Raycaster:
         """`view`'s maps warped to `world_from_camera` at the frame's resolution
         (core.reconstruction.warp.warp_view: each pixel keeps the normal and colour of the
         surface point it shows), without a raycast."""
-        m = view.maps
-        col = m.colors if m.colors is not None else np.zeros(m.depth.shape + (3,), np.float32)
-        d, n, c, v = warp_view(m.depth, m.normals, col, view.pose, world_from_camera,
-                               self.rays_full, self.intrinsics,
-                               UPSAMPLE_DEPTH_JUMP * self.cfg.voxel_size, self.cfg.depth_min,
-                               self.cfg.depth_max)
+        d, n, c, v = self._warp(view, world_from_camera, self.intrinsics)
         R = world_from_camera[:3, :3].astype(np.float32)
         C = world_from_camera[:3, 3].astype(np.float32)
         return RaycastMaps(d, points_from_depth(d, self.rays_full, R, C), n, v, c)
@@ -241,11 +236,16 @@ class Raycaster:
     def carry_low(self, view: CastView, world_from_camera: np.ndarray):
         """`view`'s full-resolution maps warped to `world_from_camera` at `intr_low`: (depth,
         normals, colour, valid) as `raycast_low` gives them, without a raycast."""
+        return self._warp(view, world_from_camera, self.intr_low)
+
+    def _warp(self, view: CastView, world_from_camera: np.ndarray, out_intr: Intrinsics):
+        """warp_view of `view`'s full-resolution maps to `world_from_camera` at `out_intr`, with
+        the upsampling's depth jump and the raycast's depth range."""
         m = view.maps
         col = m.colors if m.colors is not None else np.zeros(m.depth.shape + (3,), np.float32)
         return warp_view(m.depth, m.normals, col, view.pose, world_from_camera, self.rays_full,
                          self.intrinsics, UPSAMPLE_DEPTH_JUMP * self.cfg.voxel_size,
-                         self.cfg.depth_min, self.cfg.depth_max, out_intr=self.intr_low)
+                         self.cfg.depth_min, self.cfg.depth_max, out_intr=out_intr)
 
     def ray_cast_blocks(self, keys, extr, w: int, h: int, attrs: list[str], K=None, factor=None):
         """Open3D's ray_cast of the blocks `keys` into a w x h view (extr: camera_from_world

@@ -23,7 +23,8 @@ import open3d as o3d
 
 from core.config import ReconstructionConfig
 from core.frames import SRGB8_TO_LINEAR, FrameError, Intrinsics, RGBDFrame
-from core.geometry import is_rigid, rotation_angle
+from core.geometry import is_rigid
+from core.reconstruction.anchors import pose_distance
 from core.reconstruction.device import ReconstructionError, resolve_device
 from core.reconstruction.floor import detect_floor
 from core.reconstruction.fusion import TSDFVolume
@@ -238,7 +239,8 @@ class Reconstruction:
         its low-resolution raycast becomes the next frame's odometry target. When nothing was
         fused since the last raycast, with `carry_raycast`, that raycast's maps warped to the
         pose (core.reconstruction.warp) while the camera is near where it was cast, and the
-        target warped to the tracking resolution (info["raycast_from"]: the index of the frame it was cast on, `index` being this one's)."""
+        target warped to the tracking resolution (info["raycast_from"]: the index of the frame
+        it was cast on, `index` being this one's)."""
         pose, view = self.pose, self._view
         if self._carry_ok(view, pose):
             if new_target:
@@ -257,9 +259,8 @@ class Reconstruction:
         """Whether the last raycast can stand in for one from `pose` (see `_raycast`)."""
         if not self.cfg.carry_raycast or view is None or view.integrated != self.integrated:
             return False
-        step = np.linalg.inv(view.pose) @ pose
-        return bool(np.linalg.norm(step[:3, 3]) <= CARRY_MAX_TRANSLATION
-                    and math.degrees(rotation_angle(step[:3, :3])) <= CARRY_MAX_ROTATION_DEG)
+        t, r = pose_distance(view.pose, pose)
+        return t <= CARRY_MAX_TRANSLATION and math.degrees(r) <= CARRY_MAX_ROTATION_DEG
 
     # -- the model --------------------------------------------------------------------------------
     def _mesh_due(self) -> bool:
