@@ -119,6 +119,37 @@ class _View:
             objects=objects,
         )
 
+    def screen_box(self) -> tuple[int, int, int, int] | None:
+        """(x, y, w, h) framebuffer box that holds every pixel the objects can cover: their
+        object-frame bounding boxes' corners projected, grown by a pixel; (0, 0, 0, 0) when they
+        are all outside the frame, None (the whole frame) when a corner is not in front of the
+        near plane or there are no objects."""
+        if not self.objects:
+            return None
+        intr = self.intrinsics
+        W, H = intr.width, intr.height
+        lo, hi = np.full(2, np.inf), np.full(2, -np.inf)
+        for _, o in self.objects:
+            v = o.vertices
+            if len(v) == 0:
+                continue
+            a, b = v.min(axis=0).astype(np.float64), v.max(axis=0).astype(np.float64)
+            corners = np.array([[x, y, z, 1.0] for x in (a[0], b[0]) for y in (a[1], b[1]) for z in (a[2], b[2])])
+            pc = corners @ (self.camera_from_world @ o.world_from_object).T
+            if (pc[:, 2] <= NEAR).any():
+                return None
+            uv = np.stack([intr.fx * pc[:, 0] / pc[:, 2] + intr.cx, intr.fy * pc[:, 1] / pc[:, 2] + intr.cy], 1)
+            lo, hi = np.minimum(lo, uv.min(axis=0)), np.maximum(hi, uv.max(axis=0))
+        if not np.isfinite(lo).all():
+            return (0, 0, 0, 0)
+        # framebuffer pixel of image point u is floor(u + 0.5) (projection_matrix)
+        x0, y0 = (max(int(np.floor(c + 0.5)) - 1, 0) for c in lo)
+        x1 = min(int(np.floor(hi[0] + 0.5)) + 1, W - 1)
+        y1 = min(int(np.floor(hi[1] + 0.5)) + 1, H - 1)
+        if x1 < x0 or y1 < y0:
+            return (0, 0, 0, 0)
+        return (x0, y0, x1 - x0 + 1, y1 - y0 + 1)
+
 
 class _Samples(NamedTuple):
     """A frame's transfer samples on the GPU: grid spacing n (pixels), the grid's textures and the
@@ -137,6 +168,10 @@ def _msaa_samples(cfg: RenderConfig, ctx: moderngl.Context) -> int:
             f"render.msaa = {cfg.msaa} exceeds this GL's max samples ({ctx.max_samples})"
         )
     return samples
+
+
+#: pixels added on each side of the virtual pixels' box for the multisampled pass
+MSAA_BOX_MARGIN = 2
 
 
 class Renderer:
@@ -246,24 +281,31 @@ class Renderer:
         ctx.disable(moderngl.DEPTH_TEST)
 
     def _read_gbuffer(self, view: _View) -> GBuffer:
-        """Read fbo_gbuffer back as a GBuffer; sets view.virtual_box."""
+        """Read fbo_gbuffer back as a GBuffer, only inside the box the objects can cover
+        (`_View.screen_box`; the rest is the clear colour, zero); sets view.virtual_box."""
         H, W = self.height, self.width
         fbo = self.images.fbo_gbuffer
-        geo = np.frombuffer(fbo.read(components=4, attachment=0, dtype="f4"), np.float32)
-        alb = np.frombuffer(fbo.read(components=4, attachment=1, dtype="f4"), np.float32)
-        geo = geo.reshape(H, W, 4)
-        alb = alb.reshape(H, W, 4)
-        depth = np.ascontiguousarray(geo[..., 3])
-        mask = depth > 0
-        view.virtual_box = mask_box(mask)
-        return GBuffer(
-            depth=depth,
-            normals=np.ascontiguousarray(geo[..., :3]),
-            albedo=np.ascontiguousarray(alb[..., :3]),
-            material_id=np.where(mask, np.rint(alb[..., 3]), 0).astype(np.int32),
-            mask=mask,
-            token=view.token,
-        )
+        box = view.screen_box() or (0, 0, W, H)
+        x, y, w, h = box
+        depth = np.zeros((H, W), np.float32)
+        normals = np.zeros((H, W, 3), np.float32)
+        albedo = np.zeros((H, W, 3), np.float32)
+        material_id = np.zeros((H, W), np.int32)
+        view.virtual_box = None
+        if w > 0 and h > 0:
+            geo, alb = (np.frombuffer(fbo.read(viewport=box, components=4, attachment=a, dtype="f4"),
+                                      np.float32).reshape(h, w, 4) for a in (0, 1))
+            win = np.s_[y:y + h, x:x + w]
+            depth[win] = geo[..., 3]
+            normals[win] = geo[..., :3]
+            albedo[win] = alb[..., :3]
+            inside = geo[..., 3] > 0
+            material_id[win] = np.where(inside, np.rint(alb[..., 3]), 0)
+            b = mask_box(inside)
+            if b is not None:
+                view.virtual_box = (b[0] + x, b[1] + y, b[2] + x, b[3] + y)
+        return GBuffer(depth=depth, normals=normals, albedo=albedo, material_id=material_id,
+                       mask=depth > 0, token=view.token)
 
     # ------------------------------------------------------------------ the AR image
     def render(
@@ -307,12 +349,13 @@ class Renderer:
             self._upsample(view, samples, transfer)
             t0 = self._tick("upsampling", t0)
         # multisampling only where there are virtual edges to smooth: a frame without visible
-        # virtual content composites straight into the resolved image (bitwise the same, tested)
-        msaa = bool(self.samples) and bool(view.objects)
-        self._composite_real(msaa)
+        # virtual content composites straight into the resolved image, and one with it
+        # multisamples only the box around its virtual pixels (both bitwise the same, tested)
+        box = self._msaa_box(view) if self.samples and view.objects else None
+        self._composite_real(box)
         self._composite_virtual(view, light, light_bytes)
         t0 = self._tick("compositing", t0)
-        self._encode(msaa)
+        self._encode(box)
         t0 = self._tick("encode", t0)
         out = self._read_back()
         self._tick("readback", t0)
@@ -436,13 +479,38 @@ class Renderer:
             self.programs.draw_fullscreen(pu)
         ctx.scissor = None
 
-    def _composite_real(self, msaa: bool) -> None:
-        """Clear the compositing target (the multisampled one with `msaa`, else the resolved
-        image) and draw every pixel as a real one (camera x ratio)."""
+    def _msaa_box(self, view: _View) -> tuple[int, int, int, int]:
+        """(x, y, w, h) scissor box of the multisampled pass: the virtual pixels' box grown by
+        MSAA_BOX_MARGIN (a sample of a virtual edge can cover a pixel whose centre the G-buffer
+        did not), the whole frame when no virtual pixel is visible (edge samples may still be)."""
+        W, H = self.width, self.height
+        b = view.virtual_box
+        if b is None:
+            return (0, 0, W, H)
+        m = MSAA_BOX_MARGIN
+        x0, y0 = max(b[0] - m, 0), max(b[1] - m, 0)
+        x1, y1 = min(b[2] + m, W - 1), min(b[3] + m, H - 1)
+        return (x0, y0, x1 - x0 + 1, y1 - y0 + 1)
+
+    def _composite_real(self, box: tuple[int, int, int, int] | None) -> None:
+        """Every pixel drawn as a real one (camera x ratio): into the resolved image, and with a
+        multisampled `box` also into the multisampled target, inside the box only (the scissor
+        stays set there for the virtual pass and the resolve, _encode clears it). Outside the box
+        the resolved image keeps the single-sample composite, which is what resolving four equal
+        samples gives."""
+        im, W, H = self.images, self.width, self.height
+        if box != (0, 0, W, H):
+            im.fbo_resolved.use()
+            im.fbo_resolved.clear(0.0, 0.0, 0.0, 1.0, depth=1.0)
+            self._draw_real()
+        if box is not None:
+            im.fbo_composite.use()
+            self.ctx.scissor = box
+            im.fbo_composite.clear(0.0, 0.0, 0.0, 1.0, depth=1.0, viewport=box)
+            self._draw_real()
+
+    def _draw_real(self) -> None:
         im = self.images
-        fbo = im.fbo_composite if msaa else im.fbo_resolved
-        fbo.use()
-        fbo.clear(0.0, 0.0, 0.0, 1.0, depth=1.0)
         im.camera.use(0)
         im.up_real.use(1)
         im.up_full.use(2)
@@ -469,11 +537,15 @@ class Renderer:
         self._meshes.draw(pv, view.objects, view.clip_from_world, view.camera_centre, per_mesh)
         ctx.disable(moderngl.DEPTH_TEST)
 
-    def _encode(self, msaa: bool) -> None:
-        """MSAA resolve (with `msaa`), then exposure and sRGB into fbo_output."""
+    def _encode(self, box: tuple[int, int, int, int] | None) -> None:
+        """MSAA resolve of `box` (the blit honours the scissor), then exposure and sRGB into
+        fbo_output."""
         im = self.images
-        if msaa:
+        if box is not None:
+            im.fbo_composite.use()
+            self.ctx.scissor = box
             self.ctx.copy_framebuffer(im.fbo_resolved, im.fbo_composite)
+            self.ctx.scissor = None
         im.fbo_output.use()
         im.linear.use(0)
         self.programs.draw_fullscreen(self.programs.encode)

@@ -8,6 +8,7 @@ import pytest
 
 from app.render import GBuffer, Renderer, projection_matrix
 from app.render.reference import render_reference
+from app.render.renderer import _View
 from core.config import RenderConfig
 from core.frames import Intrinsics, project, transform_points
 from core.light import sh
@@ -383,9 +384,9 @@ def test_a_frame_without_virtual_content_skips_multisampling_bitwise(gl_ctx, box
             try:
                 assert np.array_equal(r.render(c.camera, gb, tr, c.light, c.real), outs[msaa])
                 assert resolves == []
-                r._composite_real(True)  # the multisampled path, forced
+                r._composite_real((0, 0, W, H))  # the multisampled path, forced
                 r._composite_virtual(r._view, c.light, np.ascontiguousarray(c.light.sh).tobytes())
-                r._encode(True)
+                r._encode((0, 0, W, H))
                 assert resolves == [1] and np.array_equal(r._read_back(), outs[msaa])
             finally:
                 r.ctx.copy_framebuffer = real_copy
@@ -578,3 +579,71 @@ def test_virtual_radiance_follows_the_camera_gain(renderer, box_case):
     near = cv2.dilate(vm.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
     d = np.abs(out[0.6].astype(int) - out[1.0].astype(int)).max(-1)
     assert d[~near].max() <= 1
+
+
+def test_msaa_limited_to_the_virtual_box_is_bitwise_the_whole_frame(gl_ctx, box_case, monkeypatch):
+    """The multisampled pass covers only the box around the virtual pixels (Renderer._msaa_box):
+    the same bytes as multisampling the whole frame, and the scissor it sets does not leak into
+    the next frame (a second pose, whose box differs, against a fresh renderer)."""
+    c = box_case
+    moved = c.world_from_camera.copy()
+    moved[:3, 3] += np.array([0.06, 0.0, 0.02])
+
+    def frames(r):
+        out = []
+        for wfc in (c.world_from_camera, moved):
+            gb = r.gbuffer(c.scene, c.intr, wfc, c.real.depth)
+            out.append((r.render(c.camera, gb, c.transfer, c.light, c.real), r._msaa_box(r._view)))
+        return out
+
+    r = Renderer(gl_ctx, W, H, RenderConfig(msaa=4))
+    boxed = frames(r)
+    r.release()
+    (first, box1), (second, box2) = boxed
+    assert box1 != box2 and box1[2] * box1[3] < 0.5 * W * H  # a box, not the frame
+    monkeypatch.setattr(Renderer, "_msaa_box", lambda self, view: (0, 0, self.width, self.height))
+    r = Renderer(gl_ctx, W, H, RenderConfig(msaa=4))
+    whole = frames(r)
+    r.release()
+    assert np.array_equal(first, whole[0][0])
+    assert np.array_equal(second, whole[1][0])
+    assert (first != second).any()
+
+
+def test_gbuffer_read_inside_the_objects_screen_box_is_bitwise_the_whole_read(gl_ctx, box_case, monkeypatch):
+    """The G-buffer is read back only inside the objects' projected bounding box
+    (_View.screen_box): the same arrays as reading the whole frame, with the object in view,
+    half out of the frame, out of it, and with the camera inside its box (whole-frame read)."""
+    c = box_case
+    poses = []
+    for shift in ((0.0, 0.0, 0.0), (0.05, 0.02, 0.0), (0.8, 0.0, 0.0), (3.0, 0.0, 0.0)):
+        p = c.world_from_camera.copy()
+        p[:3, 3] += c.world_from_camera[:3, :3] @ np.array(shift)
+        poses.append(p)
+    inside = c.world_from_camera.copy()
+    o = c.scene.objects[0]
+    inside[:3, 3] = transform_points(o.world_from_object, o.vertices.mean(axis=0, keepdims=True))[0]
+    poses.append(inside)
+
+    def read(r):
+        out = []
+        for wfc in poses:
+            gb = r.gbuffer(c.scene, c.intr, wfc, c.real.depth)
+            out.append((gb, r._view.screen_box(), r._view.virtual_box))
+        return out
+
+    r = Renderer(gl_ctx, W, H, RenderConfig())
+    boxed = read(r)
+    r.release()
+    monkeypatch.setattr(_View, "screen_box", lambda self: None)
+    r = Renderer(gl_ctx, W, H, RenderConfig())
+    whole = read(r)
+    r.release()
+    boxes = [b for _, b, _ in boxed]
+    assert boxes[0][2] * boxes[0][3] < 0.5 * W * H and boxes[-1] is None
+    assert boxes[3] == (0, 0, 0, 0) and 0 < boxes[2][2] < boxes[0][2]  # out of the frame; half out
+    for (gb, _, vbox), (ref, _, ref_box) in zip(boxed, whole):
+        for name in ("depth", "normals", "albedo", "material_id", "mask"):
+            assert np.array_equal(getattr(gb, name), getattr(ref, name)), name
+        assert vbox == ref_box
+    assert boxed[0][0].mask.any() and boxed[2][0].mask.any() and not boxed[3][0].mask.any()
