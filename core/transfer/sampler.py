@@ -37,7 +37,7 @@ from core.transfer.caches import (
     ImageCache,
     WorldVisibilityCache,
 )
-from core.transfer.reproject import nearest_transfer
+from core.transfer.reproject import nearest_transfer_projected
 from core.transfer.selection import Samples, grid_pixels, select_samples
 from core.transfer.visibility import VisibilityTester, offset_origins, primary_raycast
 
@@ -235,7 +235,8 @@ class RadianceTransferSampler:
             # two sample spacings at the farthest sample's depth: the previous samples' density
             far = float(s.depth.max()) if len(s.depth) else 0.0
             reach = max(2.0 * m.spacing * far / min(intrinsics.fx, intrinsics.fy), 2.0 * self.voxel_size)
-            T_real, T_full, known = nearest_transfer(s.points, s.normals, s.is_virtual, previous, reach)
+            T_real, T_full, known = nearest_transfer_projected(s.points, s.normals, s.is_virtual, s.pixels,
+                                                               previous, reach, intrinsics, T_wc)
             s = _drop_unknown(s, known)
             ms["reuse"] = (time.perf_counter() - t) * 1e3
             res = self._assemble(s, T_real[known], T_full[known], 0, intrinsics.height, intrinsics.width)

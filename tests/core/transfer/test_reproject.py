@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 
 from core.config import VisibilityConfig, get_method
 from core.transfer.reproject import nearest_transfer
@@ -111,3 +112,94 @@ def test_the_previous_results_index_is_built_once(rng, monkeypatch):
     fresh = nearest_transfer(p + 0.01, n, kind, Prev, max_distance=0.2)
     assert all(np.array_equal(a, b) for a, b in zip(second, fresh, strict=True))
     assert first[2].any()
+
+
+def _plane_samples(intr, pose, rng, spacing, dense_box=None):
+    """Samples of a room corner (a wall 2.2 m ahead of the first camera, a floor 0.6 m below it)
+    seen from `pose`: pixels every `spacing` plus every pixel in dense_box (x0, y0, x1, y1),
+    their points, noisy normals (some turned away: the normal test must pick past them) and
+    kinds."""
+    ys, xs = np.mgrid[0:intr.height:spacing, 0:intr.width:spacing]
+    px = np.stack([xs.ravel(), ys.ravel()], 1)
+    if dense_box is not None:
+        x0, y0, x1, y1 = dense_box
+        dy, dx = np.mgrid[y0:y1, x0:x1]
+        px = np.unique(np.concatenate([px, np.stack([dx.ravel(), dy.ravel()], 1)]), axis=0)
+    rays_c = np.stack([(px[:, 0] - intr.cx) / intr.fx, (px[:, 1] - intr.cy) / intr.fy, np.ones(len(px))], 1)
+    d = rays_c @ pose[:3, :3].T
+    o = pose[:3, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_wall = (2.2 - o[2]) / d[:, 2]
+        t_floor = (0.6 - o[1]) / d[:, 1]
+    t_wall = np.where(t_wall > 0, t_wall, np.inf)
+    t_floor = np.where(t_floor > 0, t_floor, np.inf)
+    t = np.minimum(t_wall, t_floor)
+    ok = np.isfinite(t)
+    px, d, t = px[ok], d[ok], t[ok]
+    pts = (o + d * t[:, None]).astype(np.float32)
+    nrm = np.where((t_floor[ok] < t_wall[ok])[:, None], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0])
+    nrm = nrm + rng.normal(0, 0.05, nrm.shape)
+    away = rng.random(len(nrm)) < 0.05
+    nrm[away] = rng.normal(size=(away.sum(), 3))
+    nrm = (nrm / np.linalg.norm(nrm, axis=1, keepdims=True)).astype(np.float32)
+    kind = rng.random(len(pts)) < 0.15
+    return px.astype(np.int32), pts, nrm, kind
+
+
+def _prev_result(pts, nrm, kind, rng):
+    from types import SimpleNamespace
+
+    return SimpleNamespace(points=pts, normals=nrm, is_virtual=kind,
+                           T_real=rng.normal(size=(len(pts), 16)).astype(np.float32),
+                           T_full=rng.normal(size=(len(pts), 16)).astype(np.float32))
+
+
+@pytest.mark.parametrize("step", ["small", "turn", "behind"])
+def test_the_projected_search_gives_the_kd_trees_answer(rng, step, monkeypatch):
+    """nearest_transfer_projected (the image-binned search) against nearest_transfer (the
+    KD-tree reference): the same neighbour for every sample, after a small step, a turn that
+    moves previous samples far outside the image (not binned), and with previous samples
+    behind the camera (both answered through the fallback where they could matter)."""
+    from core.frames import Intrinsics
+    from core.transfer.reproject import nearest_transfer_projected
+
+    intr = Intrinsics(525.0, 525.0, 319.5, 239.5, 640, 480)
+    p0 = np.eye(4)
+    pp, pts, nrm, kind = _plane_samples(intr, p0, rng, 4, dense_box=(300, 200, 380, 300))
+    if step == "behind":
+        # a hole in the wall the near camera's right edge sees (unknown there), and points
+        # behind that camera (not binned)
+        hole = (pts[:, 0] > 0.15) & (pts[:, 2] > 2.19)
+        pts, nrm, kind = pts[~hole], nrm[~hole], kind[~hole]
+        extra = rng.uniform([-1, -0.5, -0.3], [1, 0.5, 0.1], (300, 3)).astype(np.float32)
+        pts = np.concatenate([pts, extra])
+        nrm = np.concatenate([nrm, np.tile(np.array([[0, 0, -1]], np.float32), (300, 1))])
+        kind = np.concatenate([kind, rng.random(300) < 0.15])
+    prev = _prev_result(pts, nrm, kind, rng)
+    p1 = np.eye(4)
+    if step == "small":
+        p1 = make_pose(eye=(0.03, -0.01, 0.02), target=(0.1, 0.05, 2.0))
+    elif step == "turn":
+        p1 = make_pose(eye=(0.0, 0.0, 0.0), target=(0.9, 0.0, 2.0))  # about 24 degrees
+    else:
+        p1 = make_pose(eye=(0.0, 0.1, 1.85), target=(0.05, 0.1, 2.2))  # 35 cm from the wall
+    qpx, q, qn, qk = _plane_samples(intr, p1, rng, 4, dense_box=(250, 150, 330, 260))
+    reach = 0.03
+    ref = nearest_transfer(q, qn, qk, prev, reach)
+    import core.transfer.reproject as rp
+
+    asked = []
+    real_ref = rp.nearest_transfer
+    monkeypatch.setattr(rp, "nearest_transfer", lambda p, *a: asked.append(len(p)) or real_ref(p, *a))
+    got = nearest_transfer_projected(q, qn, qk, qpx, prev, reach, intr, p1)
+    assert bool(asked) == (step == "behind")  # near the camera the bound for the unbinned ones is short
+    assert np.array_equal(got[2], ref[2])
+    # the same neighbour, or (a tie: the samples lie on grids) one exactly as near
+    rows = {r.tobytes(): i for i, r in enumerate(prev.T_real)}
+    differ = np.flatnonzero(~(got[0] == ref[0]).all(1))
+    assert len(differ) <= 0.001 * len(q)
+    for i in differ:
+        a, b = rows[got[0][i].tobytes()], rows[ref[0][i].tobytes()]
+        assert np.linalg.norm(pts[a] - q[i]) == np.linalg.norm(pts[b] - q[i])
+        assert np.array_equal(got[1][i], prev.T_full[a])
+    assert 0.5 < ref[2].mean() < 1.0  # both known and unknown samples are in the test
