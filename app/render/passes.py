@@ -13,9 +13,9 @@ from core.tolerances import TOL
 
 
 class RendererPrograms:
-    """The eight passes, attributes named by their shader file, in the order a frame runs them:
-    gbuffer, shade_grid, shade_dense, upsample, composite_real, composite_virtual, encode, and
-    present (into a window, on request).
+    """The nine passes, attributes named by their shader file, in the order a frame runs them:
+    gbuffer, shade_grid, shade_dense, upsample, composite_real, composite_virtual, resolve (with
+    multisampling), encode, and present (into a window, on request).
     `fullscreen` : {program name: vertex array} of the full-screen passes (`build_fullscreen`).
     """
 
@@ -57,6 +57,7 @@ class RendererPrograms:
             "composite_virtual",
             {"u_real_depth": 0, "u_albedo_texture": 1, "u_shade_full": 2},
         )
+        self.resolve = P(ctx, "resolve", {"u_composite": 0})
         self.encode = P(ctx, "encode", {"u_linear": 0})
         self.present = P(ctx, "present", {"u_image": 0})
         self.fullscreen: dict[str, moderngl.VertexArray] = {}
@@ -71,7 +72,8 @@ class RendererPrograms:
         self.fullscreen = {
             p.name: ctx.vertex_array(p.prog, [])
             for p in (
-                self.shade_grid, self.upsample, self.composite_real, self.encode, self.present
+                self.shade_grid, self.upsample, self.composite_real, self.resolve, self.encode,
+                self.present
             )
         }
 

@@ -212,6 +212,7 @@ class Renderer:
         self.compile_ms = (time.perf_counter() - t0) * 1e3
         self.programs.build_fullscreen(ctx)
         self.programs.set_constants(self.cfg, self.width, self.height)
+        self.programs.resolve["u_samples"] = max(self.samples, 1)
         self.images = ImageTargets(ctx, (self.width, self.height), self.samples)
         self._grid: GridTargets | None = None  # made for a grid shape, remade when it changes
         self._dense = DenseSamples(ctx, self.programs.shade_dense)
@@ -538,13 +539,16 @@ class Renderer:
         ctx.disable(moderngl.DEPTH_TEST)
 
     def _encode(self, box: tuple[int, int, int, int] | None) -> None:
-        """MSAA resolve of `box` (the blit honours the scissor), then exposure and sRGB into
-        fbo_output."""
+        """MSAA resolve of `box` (a shader pass under the scissor: a blit resolves the whole
+        frame whatever the box), then exposure and sRGB into fbo_output."""
         im = self.images
         if box is not None:
             im.fbo_composite.use()
+            self.ctx.scissor = None  # the box was the composite's scissor; the resolve's now
+            im.fbo_resolved.use()
             self.ctx.scissor = box
-            self.ctx.copy_framebuffer(im.fbo_resolved, im.fbo_composite)
+            im.composite.use(0)
+            self.programs.draw_fullscreen(self.programs.resolve)
             self.ctx.scissor = None
         im.fbo_output.use()
         im.linear.use(0)

@@ -32,8 +32,8 @@ class ImageTargets:
     dense_real, dense_full (rgb = L.T, a = 1 at a dense sample): fbo_dense's targets
     up_real, up_full (rgb = L.T, a = known): fbo_up's targets, the upsampled shading maps
     linear (4 x f2): the resolved linear composite; fbo_composite is where the compositing draws
-        (multisampled renderbuffer with `samples`, else `linear` itself), fbo_resolved its
-        single-sample copy
+        (the multisampled texture `composite` with `samples`, else `linear` itself), fbo_resolved
+        its single-sample copy
     output (4 x f1, sRGB): fbo_output's target, the AR image
     """
 
@@ -55,9 +55,9 @@ class ImageTargets:
         self.fbo_up = ctx.framebuffer([self.up_real, self.up_full])
         self.linear = tex(4, "f2")
         if samples:
+            self.composite = ctx.texture(size, 4, samples=samples, dtype="f2")
             self.fbo_composite = ctx.framebuffer(
-                [ctx.renderbuffer(size, 4, samples=samples, dtype="f2")],
-                ctx.depth_renderbuffer(size, samples=samples),
+                [self.composite], ctx.depth_renderbuffer(size, samples=samples)
             )
             self.fbo_resolved = ctx.framebuffer([self.linear])
         else:

@@ -379,8 +379,9 @@ def test_a_frame_without_virtual_content_skips_multisampling_bitwise(gl_ctx, box
         outs[msaa] = r.render(c.camera, gb, tr, c.light, c.real)
         if msaa:
             resolves = []
-            real_copy = r.ctx.copy_framebuffer
-            r.ctx.copy_framebuffer = lambda *a, _n=resolves, _f=real_copy: _n.append(1) or _f(*a)
+            real_draw = r.programs.draw_fullscreen
+            r.programs.draw_fullscreen = lambda p, _n=resolves, _f=real_draw: (
+                _n.append(1) if p.name == "resolve" else None) or _f(p)
             try:
                 assert np.array_equal(r.render(c.camera, gb, tr, c.light, c.real), outs[msaa])
                 assert resolves == []
@@ -389,7 +390,7 @@ def test_a_frame_without_virtual_content_skips_multisampling_bitwise(gl_ctx, box
                 r._encode((0, 0, W, H))
                 assert resolves == [1] and np.array_equal(r._read_back(), outs[msaa])
             finally:
-                r.ctx.copy_framebuffer = real_copy
+                r.programs.draw_fullscreen = real_draw
         r.release()
     assert np.array_equal(outs[0], outs[4])
 
@@ -647,3 +648,25 @@ def test_gbuffer_read_inside_the_objects_screen_box_is_bitwise_the_whole_read(gl
             assert np.array_equal(getattr(gb, name), getattr(ref, name)), name
         assert vbox == ref_box
     assert boxed[0][0].mask.any() and boxed[2][0].mask.any() and not boxed[3][0].mask.any()
+
+
+def test_the_shader_resolve_is_the_blits(gl_ctx, box_case):
+    """The multisampled box is resolved by a shader pass (shaders/resolve.glsl) under the
+    scissor; GL's resolving blit of the same target is the reference: equal inside the box."""
+    c = box_case
+    r = Renderer(gl_ctx, W, H, RenderConfig(msaa=4))
+    gb = r.gbuffer(c.scene, c.intr, c.world_from_camera, c.real.depth)
+    r.render(c.camera, gb, c.transfer, c.light, c.real)
+    x, y, w, h = r._msaa_box(r._view)
+    im = r.images
+    ours = np.frombuffer(im.linear.read(), np.float16).reshape(H, W, 4)[y:y + h, x:x + w]
+    tex = gl_ctx.texture((W, H), 4, dtype="f2")
+    fbo = gl_ctx.framebuffer([tex])
+    gl_ctx.copy_framebuffer(fbo, im.fbo_composite)
+    blit = np.frombuffer(tex.read(), np.float16).reshape(H, W, 4)[y:y + h, x:x + w]
+    edges = (ours != ours[:1, :1]).any(-1).sum()
+    assert edges > 100  # the box holds the object, not a flat colour
+    assert np.abs(ours.astype(np.float32) - blit.astype(np.float32)).max() <= 1e-3
+    fbo.release()
+    tex.release()
+    r.release()
