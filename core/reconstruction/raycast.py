@@ -45,7 +45,7 @@ from core.reconstruction.device import k_tensor
 from core.reconstruction.fusion import TSDFVolume
 from core.reconstruction.kernels import normals_from_points, points_from_depth, refine_hits
 from core.reconstruction.tsdf import OPEN3D_VOXEL_OFFSET, BlockLookup, trilinear_blocks
-from core.reconstruction.warp import warp_view
+from core.reconstruction.warp import shrink_view, warp_view
 from core.reconstruction.watchdog import guard
 
 #: low-res depth neighbours further apart than this (in voxels) are an edge: nearest upsampling
@@ -237,6 +237,17 @@ class Raycaster:
         """`view`'s full-resolution maps warped to `world_from_camera` at `intr_low`: (depth,
         normals, colour, valid) as `raycast_low` gives them, without a raycast."""
         return self._warp(view, world_from_camera, self.intr_low)
+
+    def shrink(self, maps: RaycastMaps, world_from_camera: np.ndarray):
+        """Frame-resolution maps seen from `world_from_camera` (a carried raycast) at `intr_low`:
+        (depth, normals, colour, valid) as `carry_low` gives them, from the maps already warped
+        (core.reconstruction.warp.shrink_view; the tracking resolution must divide the frame's,
+        `down` > 0)."""
+        if not self.down:
+            raise ValueError("shrink(): the tracking resolution does not divide the frame's")
+        col = maps.colors if maps.colors is not None else np.zeros(maps.depth.shape + (3,), np.float32)
+        return shrink_view(maps.depth, maps.normals, col, world_from_camera, self.rays_full, self.down,
+                           self.intr_low, UPSAMPLE_DEPTH_JUMP * self.cfg.voxel_size)
 
     def _warp(self, view: CastView, world_from_camera: np.ndarray, out_intr: Intrinsics):
         """warp_view of `view`'s full-resolution maps to `world_from_camera` at `out_intr`, with

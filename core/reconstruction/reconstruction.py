@@ -239,15 +239,17 @@ class Reconstruction:
         its low-resolution raycast becomes the next frame's odometry target. When nothing was
         fused since the last raycast, with `carry_raycast`, that raycast's maps warped to the
         pose (core.reconstruction.warp) while the camera is near where it was cast, and the
-        target warped to the tracking resolution (info["raycast_from"]: the index of the frame
+        target those maps shrunk to the tracking resolution (info["raycast_from"]: the index of the frame
         it was cast on, `index` being this one's)."""
         pose, view = self.pose, self._view
         if self._carry_ok(view, pose):
-            if new_target:
-                dl, _, cl, vl = self.raycaster.carry_low(view, pose)
-                self.tracker.set_target(dl, cl, vl)
             info["raycast_from"] = view.frame
-            return self.raycaster.carry(view, pose)
+            maps = self.raycaster.carry(view, pose)
+            if new_target:  # the carried maps at the tracking resolution
+                rc = self.raycaster
+                dl, _, cl, vl = rc.shrink(maps, pose) if rc.down else rc.carry_low(view, pose)
+                self.tracker.set_target(dl, cl, vl)
+            return maps
         dl, nl, cl, vl = self.raycaster.raycast_low(pose)
         if new_target:
             self.tracker.set_target(dl, cl, vl)

@@ -257,3 +257,99 @@ def fill_cracks_reference(d, n, c, jump: float, need: int = CRACK_NEIGHBOURS):
     on[fill] = n[sy, sx]
     oc[fill] = c[sy, sx]
     return od, on, oc
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _shrink_kernel(depth, normals, color, rays, R1t, f, fx, fy, cx, cy, jump, out_d, out_n, out_c):
+    """Per target pixel the nearest point of its f x f block, its depth where the target pixel's
+    ray meets that point's tangent plane (as _resolve_kernel)."""
+    h, w = out_d.shape
+    hs, ws = depth.shape
+    for v in prange(h):
+        for u in range(w):
+            best = np.float32(np.inf)
+            y, x = -1, -1
+            for yy in range(v * f, min(v * f + f, hs)):
+                for xx in range(u * f, min(u * f + f, ws)):
+                    z = depth[yy, xx]
+                    if z > 0 and z < best:
+                        best, y, x = z, yy, xx
+            if y < 0:
+                continue
+            d = np.float64(best)
+            qx, qy, qz = rays[y, x, 0] * d, rays[y, x, 1] * d, d
+            n0, n1, n2 = normals[y, x, 0], normals[y, x, 1], normals[y, x, 2]
+            nx = R1t[0, 0] * n0 + R1t[0, 1] * n1 + R1t[0, 2] * n2
+            ny = R1t[1, 0] * n0 + R1t[1, 1] * n1 + R1t[1, 2] * n2
+            nz = R1t[2, 0] * n0 + R1t[2, 1] * n1 + R1t[2, 2] * n2
+            rx, ry = (u - cx) / fx, (v - cy) / fy
+            den = nx * rx + ny * ry + nz
+            norm = math.sqrt((rx * rx + ry * ry + 1.0) * (nx * nx + ny * ny + nz * nz))
+            z = qz
+            if norm > 0 and abs(den) >= 0.1 * norm:
+                t = (nx * qx + ny * qy + nz * qz) / den
+                if abs(t - qz) <= jump:
+                    z = t
+            out_d[v, u] = np.float32(z)
+            for c in range(3):
+                out_n[v, u, c] = normals[y, x, c]
+                out_c[v, u, c] = color[y, x, c]
+
+
+def shrink_view(depth, normals, color, pose, rays, factor: int, out_intr, jump: float):
+    """Maps (depth, normals (world), colour) at some intrinsics (rays: its camera rays, z = 1),
+    seen from `pose`, at the intrinsics `out_intr` that are `factor` times coarser (pixel (u, v)
+    covering the source's block [f v, f v + f) x [f u, f u + f)): each target pixel the nearest
+    point of its block, its depth on the point's tangent plane (the point's own without a
+    normal, at a grazing ray, or beyond `jump`). What `warp_view` gives when the poses are the
+    same and the output is coarser by an integer factor, for a block's cost instead of a splat's.
+    Returns (depth, normals, colour, valid)."""
+    h, w = out_intr.height, out_intr.width
+    f = int(factor)
+    if f < 1:
+        raise ValueError(f"shrink_view: factor must be a positive integer, got {factor}")
+    od = np.zeros((h, w), np.float32)
+    on = np.zeros((h, w, 3), np.float32)
+    oc = np.zeros((h, w, 3), np.float32)
+    R1t = np.ascontiguousarray(np.asarray(pose, np.float64)[:3, :3].T)
+    _shrink_kernel(np.ascontiguousarray(depth, np.float32), np.ascontiguousarray(normals, np.float32),
+                   np.ascontiguousarray(color, np.float32), np.ascontiguousarray(rays, np.float32), R1t, f,
+                   *_intr(out_intr), float(jump), od, on, oc)
+    return od, on, oc, od > 0
+
+
+def shrink_view_reference(depth, normals, color, pose, rays, factor: int, out_intr, jump: float):
+    """numpy reference of `shrink_view` (the nearest of each block first in raster order among
+    equal depths, as the kernel)."""
+    depth, normals, color, rays = (np.asarray(x, np.float32) for x in (depth, normals, color, rays))
+    h, w = out_intr.height, out_intr.width
+    f = int(factor)
+    hs, ws = depth.shape
+    fx, fy, cx, cy = _intr(out_intr)
+    pad_d = np.full((h * f, w * f), np.inf, np.float32)
+    d = np.where(depth > 0, depth, np.inf)[: h * f, : w * f]
+    pad_d[: d.shape[0], : d.shape[1]] = d
+    blocks = pad_d.reshape(h, f, w, f).transpose(0, 2, 1, 3).reshape(h, w, f * f)
+    k = np.argmin(blocks, axis=2)  # the first of equal minima, raster order within the block
+    best = np.take_along_axis(blocks, k[..., None], 2)[..., 0]
+    ok = np.isfinite(best)
+    vv, uu = np.nonzero(ok)
+    y = vv * f + k[ok] // f
+    x = uu * f + k[ok] % f
+    dd = best[ok].astype(np.float64)
+    q = rays[y, x].astype(np.float64) * dd[:, None]
+    nrm = normals[y, x]
+    nc = nrm.astype(np.float64) @ np.asarray(pose, np.float64)[:3, :3]
+    ray = np.stack([(uu - cx) / fx, (vv - cy) / fy, np.ones(len(uu))], 1)
+    den = (nc * ray).sum(1)
+    norm = np.sqrt((ray * ray).sum(1) * (nc * nc).sum(1))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (nc * q).sum(1) / den
+    good = (norm > 0) & (np.abs(den) >= 0.1 * norm) & (np.abs(t - dd) <= jump)
+    od = np.zeros((h, w), np.float32)
+    on = np.zeros((h, w, 3), np.float32)
+    oc = np.zeros((h, w, 3), np.float32)
+    od[vv, uu] = np.where(good, t, dd).astype(np.float32)
+    on[vv, uu] = nrm
+    oc[vv, uu] = color[y, x]
+    return od, on, oc, od > 0

@@ -16,6 +16,8 @@ from core.reconstruction.reconstruction import Reconstruction
 from core.reconstruction.warp import (
     CARRY_MAX_TRANSLATION,
     fill_cracks_reference,
+    shrink_view,
+    shrink_view_reference,
     warp_view,
     warp_view_reference,
 )
@@ -166,8 +168,12 @@ def test_warp_is_nearly_as_close_to_the_room_as_a_raycast_from_the_new_pose(room
         cos = np.sum(a.normals[both] * b.normals[both], axis=-1)
         assert np.median(cos) > np.cos(np.radians(NORMAL_MEDIAN_DEG))
         assert np.allclose(a.points[ok], _points(a.depth, P1)[ok], atol=1e-5)
-        # the tracking target: the same maps warped to the tracking resolution
+        # the tracking target: the same maps warped to the tracking resolution, and (what the
+        # loop uses) the warped full-resolution maps shrunk to it
+        sl = rc.shrink(a, P1)
         dl, nl, _, vl = rc.carry_low(view, P1)
+        cl = sl[3] & vl
+        assert np.median(np.abs(sl[0] - dl)[cl]) < 0.5e-3 and np.abs(sl[3] != vl).mean() < MISSING_TOL
         dr, _, _, vr = rc.raycast_low(P1)
         il = rc.intr_low
         truth_l, _ = box_room.render(room_from_world @ P1, il)
@@ -223,3 +229,41 @@ def test_no_carry_after_fusion_or_a_large_step(room):
     far = room[5].world_from_camera.copy()
     far[:3, 3] += (CARRY_MAX_TRANSLATION * 1.5, 0, 0)
     assert "raycast_from" not in rec.process(room[5], pose=far, integrate=False).info
+
+
+@pytest.mark.parametrize("factor", [1, 2, 3])
+def test_shrink_kernel_matches_numpy_reference(rng, factor):
+    """shrink_view (compiled) against shrink_view_reference: the same block winners and plane
+    depths, on a slanted plane with a box and holes seen from a pose other than the identity."""
+    h, w = 60, 80
+    intr = Intrinsics(70.0, 70.0, (w - 1) / 2, (h - 1) / 2, w, h)
+    rays = camera_rays(intr)
+    nplane = np.array([0.2, -0.5, -1.0])
+    nplane /= np.linalg.norm(nplane)
+    depth = (1.6 * nplane[2] / (rays @ nplane)).astype(np.float32)
+    depth[20:35, 30:50] = 0.9 + 0.01 * rng.random((15, 20)).astype(np.float32)
+    depth[rng.random((h, w)) < 0.05] = 0
+    pose = np.eye(4)
+    c, s_ = np.cos(0.3), np.sin(0.3)
+    pose[:3, :3] = [[c, 0, s_], [0, 1, 0], [-s_, 0, c]]
+    pose[:3, 3] = (0.1, -0.2, 0.3)
+    normals = np.tile((pose[:3, :3] @ nplane).astype(np.float32), (h, w, 1))
+    normals[20:35, 30:50] = pose[:3, :3] @ np.array([0.0, 0.0, -1.0])
+    normals[rng.random((h, w)) < 0.05] = 0  # no normal: the point's own depth
+    colour = rng.random((h, w, 3)).astype(np.float32)
+    lo = Intrinsics(intr.fx / factor, intr.fy / factor, (intr.cx + 0.5) / factor - 0.5,
+                    (intr.cy + 0.5) / factor - 0.5, -(-w // factor), -(-h // factor))
+    got = shrink_view(depth, normals, colour, pose, rays, factor, lo, JUMP)
+    ref = shrink_view_reference(depth, normals, colour, pose, rays, factor, lo, JUMP)
+    assert np.array_equal(got[3], ref[3]) and got[3].mean() > 0.9
+    assert np.allclose(got[0], ref[0], atol=1e-6, rtol=0)
+    assert np.array_equal(got[1], ref[1]) and np.array_equal(got[2], ref[2])
+    if factor == 1:  # each pixel its own point: the same depth (the ray is its own)
+        assert np.allclose(got[0], depth, atol=1e-6)
+    # the plane correction did something: the block's nearest point is not the pixel's depth
+    plane = got[3] & (got[0] > 1.0)
+    if factor > 1:
+        ys, xs = np.nonzero(plane)
+        own = np.array([depth[y * factor:(y + 1) * factor, x * factor:(x + 1) * factor][
+            depth[y * factor:(y + 1) * factor, x * factor:(x + 1) * factor] > 0].min() for y, x in zip(ys, xs)])
+        assert np.abs(got[0][plane] - own).max() > 1e-4
