@@ -148,7 +148,8 @@ class Pipeline:
         fuse = self.schedule.runs("integrate", fc)
         version = self.recon.mesh_version
         refresh = self.schedule.runs("mesh", fc)
-        tr = self.recon.process(frame, pose=pose, integrate=fuse, mesh=refresh)  # track, integrate, raycast
+        tr = self.recon.process(frame, pose=pose, integrate=fuse, mesh=refresh,  # track, integrate, raycast
+                                raycast=self.schedule.runs("raycast", fc))
         t.ms.update({k: tr.ms.get(k, 0.0) for k in ("track", "integrate", "raycast", "mesh")})
         ran = ["integrate"] if self.recon.last_integrated == self.recon.frames - 1 else []
         self._gravity(frame, tr)

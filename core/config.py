@@ -507,7 +507,10 @@ class Schedule:
     Fusion runs on every one of the first `warmup` frames: tracking against a model made of one
     or two frames loses centimetres that later fusion does not give back. The visibility mesh is
     extracted (after every `reconstruction.mesh_every` fused frames) only on its slots' frames, one without
-    another slow stage where the schedule has one.
+    another slow stage where the schedule has one. With `raycast` slots the model raycast after a
+    fusion waits for the next of them (the last raycast carried to the pose meanwhile, with
+    `reconstruction.carry_raycast`, at most MAX_DEFERRED_FUSIONS fusions behind); without, it
+    runs on the first frame after each fusion.
     """
 
     name: str
@@ -516,15 +519,19 @@ class Schedule:
     rt: tuple[int, ...] = (0,)
     light: tuple[int, ...] = (0,)
     mesh: tuple[int, ...] = (0,)
+    raycast: tuple[int, ...] | None = None
     move_m: float = math.inf
     move_deg: float = math.inf
     warmup: int = 10
 
     def runs(self, stage: str, frame: int) -> bool:
-        """Whether `stage` (integrate, rt, light, mesh) is due on frame number `frame` by its slot."""
-        if stage == "integrate" and frame < self.warmup:
+        """Whether `stage` (integrate, rt, light, mesh, raycast) is due on frame number `frame` by
+        its slot (the raycast on every frame without slots; fusion and the raycast on each of the
+        first `warmup` frames)."""
+        if stage in ("integrate", "raycast") and frame < self.warmup:
             return True
-        return frame % self.period in getattr(self, stage)
+        slots = getattr(self, stage)
+        return True if slots is None else frame % self.period in slots
 
 
 #: the named schedules; "every-frame" is the reference loop (every stage on every frame).
@@ -534,9 +541,9 @@ SCHEDULES: dict[str, Schedule] = {
         # rt + light on even frames, fusion on odd ones
         Schedule("alternate", period=2, integrate=(1,), rt=(0,), light=(0,), mesh=(1,), move_m=0.10,
                  move_deg=10.0),
-        # one slow stage per frame: fusion, sampler, light (+ the mesh when due)
-        Schedule("stagger3", period=3, integrate=(0,), rt=(1,), light=(2,), mesh=(2,), move_m=0.10,
-                 move_deg=10.0),
+        # one slow stage per frame: fusion, sampler, light with the model raycast (+ the mesh when due)
+        Schedule("stagger3", period=3, integrate=(0,), rt=(1,), light=(2,), mesh=(2,), raycast=(2,),
+                 move_m=0.10, move_deg=10.0),
         # fusion and the mesh (when due) on two frames in six, the sampler and the light on one each
         Schedule("stagger6", period=6, integrate=(0, 3), rt=(1,), light=(4,), mesh=(2, 5), move_m=0.15,
                  move_deg=15.0),

@@ -35,6 +35,9 @@ from core.reconstruction.warp import CARRY_MAX_ROTATION_DEG, CARRY_MAX_TRANSLATI
 
 #: a frame needs at least this fraction of valid depth pixels to be tracked or integrated.
 MIN_VALID_DEPTH_FRACTION = 0.02
+#: a raycast deferred to its schedule slot (`process(raycast=False)`) is carried across at most
+#: this many fusions since it was cast
+MAX_DEFERRED_FUSIONS = 1
 
 
 @dataclass
@@ -144,10 +147,12 @@ class Reconstruction:
 
     # -- the frame --------------------------------------------------------------------------------
     def process(self, frame: RGBDFrame, pose: np.ndarray | None = None,
-                integrate: bool = True, mesh: bool = True) -> TrackResult:
+                integrate: bool = True, mesh: bool = True, raycast: bool = True) -> TrackResult:
         """Track (or take `pose`, world_from_camera (4,4)), integrate (skipped when lost, or when
         `integrate` is False: the frame's pose still becomes the last good one), raycast, and
-        refresh the mesh when it is due (`mesh()`) and `mesh` allows it on this frame.
+        refresh the mesh when it is due (`mesh()`) and `mesh` allows it on this frame. With
+        `raycast` False the last raycast may be carried although up to MAX_DEFERRED_FUSIONS
+        frames were fused since (a schedule's raycast slot is later; see `_raycast`).
 
         Never raises on bad frame content (empty / garbage depth): such a frame is "lost" (or, as
         the very first frame, leaves the model empty with state "initial").
@@ -174,7 +179,7 @@ class Reconstruction:
             self.tracker.reject(state, world_from_camera)
 
         t = time.perf_counter()
-        maps = self._raycast(new_target=use, info=info, index=frame.index)
+        maps = self._raycast(new_target=use, info=info, index=frame.index, defer=not raycast)
         ms["raycast"] = _ms_since(t)
 
         self.frames += 1
@@ -234,15 +239,16 @@ class Reconstruction:
             return "lost", self.pose.copy(), info
         return self.tracker.track(depth_low, color_low, frame.timestamp)
 
-    def _raycast(self, new_target: bool, info: dict, index: int) -> RaycastMaps:
+    def _raycast(self, new_target: bool, info: dict, index: int, defer: bool = False) -> RaycastMaps:
         """The model seen from the last good pose, at the frame's resolution; with `new_target`
         its low-resolution raycast becomes the next frame's odometry target. When nothing was
-        fused since the last raycast, with `carry_raycast`, that raycast's maps warped to the
-        pose (core.reconstruction.warp) while the camera is near where it was cast, and the
-        target those maps shrunk to the tracking resolution (info["raycast_from"]: the index of the frame
-        it was cast on, `index` being this one's)."""
+        fused since the last raycast (with `defer`, at most MAX_DEFERRED_FUSIONS frames), with
+        `carry_raycast`, that raycast's maps warped to the pose (core.reconstruction.warp) while
+        the camera is near where it was cast, and the target those maps shrunk to the tracking
+        resolution (info["raycast_from"]: the index of the frame it was cast on, `index` being
+        this one's)."""
         pose, view = self.pose, self._view
-        if self._carry_ok(view, pose):
+        if self._carry_ok(view, pose, defer):
             info["raycast_from"] = view.frame
             maps = self.raycaster.carry(view, pose)
             if new_target:  # the carried maps at the tracking resolution
@@ -257,9 +263,13 @@ class Reconstruction:
         self._view = CastView(maps, pose.copy(), self.integrated, int(index))
         return maps
 
-    def _carry_ok(self, view: CastView | None, pose: np.ndarray) -> bool:
-        """Whether the last raycast can stand in for one from `pose` (see `_raycast`)."""
-        if not self.cfg.carry_raycast or view is None or view.integrated != self.integrated:
+    def _carry_ok(self, view: CastView | None, pose: np.ndarray, defer: bool = False) -> bool:
+        """Whether the last raycast can stand in for one from `pose` (see `_raycast`): nothing
+        fused since it was cast, or with `defer` at most MAX_DEFERRED_FUSIONS frames."""
+        if not self.cfg.carry_raycast or view is None:
+            return False
+        behind = self.integrated - view.integrated
+        if behind > (MAX_DEFERRED_FUSIONS if defer else 0):
             return False
         t, r = pose_distance(view.pose, pose)
         return t <= CARRY_MAX_TRANSLATION and math.degrees(r) <= CARRY_MAX_ROTATION_DEG

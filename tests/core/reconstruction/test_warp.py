@@ -231,6 +231,36 @@ def test_no_carry_after_fusion_or_a_large_step(room):
     assert "raycast_from" not in rec.process(room[5], pose=far, integrate=False).info
 
 
+def test_a_deferred_raycast_is_carried_across_one_fusion_not_two(room):
+    """process(raycast=False): the last raycast stands in although one frame was fused since
+    (MAX_DEFERRED_FUSIONS), not two; a frame that asks for it casts."""
+    from core.reconstruction.reconstruction import MAX_DEFERRED_FUSIONS
+
+    assert MAX_DEFERRED_FUSIONS == 1
+    rec = Reconstruction(_cfg(), INTR)
+    for f in room[:3]:
+        rec.process(f, pose=f.world_from_camera)
+    r = rec.process(room[3], pose=room[3].world_from_camera, raycast=False)  # fuses frame 3
+    assert r.info["raycast_from"] == 2
+    r = rec.process(room[4], pose=room[4].world_from_camera, integrate=False, raycast=False)
+    assert r.info["raycast_from"] == 2  # one fusion behind
+    r = rec.process(room[5], pose=room[5].world_from_camera, raycast=False)  # fuses frame 5
+    assert "raycast_from" not in r.info  # two behind: cast
+    r = rec.process(room[6], pose=room[6].world_from_camera, integrate=False, raycast=True)
+    assert r.info["raycast_from"] == 5  # nothing fused since: carried as before
+
+
+def test_stagger3_defers_the_raycast_to_its_slot():
+    """The schedule's raycast slot: stagger3 casts on the light's frame, not after fusion;
+    without slots (every-frame) the raycast is due on every frame."""
+    from core.config import get_schedule
+
+    s = get_schedule("stagger3")
+    due = [s.runs("raycast", f) for f in range(12)]
+    assert due == [True] * 10 + [False, True]  # the warm-up, then frame 11 (11 % 3 == 2)
+    assert all(get_schedule("every-frame").runs("raycast", f) for f in range(20))
+
+
 @pytest.mark.parametrize("factor", [1, 2, 3])
 def test_shrink_kernel_matches_numpy_reference(rng, factor):
     """shrink_view (compiled) against shrink_view_reference: the same block winners and plane
