@@ -246,7 +246,8 @@ def test_play_says_which_stages_ran_and_how_fast(synth_seq, tmp_path):
     assert [f["ages"]["light"] for f in frames[:6]] == [0, 1, 0, 1, 2, 0]
     assert doc["ran"]["light"] == sum("light" in f["ran"] for f in frames) == 5
     assert s["ran"] == doc["ran"]
-    # the raycast is carried on the frames after the warm-up that fuse nothing, from the last
-    # frame that did
+    # after the warm-up the raycast is carried, from the last frame that cast: stagger3 casts on
+    # its raycast slot (f mod 3 == 2) only when something was fused since (not on 11), and
+    # carries across the fusion on 12 until the slot on 14
     carried = [(i, f["raycast_from"]) for i, f in enumerate(frames) if "raycast_from" in f]
-    assert carried == [(10, 9), (11, 9), (13, 12)] and doc["raycast_carried"] == 3
+    assert carried == [(10, 9), (11, 9), (12, 9), (13, 9)] and doc["raycast_carried"] == 4
