@@ -544,9 +544,10 @@ SCHEDULES: dict[str, Schedule] = {
         # one slow stage per frame: fusion, sampler, light with the model raycast (+ the mesh when due)
         Schedule("stagger3", period=3, integrate=(0,), rt=(1,), light=(2,), mesh=(2,), raycast=(2,),
                  move_m=0.10, move_deg=10.0),
-        # fusion and the mesh (when due) on two frames in six, the sampler and the light on one each
-        Schedule("stagger6", period=6, integrate=(0, 3), rt=(1,), light=(4,), mesh=(2, 5), move_m=0.15,
-                 move_deg=15.0),
+        # fusion and the mesh (when due) on two frames in six, the sampler and the light on one each,
+        # the model raycast two frames after each fusion
+        Schedule("stagger6", period=6, integrate=(0, 3), rt=(1,), light=(4,), mesh=(2, 5), raycast=(2, 5),
+                 move_m=0.15, move_deg=15.0),
     )
 }
 
