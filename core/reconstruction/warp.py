@@ -79,11 +79,29 @@ def _splat_kernel(depth, rays, R0, C0, R1t, C1, fx, fy, cx, cy, zmin, zmax, out_
             out_src[v, u] = y * w + x
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _plane_depth(qx, qy, qz, n0, n1, n2, R1t, u, v, fx, fy, cx, cy, jump):
+    """Depth where the ray of target pixel (u, v) meets the tangent plane (world normal n) through
+    the camera-frame point q; q's own depth without a normal, at a grazing ray, or when the two
+    differ by more than `jump`."""
+    nx = R1t[0, 0] * n0 + R1t[0, 1] * n1 + R1t[0, 2] * n2
+    ny = R1t[1, 0] * n0 + R1t[1, 1] * n1 + R1t[1, 2] * n2
+    nz = R1t[2, 0] * n0 + R1t[2, 1] * n1 + R1t[2, 2] * n2
+    rx, ry = (u - cx) / fx, (v - cy) / fy
+    den = nx * rx + ny * ry + nz
+    norm = math.sqrt((rx * rx + ry * ry + 1.0) * (nx * nx + ny * ny + nz * nz))
+    if norm > 0 and abs(den) >= 0.1 * norm:
+        t = (nx * qx + ny * qy + nz * qz) / den
+        if abs(t - qz) <= jump:
+            return t
+    return qz
+
+
 @njit(cache=True, nogil=True, parallel=True)
 def _resolve_kernel(src, depth, normals, color, rays, R0, C0, R1t, C1, fx, fy, cx, cy, jump,
                     out_d, out_n, out_c):
-    """Each target pixel's depth where its ray meets the winning point's tangent plane (the
-    point's own depth without a normal, at a grazing ray, or beyond `jump`), normal and colour."""
+    """Each target pixel's depth on the winning point's tangent plane (`_plane_depth`), normal
+    and colour."""
     h, w = src.shape
     ws = depth.shape[1]
     for v in prange(h):
@@ -93,18 +111,8 @@ def _resolve_kernel(src, depth, normals, color, rays, R0, C0, R1t, C1, fx, fy, c
                 continue
             y, x = k // ws, k % ws
             qx, qy, qz = _to_camera(depth, rays, y, x, R0, C0, R1t, C1)
-            n0, n1, n2 = normals[y, x, 0], normals[y, x, 1], normals[y, x, 2]
-            nx = R1t[0, 0] * n0 + R1t[0, 1] * n1 + R1t[0, 2] * n2
-            ny = R1t[1, 0] * n0 + R1t[1, 1] * n1 + R1t[1, 2] * n2
-            nz = R1t[2, 0] * n0 + R1t[2, 1] * n1 + R1t[2, 2] * n2
-            rx, ry = (u - cx) / fx, (v - cy) / fy
-            den = nx * rx + ny * ry + nz
-            norm = math.sqrt((rx * rx + ry * ry + 1.0) * (nx * nx + ny * ny + nz * nz))
-            z = qz
-            if norm > 0 and abs(den) >= 0.1 * norm:
-                t = (nx * qx + ny * qy + nz * qz) / den
-                if abs(t - qz) <= jump:
-                    z = t
+            z = _plane_depth(qx, qy, qz, normals[y, x, 0], normals[y, x, 1], normals[y, x, 2], R1t,
+                             u, v, fx, fy, cx, cy, jump)
             out_d[v, u] = np.float32(z)
             for c in range(3):
                 out_n[v, u, c] = normals[y, x, c]
@@ -176,6 +184,19 @@ def warp_view(depth, normals, color, from_pose, to_pose, rays, intr, jump: float
     return od, on, oc, od > 0
 
 
+def _plane_depth_reference(nrm, q, u, v, fx, fy, cx, cy, pose, jump):
+    """numpy `_plane_depth`: nrm (P, 3) world normals, q (P, 3) camera-frame points, (u, v) the
+    target pixels; returns (P,) float32 depths."""
+    nc = nrm.astype(np.float64) @ np.asarray(pose, np.float64)[:3, :3]
+    ray = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones(len(u))], 1)
+    den = (nc * ray).sum(1)
+    norm = np.sqrt((ray * ray).sum(1) * (nc * nc).sum(1))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (nc * q).sum(1) / den
+    good = (norm > 0) & (np.abs(den) >= 0.1 * norm) & (np.abs(t - q[:, 2]) <= jump)
+    return np.where(good, t, q[:, 2]).astype(np.float32)
+
+
 def warp_view_reference(depth, normals, color, from_pose, to_pose, rays, intr, jump: float,
                         zmin: float, zmax: float = np.inf, out_intr=None):
     """numpy reference of `warp_view` (the same splat, plane correction and crack pass, whole-array
@@ -207,14 +228,7 @@ def warp_view_reference(depth, normals, color, from_pose, to_pose, rays, intr, j
     first[1:] = flat[order][1:] != flat[order][:-1]
     win = order[first]
     # the pixel ray meets the winner's tangent plane (camera frame)
-    nc = nrm[win].astype(np.float64) @ P1[:3, :3]
-    ray = np.stack([(u[win] - cx) / fx, (v[win] - cy) / fy, np.ones(len(win))], 1)
-    den = (nc * ray).sum(1)
-    norm = np.sqrt((ray * ray).sum(1) * (nc * nc).sum(1))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = (nc * q[win]).sum(1) / den
-    good = (norm > 0) & (np.abs(den) >= 0.1 * norm) & (np.abs(t - q[win, 2]) <= jump)
-    zc = np.where(good, t, q[win, 2]).astype(np.float32)
+    zc = _plane_depth_reference(nrm[win], q[win], u[win], v[win], fx, fy, cx, cy, P1, jump)
     sz = np.zeros((h, w), np.float32)
     sn = np.zeros((h, w, 3), np.float32)
     sc = np.zeros((h, w, 3), np.float32)
@@ -261,8 +275,8 @@ def fill_cracks_reference(d, n, c, jump: float, need: int = CRACK_NEIGHBOURS):
 
 @njit(cache=True, nogil=True, parallel=True)
 def _shrink_kernel(depth, normals, color, rays, R1t, f, fx, fy, cx, cy, jump, out_d, out_n, out_c):
-    """Per target pixel the nearest point of its f x f block, its depth where the target pixel's
-    ray meets that point's tangent plane (as _resolve_kernel)."""
+    """Per target pixel the nearest point of its f x f block, its depth on that point's tangent
+    plane (`_plane_depth`, as _resolve_kernel)."""
     h, w = out_d.shape
     hs, ws = depth.shape
     for v in prange(h):
@@ -277,19 +291,8 @@ def _shrink_kernel(depth, normals, color, rays, R1t, f, fx, fy, cx, cy, jump, ou
             if y < 0:
                 continue
             d = np.float64(best)
-            qx, qy, qz = rays[y, x, 0] * d, rays[y, x, 1] * d, d
-            n0, n1, n2 = normals[y, x, 0], normals[y, x, 1], normals[y, x, 2]
-            nx = R1t[0, 0] * n0 + R1t[0, 1] * n1 + R1t[0, 2] * n2
-            ny = R1t[1, 0] * n0 + R1t[1, 1] * n1 + R1t[1, 2] * n2
-            nz = R1t[2, 0] * n0 + R1t[2, 1] * n1 + R1t[2, 2] * n2
-            rx, ry = (u - cx) / fx, (v - cy) / fy
-            den = nx * rx + ny * ry + nz
-            norm = math.sqrt((rx * rx + ry * ry + 1.0) * (nx * nx + ny * ny + nz * nz))
-            z = qz
-            if norm > 0 and abs(den) >= 0.1 * norm:
-                t = (nx * qx + ny * qy + nz * qz) / den
-                if abs(t - qz) <= jump:
-                    z = t
+            z = _plane_depth(rays[y, x, 0] * d, rays[y, x, 1] * d, d, normals[y, x, 0], normals[y, x, 1],
+                             normals[y, x, 2], R1t, u, v, fx, fy, cx, cy, jump)
             out_d[v, u] = np.float32(z)
             for c in range(3):
                 out_n[v, u, c] = normals[y, x, c]
@@ -339,17 +342,10 @@ def shrink_view_reference(depth, normals, color, pose, rays, factor: int, out_in
     dd = best[ok].astype(np.float64)
     q = rays[y, x].astype(np.float64) * dd[:, None]
     nrm = normals[y, x]
-    nc = nrm.astype(np.float64) @ np.asarray(pose, np.float64)[:3, :3]
-    ray = np.stack([(uu - cx) / fx, (vv - cy) / fy, np.ones(len(uu))], 1)
-    den = (nc * ray).sum(1)
-    norm = np.sqrt((ray * ray).sum(1) * (nc * nc).sum(1))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = (nc * q).sum(1) / den
-    good = (norm > 0) & (np.abs(den) >= 0.1 * norm) & (np.abs(t - dd) <= jump)
     od = np.zeros((h, w), np.float32)
     on = np.zeros((h, w, 3), np.float32)
     oc = np.zeros((h, w, 3), np.float32)
-    od[vv, uu] = np.where(good, t, dd).astype(np.float32)
+    od[vv, uu] = _plane_depth_reference(nrm, q, uu, vv, fx, fy, cx, cy, pose, jump)
     on[vv, uu] = nrm
     oc[vv, uu] = color[y, x]
     return od, on, oc, od > 0

@@ -98,7 +98,7 @@ def _projected_kernel(qp, qn, qkind, qbin, qrad, pp, pn, order, starts, nbx, nby
                       f_max, f_min, bin_px, drop_bound, cos_min, k, pick, uncertain):
     """For each query the nearest of its kind's k nearest previous samples (within `reach`)
     whose normal agrees, searched ring by ring of bins around the query's bin until no unseen
-    sample can be nearer than the k-th found (or than `reach`). Unseen samples in bins beyond
+    sample can change that answer (`_needed`). Unseen samples in bins beyond
     ring r are more than D = r * bin_px pixels away in the image, so their rays are more than
     D cos^2(t) / f_max radians from the query's (t: the largest angle to the optical axis within
     D of the query's pixel, whose normalised radius is qrad; a camera ray turns by at most
@@ -124,13 +124,12 @@ def _projected_kernel(qp, qn, qkind, qbin, qrad, pp, pn, order, starts, nbx, nby
         px, py, pz = np.float64(qp[i, 0]), np.float64(qp[i, 1]), np.float64(qp[i, 2])
         dc = math.sqrt((px - C[0]) ** 2 + (py - C[1]) ** 2 + (pz - C[2]) ** 2)
         rmax = max(max(bx, nbx - 1 - bx), max(by, nby - 1 - by))
-        lb = 0.0
         for r in range(rmax + 1):
             for yy in range(by - r, by + r + 1):
                 if yy < 0 or yy >= nby:
                     continue
-                edge = yy == by - r or yy == by + r
-                step = 1 if edge else 2 * r
+                # the ring's top and bottom rows whole, the rows between at their two ends
+                step = 1 if yy == by - r or yy == by + r else 2 * r
                 xx = bx - r
                 while xx <= bx + r:
                     if 0 <= xx < nbx:
@@ -151,8 +150,6 @@ def _projected_kernel(qp, qn, qkind, qbin, qrad, pp, pn, order, starts, nbx, nby
                                 bj[t] = j
                                 bok[t] = qn[i, 0] * pn[j, 0] + qn[i, 1] * pn[j, 1] + qn[i, 2] * pn[j, 2] >= cos_min
                                 nf = min(nf + 1, k)
-                    if step == 0:
-                        break
                     xx += step
             dpx = r * bin_px
             tan_t = qrad[i] + dpx / f_min
@@ -243,11 +240,6 @@ def nearest_transfer_projected(points: np.ndarray, normals: np.ndarray, is_virtu
     starts = np.zeros(2 * nb + 2, np.int64)
     dropped = _bin_samples(pp, np.asarray(previous.is_virtual, np.bool_), R, C, intr.fx, intr.fy, intr.cx,
                            intr.cy, M, B, nbx, nby, nb, order, starts)
-    # the smallest cos^2 of a ray's angle to the optical axis over the bin grid (its corners)
-    xs = (np.array([-M, W + M], np.float64) - intr.cx) / intr.fx
-    ys = (np.array([-M, H + M], np.float64) - intr.cy) / intr.fy
-    cos2 = 1.0 / (1.0 + (xs[:, None] ** 2 + ys[None, :] ** 2).max())
-    rate = cos2 / max(intr.fx, intr.fy)
     q = np.ascontiguousarray(points, np.float32)
     px = np.asarray(pixels)
     qbin = np.stack([(px[:, 0] + M) // B, (px[:, 1] + M) // B], axis=1).astype(np.int64)
@@ -256,7 +248,11 @@ def nearest_transfer_projected(points: np.ndarray, normals: np.ndarray, is_virtu
         drop_bound = np.full(m, -1.0)
     else:
         # not binned: behind the camera (at least the query's depth away) or projected outside
-        # the bin grid (farther in the image than the grid's edge is from the query's pixel)
+        # the bin grid (farther in the image than the grid's edge is from the query's pixel,
+        # at the least rate of angle per pixel over the grid: cos^2 at its corners / f)
+        xs = (np.array([-M, W + M], np.float64) - intr.cx) / intr.fx
+        ys = (np.array([-M, H + M], np.float64) - intr.cy) / intr.fy
+        rate = 1.0 / (1.0 + (xs[:, None] ** 2 + ys[None, :] ** 2).max()) / max(intr.fx, intr.fy)
         qz = (q.astype(np.float64) - C) @ R[:, 2]
         dc = np.linalg.norm(q.astype(np.float64) - C, axis=1)
         edge = np.minimum(np.minimum(px[:, 0] + M, W + M - 1 - px[:, 0]),
